@@ -1,0 +1,45 @@
+# Two entry points, each doing all of its own set-up on a fresh machine:
+#   make run    the main job on the sim twin (campaign with a hidden effect -> workbench loop)
+#   make test   every test
+SHELL := /bin/bash
+PYTHON ?= python3.11
+VENV := .venv
+PY := $(VENV)/bin/python
+export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
+export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
+SOURCES := $(shell find src -name '*.py' -o -name '*.xml' -o -name '*.yaml' -o -name 'setup.cfg' | grep -v /build/)
+
+.PHONY: setup build run test lint bench bags clean
+
+$(VENV)/.installed: requirements.txt
+	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (Python 3.11 is required)"; exit 2; }
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade "pip==26.3" || true
+	$(PY) -m pip install -q -r requirements.txt
+	touch $@
+
+install/.built: $(VENV)/.installed $(SOURCES)
+	colcon --log-base log build --base-paths src --build-base build --install-base install >/dev/null
+	$(PY) -m pip install -q --no-deps --no-build-isolation -e src/mr_strut_model -e src/mr_strut_hw -e src/mr_strut_controller
+	touch $@
+
+setup: $(VENV)/.installed
+build: install/.built
+
+run: build
+	$(VENV)/bin/mr-strut demo $(ARGS)
+
+test: build
+	$(PY) -m pytest -q -p no:cacheprovider tests
+
+lint: build
+	$(VENV)/bin/ruff check src tests bench
+
+bench: build
+	$(PY) bench/run_all.py
+
+bags: build
+	$(PY) -m mr_strut_hw.campaign --reference --out bags
+
+clean:
+	rm -rf build install log

@@ -1,0 +1,29 @@
+"""ament_python package mr_strut_controller: Semi-active MR strut current controller."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "mr_strut_controller"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "tests"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
+        ("share/" + PACKAGE, ["package.xml"]),
+        ("share/" + PACKAGE + "/config", glob("config/*.yaml")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="MR strut maintainers",
+    maintainer_email="maintainers@example.com",
+    description="Semi-active MR strut current controller",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            'controller_node = mr_strut_controller.controller_node:main',
+        ],
+    },
+)

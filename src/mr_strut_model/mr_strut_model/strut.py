@@ -1,0 +1,185 @@
+"""The strut model: parameters + effects -> predicted pressures and force.
+
+``StrutModel(params).simulate(t, x, xdot, current)`` returns gauge pressures and force at the
+sample times; :class:`Simulator` does the same chunk by chunk with the state carried over
+(the sim twin and the live observer use it).  Physics: Eqs 1-7 of the paper
+(physics.md section 1) plus the enabled effects.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.optimize import brentq
+
+from . import layout as L
+from .effects import get_effect
+from .kernel import load_kernel
+from .params import ConfigError, ParameterSet
+
+MAX_STEP_S = 25e-6  # internal RK4 step limit: stable at beta = 1.7 GPa (physics.md section 1)
+
+
+@dataclass
+class Prediction:
+    """Model outputs at the sample times (SI; pressures gauge as the transducers read)."""
+
+    time_s: np.ndarray
+    p_fluid_pa: np.ndarray
+    p_gas_pa: np.ndarray
+    force_n: np.ndarray
+    tau_y_pa: np.ndarray
+    q_m3_s: np.ndarray
+    va_m3: np.ndarray
+    mass_kg: np.ndarray
+
+    def channel(self, name: str) -> np.ndarray:
+        return {"p_fluid": self.p_fluid_pa, "p_gas": self.p_gas_pa, "force": self.force_n}[name]
+
+
+def parameter_vector(ps: ParameterSet) -> np.ndarray:
+    """Flat float64 vector in the kernel's layout (layout.py), effects appended in order."""
+    v = ps.values
+    base = np.zeros(L.N_BASE)
+    base[L.P_MU] = v["mu_pa_s"]
+    base[L.P_TAU_SAT] = ps.tau_sat_pa()
+    base[L.P_I_SAT] = v["i_sat_a"]
+    base[L.P_BETA] = v["beta_pa"]
+    base[L.P_VA0] = v["va0_m3"]
+    base[L.P_M] = v["m_poly"]
+    base[L.P_TAU_M] = v["tau_m_s"]
+    base[L.P_LA] = v["la_m"]
+    base[L.P_LI] = v["li_m"]
+    base[L.P_H] = v["h_m"]
+    base[L.P_B] = v["b_m"]
+    base[L.P_A2I] = v["a2i_m2"]
+    base[L.P_A1O] = v["a1o_m2"]
+    base[L.P_V10] = v["v10_m3"]
+    base[L.P_V20] = v["v20_m3"]
+    base[L.P_RHO0] = v["rho0_kg_m3"]
+    base[L.P_PA0] = ps.pa0_abs_pa()
+    base[L.P_PATM] = v["p_atm_pa"]
+    extra = [v[p.name] for e in ps.effects for p in get_effect(e).parameters]
+    return np.concatenate([base, np.asarray(extra, dtype=float)])
+
+
+class StrutModel:
+    """The MR strut (baseline + effects) for one parameter set."""
+
+    def __init__(self, params: ParameterSet, form: str = "mass", max_step_s: float = MAX_STEP_S):
+        self.params = params
+        self.form = form
+        self.max_step_s = float(max_step_s)
+        self.kernel = load_kernel(tuple(params.effects), form)
+        self.p = parameter_vector(params)
+
+    # -- initial state -----------------------------------------------------------------
+    def initial_state(self, x0_m: float = 0.0, current_a: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+        """State at rest at displacement x0 (physics.md: x = 0, both chambers at Pa0).
+
+        Away from x = 0 the strut is taken at rest with the same fluid mass and gas charge, both
+        chambers at the equal pressure the gas law gives there.
+        """
+        ps = self.params
+        v = ps.values
+        k = self.kernel
+        p = self.p
+        y = np.zeros(k.N_STATE)
+        aux = np.zeros(1 + L.N_OUT)
+        pa0 = ps.pa0_abs_pa()
+        y[L.S_TAU] = ps.tau_ss_pa(current_a)
+        # effect states first: the gas law may depend on them
+        kk = L.N_STATE_BASE
+        for name in ps.effects:
+            eff = get_effect(name)
+            if eff.states:
+                vals = eff.init_states(ps) if eff.init_states else [0.0] * len(eff.states)
+                y[kk:kk + len(eff.states)] = vals
+                kk += len(eff.states)
+        a2i, a1o = v["a2i_m2"], v["a1o_m2"]
+        v10, v20, va0 = v["v10_m3"], v["v20_m3"], v["va0_m3"]
+        rho_a = k.eos_rho(pa0, p)
+        total_mass = rho_a * (v10 + v20)
+        c = k.gas_c(y, p)
+        n = k.gas_n(p)
+        if x0_m == 0.0:
+            p_eq, va = pa0, va0
+        else:
+            def resid(pr: float) -> float:
+                va_ = (c / pr) ** (1.0 / n)
+                return total_mass / k.eos_rho(pr, p) - (v10 + v20 + va0 - a1o * x0_m - va_)
+            p_eq = brentq(resid, 1e3, 1e9, xtol=1e-9, rtol=1e-15)
+            va = (c / p_eq) ** (1.0 / n)
+        rho = k.eos_rho(p_eq, p)
+        if self.form == "constant_density":
+            y[L.S_VA] = va
+            y[L.S_P2] = p_eq
+        else:
+            v2 = v20 - a2i * x0_m
+            y[L.S_M2] = rho * v2
+            y[L.S_M1] = total_mass - y[L.S_M2]
+        aux[0] = va
+        return y, aux
+
+    # -- simulation ----------------------------------------------------------------------
+    def n_sub(self, t: np.ndarray) -> int:
+        if t.size < 2:
+            return 1
+        dt = float(np.max(np.diff(t)))
+        return max(1, math.ceil(dt / self.max_step_s - 1e-9))
+
+    def simulate(self, t: np.ndarray, x: np.ndarray, xdot: np.ndarray, current: np.ndarray,
+                 state: tuple[np.ndarray, np.ndarray] | None = None) -> Prediction:
+        """Predict the outputs at the sample times t [s] for x [m], xdot [m/s], current [A]."""
+        t = np.ascontiguousarray(t, dtype=float)
+        x = np.ascontiguousarray(x, dtype=float)
+        xdot = np.ascontiguousarray(xdot, dtype=float)
+        current = np.ascontiguousarray(current, dtype=float)
+        if not (t.shape == x.shape == xdot.shape == current.shape) or t.ndim != 1:
+            raise ConfigError("simulate: t, x, xdot and current must be 1-D arrays of one length")
+        y, aux = state if state is not None else self.initial_state(float(x[0]), float(current[0]))
+        out = np.empty((t.size, L.N_OUT))
+        self.kernel.run(self.p, t, x, xdot, current, self.n_sub(t), y, aux, out)
+        return self._prediction(t, out)
+
+    def _prediction(self, t: np.ndarray, out: np.ndarray) -> Prediction:
+        patm = self.params["p_atm_pa"]
+        off_f, off_g = self.kernel.offsets(self.p)
+        return Prediction(
+            time_s=t,
+            p_fluid_pa=out[:, L.O_P2] - patm + off_f,
+            p_gas_pa=out[:, L.O_P1] - patm + off_g,
+            force_n=out[:, L.O_FORCE],
+            tau_y_pa=out[:, L.O_TAU],
+            q_m3_s=out[:, L.O_Q],
+            va_m3=out[:, L.O_VA],
+            mass_kg=out[:, L.O_MASS],
+        )
+
+
+class Simulator:
+    """Chunk-by-chunk simulation with the state carried over (sim twin, observer).
+
+    ``step(t, x, xdot, current)`` takes the next samples (strictly after the last one) and
+    returns the predictions at those samples; the result equals one long ``simulate`` call.
+    """
+
+    def __init__(self, model: StrutModel, x0_m: float = 0.0, current0_a: float = 0.0, t0_s: float = 0.0,
+                 xdot0_m_s: float = 0.0):
+        self.model = model
+        self.y, self.aux = model.initial_state(x0_m, current0_a)
+        self.last = (t0_s, x0_m, xdot0_m_s, current0_a)
+        self.first = True
+
+    def step(self, t: np.ndarray, x: np.ndarray, xdot: np.ndarray, current: np.ndarray) -> Prediction:
+        t0, x0, v0, c0 = self.last
+        tt = np.concatenate([[t0], np.asarray(t, float)])
+        xx = np.concatenate([[x0], np.asarray(x, float)])
+        vv = np.concatenate([[v0], np.asarray(xdot, float)])
+        cc = np.concatenate([[c0], np.asarray(current, float)])
+        out = np.empty((tt.size, L.N_OUT))
+        self.model.kernel.run(self.model.p, tt, xx, vv, cc, self.model.n_sub(tt), self.y, self.aux, out)
+        self.last = (tt[-1], xx[-1], vv[-1], cc[-1])
+        return self.model._prediction(tt[1:], out[1:])
