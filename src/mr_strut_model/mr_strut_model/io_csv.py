@@ -1,0 +1,145 @@
+"""CSV import/export of runs (DESIGN.md, "Measurements from elsewhere").
+
+Required columns of a measured run: ``time_s,displacement_m,current_a,p_fluid_pa,p_gas_pa``;
+optional ``force_n``, ``current_cmd_a``, ``velocity_m_s``.  An excitation for ``simulate``
+needs only ``time_s,displacement_m,current_a``.  Every problem raises :class:`DataError` with one
+line naming the file, the column and the row (1-based data row, header excluded).
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterable
+
+import numpy as np
+
+from .dataset import TestRun, estimate_velocity
+
+MEASURED_REQUIRED = ("time_s", "displacement_m", "current_a", "p_fluid_pa", "p_gas_pa")
+EXCITATION_REQUIRED = ("time_s", "displacement_m", "current_a")
+OPTIONAL = ("force_n", "current_cmd_a", "velocity_m_s")
+# A gauge pressure channel of a working strut reads 0.1 - 21 MPa; a channel whose largest
+# magnitude stays below this is in bar or MPa, not Pa (21 MPa = 210 bar).
+MIN_PLAUSIBLE_PEAK_PA = 2.0e3
+
+
+class DataError(ValueError):
+    """Bad input data; the message is one line naming the file and the problem."""
+
+
+def read_columns(path: str | Path, required: Iterable[str], optional: Iterable[str] = OPTIONAL) -> dict[str, np.ndarray]:
+    path = Path(path)
+    required = tuple(required)
+    try:
+        with path.open(newline="") as fh:
+            reader = csv.reader(fh)
+            try:
+                header = [h.strip() for h in next(reader)]
+            except StopIteration:
+                raise DataError(f"{path}: empty file (no header row)") from None
+            missing = [c for c in required if c not in header]
+            if missing:
+                raise DataError(f"{path}: missing column(s) {', '.join(missing)} (header: {','.join(header)})")
+            wanted = [c for c in header if c in required or c in tuple(optional)]
+            idx = {c: header.index(c) for c in wanted}
+            cols: dict[str, list[float]] = {c: [] for c in wanted}
+            for row_no, row in enumerate(reader, start=1):
+                if not row or all(not cell.strip() for cell in row):
+                    continue
+                if len(row) < len(header):
+                    raise DataError(f"{path}: row {row_no} has {len(row)} fields, header has {len(header)}")
+                for c, i in idx.items():
+                    cell = row[i].strip()
+                    try:
+                        v = float(cell)
+                    except ValueError:
+                        raise DataError(f"{path}: row {row_no} column {c}: '{cell}' is not a number") from None
+                    if not math.isfinite(v):
+                        raise DataError(f"{path}: row {row_no} column {c}: {cell} is not finite")
+                    cols[c].append(v)
+    except FileNotFoundError:
+        raise DataError(f"{path}: file not found") from None
+    except UnicodeDecodeError:
+        raise DataError(f"{path}: not a text CSV file") from None
+    out = {c: np.asarray(v, dtype=float) for c, v in cols.items()}
+    n = out["time_s"].size
+    if n < 2:
+        raise DataError(f"{path}: needs at least 2 data rows, has {n}")
+    bad = np.nonzero(np.diff(out["time_s"]) <= 0.0)[0]
+    if bad.size:
+        r = int(bad[0]) + 2
+        raise DataError(f"{path}: row {r}: time_s does not increase ({out['time_s'][r - 2]:g} -> {out['time_s'][r - 1]:g})")
+    return out
+
+
+def check_pressure_units(path: Path, cols: dict[str, np.ndarray]) -> None:
+    for c in ("p_fluid_pa", "p_gas_pa"):
+        if c in cols:
+            peak = float(np.max(np.abs(cols[c])))
+            if peak < MIN_PLAUSIBLE_PEAK_PA:
+                unit = "MPa" if peak < 30 else "bar"
+                raise DataError(f"{path}: column {c} peaks at {peak:g}: looks like {unit}, expected gauge Pa")
+
+
+def read_run(path: str | Path, kind: str | None = None) -> TestRun:
+    """A measured run from CSV (velocity estimated from displacement when absent)."""
+    path = Path(path)
+    cols = read_columns(path, MEASURED_REQUIRED)
+    check_pressure_units(path, cols)
+    t = cols["time_s"]
+    vel = cols.get("velocity_m_s")
+    if vel is None:
+        vel = estimate_velocity(t, cols["displacement_m"])
+    return TestRun(path.stem, t, cols["displacement_m"], vel, cols["current_a"], cols["p_fluid_pa"],
+                   cols["p_gas_pa"], cols.get("force_n"), cols.get("current_cmd_a"), kind,
+                   {"source": str(path)})
+
+
+def read_excitation(path: str | Path) -> TestRun:
+    """An excitation (time, displacement, current, optional velocity) for ``simulate``."""
+    path = Path(path)
+    cols = read_columns(path, EXCITATION_REQUIRED)
+    t = cols["time_s"]
+    vel = cols.get("velocity_m_s")
+    if vel is None:
+        vel = estimate_velocity(t, cols["displacement_m"])
+    return TestRun(path.stem, t, cols["displacement_m"], vel, cols["current_a"], meta={"source": str(path)})
+
+
+def atomic_write_text(path: str | Path, text: str) -> None:
+    """Write a file atomically: a temporary sibling renamed over the target on success."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", newline="") as fh:
+            fh.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_columns(path: str | Path, columns: dict[str, np.ndarray]) -> None:
+    """Write equal-length columns as CSV (full float precision), atomically."""
+    names = list(columns)
+    data = np.column_stack([np.asarray(columns[c], dtype=float) for c in names])
+    lines = [",".join(names)]
+    lines.extend(",".join(repr(float(v)) for v in row) for row in data)
+    atomic_write_text(path, "\n".join(lines) + "\n")
+
+
+def write_run(path: str | Path, run: TestRun) -> None:
+    cols: dict[str, np.ndarray] = {
+        "time_s": run.time_s, "displacement_m": run.displacement_m, "current_a": run.current_a,
+        "velocity_m_s": run.velocity_m_s,
+    }
+    for name, arr in (("p_fluid_pa", run.p_fluid_pa), ("p_gas_pa", run.p_gas_pa), ("force_n", run.force_n),
+                      ("current_cmd_a", run.current_cmd_a)):
+        if arr is not None:
+            cols[name] = arr
+    write_columns(path, cols)

@@ -1,0 +1,1 @@
+"""The offline workbench: load, identify, validate, diagnose, report (ROS-free)."""
