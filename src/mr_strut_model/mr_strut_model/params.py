@@ -193,12 +193,16 @@ def load_parameter_set(spec: str | Path = "identified", effects: tuple[str, ...]
     file_effects = data.get("effects") or []
     if not isinstance(file_effects, list):
         raise ConfigError(f"{path}: 'effects' must be a list of effect names")
+    for origin, group in ((str(path), file_effects), ("--effects", list(effects or ()))):
+        for n in group:
+            try:
+                get_effect(str(n))
+            except ConfigError as exc:
+                raise ConfigError(f"{origin}: {exc}") from None
     names = tuple(dict.fromkeys([str(e) for e in file_effects] + list(effects or ())))
-    for n in names:
-        try:
-            get_effect(n)
-        except ConfigError as exc:
-            raise ConfigError(f"{path}: {exc}") from None
+    from .effects import check_compatible
+
+    check_compatible(names)
     decls = all_declarations(names)
     values: dict[str, float] = {}
     prov: dict[str, str] = {}
