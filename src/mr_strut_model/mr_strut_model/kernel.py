@@ -33,7 +33,7 @@ from types import ModuleType
 from .effects import check_compatible, get_effect
 from .params import ConfigError
 
-KERNEL_VERSION = "7"
+KERNEL_VERSION = "8"
 
 
 def _cache_dir() -> Path:
@@ -195,7 +195,9 @@ def q_of_dp(dp, tau, rho, p):
             if side == -1:
                 fhi *= 0.5
             side = -1
-        if hi - lo <= 1e-13 * e or fm == 0.0:
+        if fm == 0.0:  # landed on the root: return it, not the bracket's midpoint
+            return active_q(s * mid, tau, p)
+        if hi - lo <= 1e-13 * e:
             break
     return active_q(s * 0.5 * (lo + hi), tau, p)
 
@@ -242,14 +244,17 @@ def solve_va(m1, vt1, c, n, p, va):
 def valve_flow(y, dp, tau, rho2, p, dy):
     """Valve flow 2 -> 1 and, with fluid inertia, d Q / dt (Karnopp stick at the plug)."""
     if INERTIA:
-        q = y[KQ]
-        dpy = 2.0 * tau * p[P_LA] / p[P_H]
-        if q == 0.0 and abs(dp) <= dpy:
-            dy[KQ] = 0.0
-        else:
-            dpv = dp_of_q(q, tau, rho2, p) if q != 0.0 else math.copysign(dpy, dp)
-            dy[KQ] = (dp - dpv) / inertance(p)
-        return q
+        ih = inertance(p)
+        if ih > 0.0:
+            q = y[KQ]
+            dpy = 2.0 * tau * p[P_LA] / p[P_H]
+            if q == 0.0 and abs(dp) <= dpy:
+                dy[KQ] = 0.0
+            else:
+                dpv = dp_of_q(q, tau, rho2, p) if q != 0.0 else math.copysign(dpy, dp)
+                dy[KQ] = (dp - dpv) / ih
+            return q
+        dy[KQ] = 0.0  # zero inertance: the algebraic valve law, exactly the baseline
     return q_of_dp(dp, tau, rho2, p)
 
 
@@ -308,7 +313,7 @@ def rhs(y, x, xd, cur, p, dy, aux):
 @njit(cache=True)
 def _post_step(y_old, y, x, xd, cur, p, tmp, aux):
     """Karnopp stick: valve flow that crosses zero inside the plug region stops there."""
-    if INERTIA:
+    if INERTIA and inertance(p) > 0.0:
         if y[KQ] == 0.0 or y_old[KQ] * y[KQ] < 0.0:
             rhs(y, x, xd, cur, p, tmp, aux)
             dp = aux[A_OUT + O_P2] - aux[A_OUT + O_P1]
