@@ -19,7 +19,8 @@ def _identified_text() -> str:
 
 
 @pytest.mark.parametrize("edit, needle", [
-    (lambda s: s.replace("  beta_pa:      {value: 0.3e+9,   provenance: paper}\n", ""), "missing parameter 'beta_pa'"),
+    (lambda s: s.replace("  beta_pa:      {value: 0.3e+9,   provenance: paper}\n", ""),
+     "missing parameter 'beta_pa'"),
     (lambda s: s.replace("value: 0.14,", "value: -0.14,"), "'mu_pa_s' = -0.14 is out of bounds; allowed [0.001, 5]"),
     (lambda s: s.replace("value: 0.14,", "value: .nan,"), "'mu_pa_s' = nan is not finite"),
     (lambda s: s.replace("value: 1.33,", "value: 7.0,"), "'m_poly' = 7 is out of bounds; allowed [1, 1.67]"),
@@ -58,7 +59,8 @@ def test_simulate_cli_bad_rows(tmp_path, capsys):
     x_nan[17] = np.nan
     cases = [
         (_excitation(tmp_path, 100, name="t.csv", time_s=bad_t), "row 42: time_s does not increase"),
-        (_excitation(tmp_path, 100, name="nan.csv", displacement_m=x_nan), "row 18 column displacement_m: nan is not finite"),
+        (_excitation(tmp_path, 100, name="nan.csv", displacement_m=x_nan),
+         "row 18 column displacement_m: nan is not finite"),
     ]
     for path, needle in cases:
         assert main(["simulate", str(path), "--out", str(out)]) == 2

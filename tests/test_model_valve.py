@@ -37,7 +37,8 @@ def _reference_flow(dp_mag, tau, mu):
         x = y0 / dpa
         return ca * dpa * (1 - 2 * x) ** 2 * (1 + x)
 
-    dpa = brentq(lambda d: d + ri * q_eq6(d) - dp_mag, max(2 * y0, 1e-12 * dp_mag), dp_mag, xtol=1e-300, rtol=8.9e-16, maxiter=1000)
+    dpa = brentq(lambda d: d + ri * q_eq6(d) - dp_mag, max(2 * y0, 1e-12 * dp_mag), dp_mag,
+                 xtol=1e-300, rtol=8.9e-16, maxiter=1000)
     return q_eq6(dpa)
 
 

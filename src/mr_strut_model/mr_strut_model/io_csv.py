@@ -12,8 +12,8 @@ import csv
 import math
 import os
 import tempfile
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 
@@ -31,7 +31,8 @@ class DataError(ValueError):
     """Bad input data; the message is one line naming the file and the problem."""
 
 
-def read_columns(path: str | Path, required: Iterable[str], optional: Iterable[str] = OPTIONAL) -> dict[str, np.ndarray]:
+def read_columns(path: str | Path, required: Iterable[str],
+                 optional: Iterable[str] = OPTIONAL) -> dict[str, np.ndarray]:
     path = Path(path)
     required = tuple(required)
     try:
@@ -72,7 +73,8 @@ def read_columns(path: str | Path, required: Iterable[str], optional: Iterable[s
     bad = np.nonzero(np.diff(out["time_s"]) <= 0.0)[0]
     if bad.size:
         r = int(bad[0]) + 2
-        raise DataError(f"{path}: row {r}: time_s does not increase ({out['time_s'][r - 2]:g} -> {out['time_s'][r - 1]:g})")
+        t_prev, t_row = out["time_s"][r - 2], out["time_s"][r - 1]
+        raise DataError(f"{path}: row {r}: time_s does not increase ({t_prev:g} -> {t_row:g})")
     return out
 
 

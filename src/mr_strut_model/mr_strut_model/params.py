@@ -15,9 +15,10 @@ set effect parameters; effect parameters are declared by the effect plug-ins.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import yaml
 

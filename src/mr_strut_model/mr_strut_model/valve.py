@@ -69,7 +69,8 @@ def _positive_root(b: float, c: float, d: float, w_max: float) -> float:
         w_new = w - step
         if not (lo <= w_new <= hi) or fp <= 0.0:
             w_new = 0.5 * (lo + hi)
-        if abs(w_new - w) <= 1e-15 * abs(w_new):
+        # quadratic convergence: after a relative step below 1e-8 the error is at round-off
+        if abs(w_new - w) <= 1e-8 * abs(w_new):
             return w_new
         w = w_new
     return w
