@@ -33,7 +33,7 @@ from types import ModuleType
 from .effects import check_compatible, get_effect
 from .params import ConfigError
 
-KERNEL_VERSION = "8"
+KERNEL_VERSION = "9"
 
 
 def _cache_dir() -> Path:
@@ -323,7 +323,7 @@ def _post_step(y_old, y, x, xd, cur, p, tmp, aux):
                 y[KQ] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def run(p, t, x, xd, cur, n_sub, y, aux, out):
     """Integrate from sample 0 to the last sample; out[i] gets the outputs at sample i.
 

@@ -9,6 +9,7 @@ sample times; :class:`Simulator` does the same chunk by chunk with the state car
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -143,6 +144,25 @@ class StrutModel:
         out = np.empty((t.size, L.N_OUT))
         self.kernel.run(self.p, t, x, xdot, current, self.n_sub(t), y, aux, out)
         return self._prediction(t, out)
+
+    def simulate_many(self, runs: list, workers: int | None = None) -> list[Prediction]:
+        """Simulate several runs (objects with time_s, displacement_m, velocity_m_s, current_a)
+        in parallel threads: the compiled kernel releases the GIL, so this uses every core."""
+        from concurrent.futures import ThreadPoolExecutor
+
+        def one(r) -> Prediction:
+            return self.simulate(r.time_s, r.displacement_m, r.velocity_m_s, r.current_a)
+
+        if not runs:
+            return []
+        n = workers or min(len(runs), os.cpu_count() or 1)
+        if n <= 1:
+            return [one(r) for r in runs]
+        # compile (or load) once before the threads start
+        r0 = runs[0]
+        self.simulate(r0.time_s[:2], r0.displacement_m[:2], r0.velocity_m_s[:2], r0.current_a[:2])
+        with ThreadPoolExecutor(max_workers=n) as pool:
+            return list(pool.map(one, runs))
 
     def _prediction(self, t: np.ndarray, out: np.ndarray) -> Prediction:
         patm = self.params["p_atm_pa"]
