@@ -1,0 +1,872 @@
+"""Identification of the model's parameters from a campaign, the paper's way and then better.
+
+Stages (physics.md section 3), each cheap and each from the tests the paper used:
+
+1. ``quasi_steady`` (Figs 7-8): mean dP = p_fluid - p_gas over the second half of each
+   constant-velocity stroke against the valve flow Q = a2i xdot - (v2 / beta) dP2/dt gives the
+   plastic viscosity mu (shared) and the yield stress tau_y at each test current through the
+   Buckingham valve law (Eq 6, inverted exactly); then tau_ss(I) = tau_sat tanh(I / i_sat)
+   scaled through 1 A gives ``tau_y_1a_pa`` and ``i_sat_a``.
+2. ``step_velocity`` (Fig 10): while the plug holds (no valve flow) chamber 2 is sealed, so
+   mass conservation with rho = rho0 exp((P - Patm) / beta) gives P2 - P2(0) = beta ln(v2(0) / v2):
+   the slope of the pressure rise against the volume strain is beta.
+3. ``stationary`` (Fig 11a, isothermal m = 1): at rest P1 = P2 = P and the gas and fluid fill
+   the strut, va0 (Pa0 / P - 1) = V_f (1 - exp(-(P - Pa0) / beta)) - a1o x, linear in va0.
+4. ``sinusoid`` (Fig 11b): P1 va^m = Pa0 va0^m with va = va0 - a1o x + (fluid compression),
+   so ln(P1 / Pa0) = m ln(va0 / va): m by regression through the origin.
+5. ``current_step`` (Fig 15): the yield-stress lag tau_m (Eq 7) by a one-parameter
+   output-error fit of the simulated dP around the step.
+6. One output-error refinement: ``scipy.optimize.least_squares`` on the simulated residuals
+   of the whole campaign, each channel scaled by its standard deviation and each test weighted
+   equally, compared at ``EVAL_RATE_HZ`` (full rate for step tests), over the free model
+   parameters (and any enabled effects' fit parameters).  Standard errors come from the
+   sandwich (J'J)^-1 J' Omega J (J'J)^-1 with a Newey-West (Bartlett) estimate of Omega per
+   test, its bandwidth the lag at which the scores' autocorrelation dies out: simulation
+   residuals are autocorrelated and the plain (J'J)^-1 s^2 would be far too optimistic.
+
+Known rig geometry (physics.md section 2) is never refitted.  A parameter without a usable
+test keeps its start value, a note says why, and it stays out of the refinement.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.optimize import least_squares, minimize_scalar
+
+from ..dataset import CHANNELS, TestRun
+from ..effects import get_effect
+from ..params import MODEL_PARAMETERS, ParameterSet, all_declarations
+from ..strut import MAX_STEP_S, Prediction, StrutModel
+from ..valve import dp_of_q, yield_dp
+from .progress import Progress
+from .segment import smoothed_velocity
+
+BASE_FREE: tuple[str, ...] = tuple(p.name for p in MODEL_PARAMETERS)
+EVAL_RATE_HZ = 2000.0
+FULL_RATE_KINDS = ("step_velocity", "current_step")
+MAX_FIT_STEP_S = 100e-6
+FD_STEP = 2e-3
+
+
+@dataclass
+class IdentResult:
+    """Identified parameters and how they were found (SI units throughout)."""
+
+    params: ParameterSet
+    stderr: dict[str, float]
+    stages: dict[str, Any]
+    notes: list[str]
+    cost: float
+    free: list[str] = field(default_factory=list)
+    intervals: dict[str, tuple[float, float]] = field(default_factory=dict)  # 95 %, SI
+    nfev: int = 0
+    elapsed_s: float = 0.0
+    timing: dict[str, float] = field(default_factory=dict)
+
+
+# -- simulation ---------------------------------------------------------------------------------
+def run_params(params: ParameterSet, run: TestRun) -> ParameterSet:
+    """The parameter set a run is simulated with: stationary tests are isothermal (m = 1)."""
+    if run.kind == "stationary" and params.values.get("m_poly", 1.0) != 1.0:
+        return params.copy(m_poly=1.0)
+    return params
+
+
+def fit_step_s(params: ParameterSet, runs: Sequence[TestRun], margin: float = 1.5) -> float:
+    """Internal RK4 step for fitting: half the fastest pressure pole, capped at 100 us.
+
+    The fastest pole is tau_c = v2 R_N / beta (physics.md section 1) at the smallest chamber-2
+    volume the campaign reaches; ``margin`` allows beta to grow during the fit.  At the paper's
+    beta = 0.3 GPa this gives 100 us, whose outputs differ from the 25 us reference by ~1e-4 of
+    a channel's spread; at 1.7 GPa it gives the 25 us the reference uses.
+    """
+    v = params.values
+    x_max = max((float(np.max(r.displacement_m)) for r in runs), default=0.0)
+    v2 = max(v["v20_m3"] - v["a2i_m2"] * x_max, 0.2 * v["v20_m3"])
+    r_n = 12.0 * v["mu_pa_s"] * v["l_m"] / (v["b_m"] * v["h_m"] ** 3)
+    tau_c = v2 * r_n / (v["beta_pa"] * margin)
+    return float(min(MAX_FIT_STEP_S, max(10e-6, 0.5 * tau_c)))
+
+
+def simulate_run(params: ParameterSet, run: TestRun, max_step_s: float = MAX_STEP_S) -> Prediction:
+    model = StrutModel(run_params(params, run), max_step_s=max_step_s)
+    return model.simulate(run.time_s, run.displacement_m, run.velocity_m_s, run.current_a)
+
+
+def simulate_runs(params: ParameterSet, runs: Sequence[TestRun], max_step_s: float = MAX_STEP_S
+                  ) -> dict[str, Prediction]:
+    """Predictions for every run (stationary runs with m_poly = 1, as the paper does)."""
+    return {r.name: simulate_run(params, r, max_step_s) for r in runs}
+
+
+# Worker-process state for parallel simulations (inherited through fork).
+_WORK: dict[str, Any] = {}
+
+
+def _sim_task(task: tuple[int, int, ParameterSet, float]) -> tuple[int, int, np.ndarray]:
+    key, ri, ps, step = task
+    run: TestRun = _WORK["runs"][ri]
+    idx: np.ndarray = _WORK["idx"][ri]
+    pred = simulate_run(ps, run, step)
+    return key, ri, np.stack([pred.p_fluid_pa[idx], pred.p_gas_pa[idx], pred.force_n[idx]])
+
+
+def _workers() -> int:
+    env = os.environ.get("MR_STRUT_WORKERS")
+    if env:
+        return max(1, int(env))
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+class CampaignEvaluator:
+    """Simulates (parameter set, run) pairs, in a fork-based process pool when cores allow.
+
+    Outputs are returned at each run's evaluation indices ``idx[run]`` as a (3, n) array of
+    p_fluid, p_gas, force.  Use as a context manager so the pool is closed.
+    """
+
+    def __init__(self, runs: Sequence[TestRun], idx: Sequence[np.ndarray], effects: tuple[str, ...],
+                 step_s: float, workers: int | None = None):
+        self.runs = list(runs)
+        self.idx = list(idx)
+        self.step_s = step_s
+        self.workers = _workers() if workers is None else workers
+        self.pool = None
+        self.n_sims = 0
+        self.sim_seconds = 0.0  # simulated time, for the throughput figure
+        self.wall_s = 0.0
+        StrutModel(_dummy_params(effects))  # compile / load the kernel before forking
+        if self.workers > 1 and "fork" in mp.get_all_start_methods() and len(self.runs) > 1:
+            _WORK["runs"] = self.runs
+            _WORK["idx"] = self.idx
+            self.pool = mp.get_context("fork").Pool(self.workers)
+
+    def __enter__(self) -> "CampaignEvaluator":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        if self.pool is not None:
+            self.pool.close()
+            self.pool.join()
+            self.pool = None
+
+    def evaluate(self, jobs: Sequence[tuple[int, ParameterSet]]) -> list[np.ndarray]:
+        """Outputs for each (run index, parameter set) job, in job order."""
+        t0 = time.perf_counter()
+        order = sorted(range(len(jobs)), key=lambda j: -self.runs[jobs[j][0]].n)
+        tasks = [(j, jobs[j][0], jobs[j][1], self.step_s) for j in order]
+        out: list[np.ndarray | None] = [None] * len(jobs)
+        if self.pool is None:
+            _WORK["runs"] = self.runs
+            _WORK["idx"] = self.idx
+            results = map(_sim_task, tasks)
+        else:
+            results = self.pool.imap_unordered(_sim_task, tasks)
+        for key, ri, arr in results:
+            out[key] = arr
+            self.sim_seconds += self.runs[ri].duration_s
+        self.n_sims += len(jobs)
+        self.wall_s += time.perf_counter() - t0
+        return out  # type: ignore[return-value]
+
+
+def _dummy_params(effects: tuple[str, ...]) -> ParameterSet:
+    from ..params import load_parameter_set
+
+    return load_parameter_set("identified", list(effects))
+
+
+# -- helpers --------------------------------------------------------------------------------------
+def _longest(mask: np.ndarray) -> tuple[int, int] | None:
+    if not mask.any():
+        return None
+    d = np.diff(np.concatenate([[0], mask.astype(np.int8), [0]]))
+    s = np.nonzero(d == 1)[0]
+    e = np.nonzero(d == -1)[0]
+    k = int(np.argmax(e - s))
+    return int(s[k]), int(e[k])
+
+
+def plateau_window(run: TestRun, tol: float = 0.05) -> tuple[int, int, float] | None:
+    """(start, stop, speed) of the longest constant-velocity interval of a stroke."""
+    vs = smoothed_velocity(run)
+    sp = np.abs(vs)
+    if sp.max() <= 2e-3:
+        return None
+    plateau = float(np.median(sp[sp > 0.5 * sp.max()]))
+    sign = float(np.sign(vs[int(np.argmax(sp))]))
+    w = _longest(np.abs(vs - sign * plateau) < tol * plateau)
+    if w is None or w[1] - w[0] < 10:
+        return None
+    return w[0], w[1], sign * plateau
+
+
+def _level(current_a: float) -> float:
+    return round(round(abs(current_a) / 0.05) * 0.05, 4)
+
+
+def _tau_curve(i: np.ndarray, t1: float, isat: float) -> np.ndarray:
+    return t1 * np.tanh(np.abs(i) / isat) / math.tanh(1.0 / isat)
+
+
+# -- stage 1: quasi-steady dP-v -> mu, tau_y(I) -> tau_y_1a_pa, i_sat_a ---------------------------
+def stage_quasi_steady(runs: Sequence[TestRun], ps: ParameterSet, notes: list[str]) -> dict[str, Any]:
+    v = ps.values
+    pts = []
+    for r in runs:
+        if r.kind != "quasi_steady":
+            continue
+        w = plateau_window(r)
+        if w is None:
+            notes.append(f"{r.name}: no constant-velocity plateau found; not used for mu, tau_y")
+            continue
+        a, b, speed = w
+        a = (a + b) // 2  # the second half of the stroke (the paper's Fig 8 convention)
+        sl = slice(a, b)
+        t = r.time_s[sl]
+        dp = float(np.mean(r.p_fluid_pa[sl] - r.p_gas_pa[sl]))
+        slope = float(np.polyfit(t - t[0], r.p_fluid_pa[sl], 1)[0]) if b - a > 2 else 0.0
+        x = float(np.mean(r.displacement_m[sl]))
+        vel = float(np.mean(r.velocity_m_s[sl]))
+        v2 = v["v20_m3"] - v["a2i_m2"] * x
+        q = v["a2i_m2"] * vel - v2 / v["beta_pa"] * slope
+        pts.append({"run": r.name, "current_a": float(np.median(r.current_a[sl])),
+                    "level_a": _level(float(np.median(r.current_a[sl]))), "velocity_m_s": vel,
+                    "q_m3_s": q, "dp_pa": dp})
+    out: dict[str, Any] = {"points": pts}
+    if not pts:
+        notes.append("mu_pa_s, tau_y_1a_pa, i_sat_a: cannot be identified from quasi-steady tests: the "
+                     "campaign has no usable constant-velocity stroke (Figs 7-8); start values kept")
+        out["identified"] = []
+        return out
+    levels = sorted({p["level_a"] for p in pts})
+    nonzero = [lv for lv in levels if lv > 0.02]
+    speeds = {round(abs(p["velocity_m_s"]), 4) for p in pts}
+    la, li, bw, h = v["la_m"], v["li_m"], v["b_m"], v["h_m"]
+
+    def model_dp(theta: np.ndarray) -> np.ndarray:
+        mu = math.exp(theta[0])
+        taus = {lv: (max(theta[1 + k], 0.0) if lv > 0.02 else 0.0) for k, lv in enumerate(nonzero)}
+        taus.update({lv: 0.0 for lv in levels if lv <= 0.02})
+        return np.array([dp_of_q(p["q_m3_s"], taus[p["level_a"]], mu, la, li, bw, h) for p in pts])
+
+    meas = np.array([p["dp_pa"] for p in pts])
+    scale = np.abs(meas) + 5e4
+    theta0 = np.array([math.log(v["mu_pa_s"])] + [ps.tau_ss_pa(lv) for lv in nonzero])
+    lo = [math.log(1e-3)] + [0.0] * len(nonzero)
+    hi = [math.log(5.0)] + [2e5] * len(nonzero)
+    theta0 = np.clip(theta0, lo, hi)
+    sol = least_squares(lambda th: (model_dp(th) - meas) / scale, theta0, bounds=(lo, hi),
+                        x_scale=np.array([1.0] + [1e4] * len(nonzero)))
+    mu = math.exp(sol.x[0])
+    tau_by = {lv: float(sol.x[1 + k]) for k, lv in enumerate(nonzero)}
+    for p, m in zip(pts, model_dp(sol.x)):
+        p["dp_fit_pa"] = float(m)
+    out.update({"mu_pa_s": mu, "tau_y_by_current": tau_by, "levels_a": levels})
+    ident: list[str] = []
+    if len(speeds) >= 2:
+        ident.append("mu_pa_s")
+    else:
+        notes.append("mu_pa_s: cannot be separated from tau_y with one stroke speed; need strokes at two or "
+                     "more speeds (Fig 8)")
+    # tau_ss(I) through 1 A
+    cur = np.array(list(tau_by))
+    tau = np.array([tau_by[c] for c in cur])
+    isat0 = v["i_sat_a"]
+    if len(nonzero) >= 2:
+        def res(th: np.ndarray) -> np.ndarray:
+            return (_tau_curve(cur, th[0], th[1]) - tau) / (tau + 2e3)
+
+        s2 = least_squares(res, [max(v["tau_y_1a_pa"], 1e3), isat0], bounds=([0.0, 0.05], [2e5, 20.0]))
+        out["tau_y_1a_pa"], out["i_sat_a"] = float(s2.x[0]), float(s2.x[1])
+        ident += ["tau_y_1a_pa", "i_sat_a"]
+    elif len(nonzero) == 1:
+        c0 = float(cur[0])
+        out["tau_y_1a_pa"] = float(tau[0] * math.tanh(1.0 / isat0) / math.tanh(c0 / isat0))
+        ident.append("tau_y_1a_pa")
+        notes.append(f"i_sat_a: cannot be identified: quasi-steady strokes at one current only ({c0:g} A); "
+                     "start value kept for the shape of tau_ss(I)")
+    else:
+        notes.append("tau_y_1a_pa, i_sat_a: cannot be identified: no quasi-steady stroke with current on; "
+                     "start values kept")
+    out["identified"] = ident
+    return out
+
+
+# -- stage 2: step velocity -> beta ---------------------------------------------------------------
+def _beta_from_rise(r: TestRun, ps: ParameterSet) -> dict[str, Any] | None:
+    """beta from the sealed-chamber rise P2 - P2(0) = beta ln(v2(0)/v2) while the plug holds."""
+    v = ps.values
+    cur = float(np.median(r.current_a[: max(10, r.n // 5)]))
+    tau = ps.tau_ss_pa(cur)
+    dpy = yield_dp(tau, v["la_m"], v["h_m"])
+    if dpy < 1e5:
+        return None
+    vs = smoothed_velocity(r)
+    moving = np.nonzero(np.abs(vs) > 2e-3)[0]
+    if moving.size == 0:
+        return None
+    dt = float(np.median(np.diff(r.time_s)))
+    # back up to the last sample before the displacement starts to change
+    i0 = int(moving[0])
+    x0 = float(np.median(r.displacement_m[max(0, i0 - int(0.01 / dt)):max(1, i0 - int(0.002 / dt))]))
+    dp = r.p_fluid_pa - r.p_gas_pa
+    dp0 = float(np.median(dp[max(0, i0 - int(0.01 / dt)):max(1, i0 - int(0.002 / dt))]))
+    p20 = float(np.median(r.p_fluid_pa[max(0, i0 - int(0.01 / dt)):max(1, i0 - int(0.002 / dt))]))
+    start = max(0, i0 - int(0.002 / dt))
+    stop = start
+    lim = min(r.n, start + int(0.05 / dt))
+    while stop < lim and dp[stop] - dp0 < 0.6 * (dpy - max(dp0, 0.0)):
+        stop += 1
+    if stop - start < 6:
+        return None
+    sl = slice(start, stop)
+    v2 = v["v20_m3"] - v["a2i_m2"] * r.displacement_m[sl]
+    v20 = v["v20_m3"] - v["a2i_m2"] * x0
+    strain = np.log(v20 / v2)
+    if np.ptp(strain) <= 0:
+        return None
+    A = np.column_stack([strain, np.ones_like(strain)])
+    coef, *_ = np.linalg.lstsq(A, r.p_fluid_pa[sl] - p20, rcond=None)
+    return {"run": r.name, "beta_pa": float(coef[0]), "n": int(stop - start), "current_a": cur,
+            "window_s": [float(r.time_s[start]), float(r.time_s[stop - 1])]}
+
+
+def stage_step_velocity(runs: Sequence[TestRun], ps: ParameterSet, notes: list[str]) -> dict[str, Any]:
+    steps = [r for r in runs if r.kind == "step_velocity"]
+    per = [e for e in (_beta_from_rise(r, ps) for r in steps) if e is not None]
+    out: dict[str, Any] = {"per_run": per, "source": "step_velocity"}
+    if not per:
+        why = ("the campaign has no step_velocity test (Fig 10)" if not steps else
+               "no step test with the plug locked (current on) and enough samples in the rise")
+        fallback = [e for e in (_beta_from_rise(r, ps) for r in runs
+                                if r.kind in ("quasi_steady", "current_step")) if e is not None]
+        if fallback:
+            notes.append(f"beta_pa: cannot be identified from step tests: {why}; estimated instead from the "
+                         "locked-plug pressure rise at the start of the constant-velocity strokes")
+            per = fallback
+            out.update({"per_run": per, "source": "quasi_steady"})
+        else:
+            notes.append(f"beta_pa: cannot be identified from step tests: {why}, and no stroke starts with the "
+                         "plug locked; start value kept")
+            out["identified"] = []
+            return out
+    betas = np.array([e["beta_pa"] for e in per])
+    w = np.array([e["n"] for e in per], float)
+    good = betas > 0
+    if not good.any():
+        notes.append("beta_pa: the pressure rise gave no positive slope; start value kept")
+        out["identified"] = []
+        return out
+    out["beta_pa"] = float(np.sum(betas[good] * w[good]) / np.sum(w[good]))
+    out["identified"] = ["beta_pa"]
+    return out
+
+
+# -- stage 3: stationary points -> va0 (m = 1) ---------------------------------------------------
+def hold_points(r: TestRun, min_hold_s: float = 0.3) -> list[tuple[float, float, float]]:
+    """(x, p_gas, p_fluid) averaged over the last 40 % of each hold of a run."""
+    vs = smoothed_velocity(r)
+    rest = np.abs(vs) < 5e-4
+    d = np.diff(np.concatenate([[0], rest.astype(np.int8), [0]]))
+    dt = float(np.median(np.diff(r.time_s)))
+    pts = []
+    for a, b in zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0]):
+        if (b - a) * dt < min_hold_s:
+            continue
+        s = slice(int(a + 0.6 * (b - a)), int(b))
+        pts.append((float(np.mean(r.displacement_m[s])), float(np.mean(r.p_gas_pa[s])),
+                    float(np.mean(r.p_fluid_pa[s]))))
+    return pts
+
+
+def stage_stationary(runs: Sequence[TestRun], ps: ParameterSet, notes: list[str]) -> dict[str, Any]:
+    v = ps.values
+    pa0 = ps.pa0_abs_pa()
+    vf = v["v10_m3"] + v["v20_m3"]
+    beta = v["beta_pa"]
+    pts = []
+    for r in runs:
+        if r.kind != "stationary":
+            continue
+        for x, pg, pf in hold_points(r):
+            p = pg + v["p_atm_pa"]
+            pts.append({"run": r.name, "x_m": x, "p_gas_pa": pg, "p_fluid_pa": pf,
+                        "a": pa0 / p - 1.0, "b": vf * (1.0 - math.exp(-(p - pa0) / beta)) - v["a1o_m2"] * x})
+    out: dict[str, Any] = {"points": pts}
+    informative = [p for p in pts if p["x_m"] > 2e-3]
+    if not informative:
+        notes.append("va0_m3: cannot be identified: no stationary hold away from full extension (Fig 11a); "
+                     "start value kept")
+        out["identified"] = []
+        return out
+    a = np.array([p["a"] for p in pts])
+    b = np.array([p["b"] for p in pts])
+    va0 = float(np.dot(a, b) / np.dot(a, a))
+    out["va0_m3"] = va0
+    for p in pts:  # the isothermal curve P(x) with this va0, for Fig 11a
+        p["va0_fit_m3"] = va0
+    out["identified"] = ["va0_m3"]
+    return out
+
+
+# -- stage 4: sinusoids -> m ----------------------------------------------------------------------
+def _m_regression(r: TestRun, ps: ParameterSet) -> tuple[float, float, int]:
+    """(sum XY, sum XX, n) of ln(P1/Pa0) = m ln(va0/va) over one run."""
+    v = ps.values
+    pa0 = ps.pa0_abs_pa()
+    beta = v["beta_pa"]
+    x = r.displacement_m
+    p1 = r.p_gas_pa + v["p_atm_pa"]
+    p2 = r.p_fluid_pa + v["p_atm_pa"]
+    v1 = v["v10_m3"] + v["a2i_m2"] * x
+    v2 = v["v20_m3"] - v["a2i_m2"] * x
+    dvf = v1 * np.expm1((p1 - pa0) / beta) + v2 * np.expm1((p2 - pa0) / beta)
+    va = v["va0_m3"] - v["a1o_m2"] * x + dvf
+    ok = (va > 0) & (p1 > 0)
+    xx = np.log(v["va0_m3"] / va[ok])
+    yy = np.log(p1[ok] / pa0)
+    return float(np.dot(xx, yy)), float(np.dot(xx, xx)), int(ok.sum())
+
+
+def stage_sinusoid(runs: Sequence[TestRun], ps: ParameterSet, notes: list[str], va0_known: bool
+                   ) -> dict[str, Any]:
+    use = [r for r in runs if r.kind == "sinusoid"]
+    source = "sinusoid"
+    out: dict[str, Any] = {}
+    if not use:
+        use = [r for r in runs if r.kind in ("half_sine", "quasi_steady")]
+        if not use:
+            notes.append("m_poly: cannot be identified: no sinusoid (Fig 11b) or other dynamic test; start value "
+                         "kept")
+            out["identified"] = []
+            return out
+        source = "half_sine/quasi_steady"
+        notes.append("m_poly: cannot be identified from sinusoids: the campaign has none (Fig 11b); estimated "
+                     "from the gas pressure of the other dynamic tests instead")
+    sxy = sxx = 0.0
+    per = []
+    for r in use:
+        a, b, n = _m_regression(r, ps)
+        sxy += a
+        sxx += b
+        if b > 0:
+            per.append({"run": r.name, "m_poly": a / b, "n": n})
+    if sxx <= 0:
+        notes.append("m_poly: the gas volume does not change in the dynamic tests; start value kept")
+        out["identified"] = []
+        return out
+    out.update({"m_poly": float(min(max(sxy / sxx, 1.0), 1.67)), "per_run": per, "source": source})
+    if not va0_known:
+        notes.append("m_poly: estimated with the start va0_m3 (no stationary test), so m and va0 are confounded")
+    out["identified"] = ["m_poly"]
+    return out
+
+
+# -- stage 5: current steps -> tau_m --------------------------------------------------------------
+def _step_index(r: TestRun) -> int | None:
+    c = r.current_a
+    c0 = float(np.median(c[: max(5, r.n // 20)]))
+    c1 = float(np.median(c[-max(5, r.n // 20):]))
+    if abs(c1 - c0) < 0.1:
+        d = np.abs(np.diff(c))
+        return int(np.argmax(d)) + 1 if d.max() > 0.1 else None
+    return int(np.argmax(np.abs(c - c0) > 0.5 * abs(c1 - c0)))
+
+
+def stage_current_step(runs: Sequence[TestRun], ps: ParameterSet, notes: list[str]) -> dict[str, Any]:
+    steps = []
+    for r in runs:
+        if r.kind != "current_step":
+            continue
+        k = _step_index(r)
+        if k is None:
+            continue
+        dt = float(np.median(np.diff(r.time_s)))
+        stop = min(r.n, k + int(0.06 / dt))
+        a = max(0, k - int(0.01 / dt))
+        steps.append((r.slice(0, stop, name=r.name), a, k))
+    out: dict[str, Any] = {}
+    if not steps:
+        notes.append("tau_m_s: cannot be identified: the campaign has no current_step test (Fig 15); start value "
+                     "kept")
+        out["identified"] = []
+        return out
+    step = fit_step_s(ps, [s[0] for s in steps])
+    meas = [(s[0].p_fluid_pa - s[0].p_gas_pa)[s[1]:] for s in steps]
+
+    def cost(z: float) -> float:
+        p = ps.copy(tau_m_s=math.exp(z))
+        tot = 0.0
+        for (r, a, _k), y in zip(steps, meas):
+            pr = simulate_run(p, r, step)
+            e = y - (pr.p_fluid_pa - pr.p_gas_pa)[a:]
+            e = e - e.mean()
+            tot += float(np.mean(e * e))
+        return tot
+
+    sol = minimize_scalar(cost, bounds=(math.log(1e-4), math.log(0.05)), method="bounded",
+                          options={"xatol": 1e-3})
+    out.update({"tau_m_s": float(math.exp(sol.x)), "runs": [s[0].name for s in steps], "nfev": int(sol.nfev)})
+    out["identified"] = ["tau_m_s"]
+    return out
+
+
+# -- the output-error refinement ------------------------------------------------------------------
+@dataclass
+class _Transform:
+    """Optimiser coordinates: z = ln(p / p0) for positive parameters, else (p - p0) / s."""
+
+    names: list[str]
+    p0: np.ndarray
+    log: np.ndarray
+    scale: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+    @classmethod
+    def build(cls, ps: ParameterSet, free: Sequence[str]) -> "_Transform":
+        decl = all_declarations(ps.effects)
+        p0 = np.array([ps[n] for n in free], float)
+        lo = np.array([decl[n].lower for n in free], float)
+        hi = np.array([decl[n].upper for n in free], float)
+        log = (lo >= 0) & (p0 > 0)
+        span = np.where(np.isfinite(hi - lo), hi - lo, 1.0)
+        scale = np.where(log, 1.0, np.maximum(np.abs(p0), 0.01 * span))
+        return cls(list(free), p0, log, scale, lo, hi)
+
+    def to_p(self, z: np.ndarray) -> np.ndarray:
+        return np.where(self.log, self.p0 * np.exp(np.where(self.log, z, 0.0)), self.p0 + z * self.scale)
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        with np.errstate(divide="ignore"):
+            lo = np.where(self.log, np.log(np.maximum(self.lower, self.p0 * 1e-6) / self.p0),
+                          (self.lower - self.p0) / self.scale)
+            hi = np.where(self.log, np.log(self.upper / self.p0), (self.upper - self.p0) / self.scale)
+        return lo, hi
+
+    def dp_dz(self, z: np.ndarray) -> np.ndarray:
+        return np.where(self.log, self.to_p(z), self.scale)
+
+
+def eval_indices(run: TestRun, rate_hz: float = EVAL_RATE_HZ) -> np.ndarray:
+    """Samples the residuals are compared at (full rate for the step tests)."""
+    if run.kind in FULL_RATE_KINDS or run.rate_hz <= rate_hz:
+        return np.arange(run.n)
+    k = max(1, int(round(run.rate_hz / rate_hz)))
+    return np.arange(0, run.n, k)
+
+
+def _depends(name: str, run: TestRun) -> bool:
+    """False where a parameter cannot change a run's outputs (Jacobian sparsity)."""
+    if name in ("tau_y_1a_pa", "i_sat_a"):
+        return float(np.max(np.abs(run.current_a))) > 0.02
+    if name == "tau_m_s":
+        return float(np.ptp(run.current_a)) > 0.05
+    if name == "m_poly":
+        return run.kind != "stationary"
+    return True
+
+
+def _hac_meat(scores: np.ndarray) -> tuple[np.ndarray, int]:
+    """Newey-West sum of outer products of one test's score series (n, k), Bartlett weights.
+
+    Bandwidth: the first lag at which the autocorrelation of the scores' leading direction
+    drops below 0.05 (at most n / 4).
+    """
+    n, k = scores.shape
+    s = scores - 0.0
+    lead = s @ np.linalg.svd(s, full_matrices=False)[2][0] if n > 2 else s[:, 0]
+    lead = lead - lead.mean()
+    den = float(np.dot(lead, lead))
+    bw = 0
+    if den > 0:
+        f = np.fft.rfft(lead, 2 * n)
+        ac = np.fft.irfft(f * np.conj(f))[:n] / den
+        below = np.nonzero(ac < 0.05)[0]
+        bw = int(below[0]) if below.size else n // 4
+        bw = min(bw, n // 4)
+    meat = s.T @ s
+    for lag in range(1, bw + 1):
+        w = 1.0 - lag / (bw + 1.0)
+        g = s[lag:].T @ s[:-lag]
+        meat += w * (g + g.T)
+    return meat, bw
+
+
+def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], progress: bool = True,
+           max_nfev: int = 8, rate_hz: float = EVAL_RATE_HZ, workers: int | None = None,
+           notes: list[str] | None = None, broyden: bool = True, exact_stderr: bool | None = None) -> IdentResult:
+    """One output-error least-squares fit of ``free`` over the whole campaign.
+
+    Residuals: (measured - simulated) / std(channel over the campaign) / sqrt(samples of the test),
+    at ``rate_hz`` (full rate for step tests), every measured channel.  Geometry (rig parameters)
+    is refused in ``free``.  Returns the fitted set, HAC standard errors and 95 % intervals.
+    """
+    t_start = time.perf_counter()
+    notes = list(notes or [])
+    from ..params import RIG_PARAMETERS
+
+    rig = {p.name for p in RIG_PARAMETERS}
+    bad = [n for n in free if n in rig]
+    if bad:
+        raise ValueError(f"refine: rig geometry is never refitted ({', '.join(bad)})")
+    decl = all_declarations(params.effects)
+    unknown = [n for n in free if n not in decl]
+    if unknown:
+        raise ValueError(f"refine: unknown parameter(s) {', '.join(unknown)}")
+    free = list(dict.fromkeys(free))
+    runs = [r for r in runs if r.p_fluid_pa is not None]
+    idx = [eval_indices(r, rate_hz) for r in runs]
+    chans = [[c for c in CHANNELS if r.channel(c) is not None] for r in runs]
+    allv: dict[str, list[np.ndarray]] = {}
+    for r, cs in zip(runs, chans):
+        for c in cs:
+            allv.setdefault(c, []).append(r.channel(c))
+    sigma = {c: float(np.std(np.concatenate(a))) or 1.0 for c, a in allv.items()}
+    ci = {c: i for i, c in enumerate(CHANNELS)}
+    meas = [np.stack([r.channel(c)[ix] / sigma[c] for c in cs]) for r, ix, cs in zip(runs, idx, chans)]
+    wrun = [1.0 / math.sqrt(ix.size) for ix in idx]
+    tr = _Transform.build(params, free)
+    step = fit_step_s(params, runs)
+    timing: dict[str, float] = {}
+
+    def pset(z: np.ndarray) -> ParameterSet:
+        ps = params.copy()
+        for n, val in zip(free, tr.to_p(z)):
+            ps.values[n] = float(min(max(val, decl[n].lower), decl[n].upper))
+        return ps
+
+    def resid_blocks(outs: Sequence[np.ndarray]) -> list[np.ndarray]:
+        return [w * (m - np.stack([o[ci[c]] / sigma[c] for c in cs]))
+                for o, m, cs, w in zip(outs, meas, chans, wrun)]
+
+    cache: dict[bytes, list[np.ndarray]] = {}
+    n_f = [0]
+    n_jac = [0]
+    bar = Progress(f"refine {len(free)} parameters", total=max_nfev * (1 + len(free)), enabled=progress)
+    with CampaignEvaluator(runs, idx, params.effects, step, workers) as ev:
+        def outputs(z: np.ndarray) -> list[np.ndarray]:
+            key = np.asarray(z, float).tobytes()
+            if key not in cache:
+                ps = pset(z)
+                cache.clear()
+                cache[key] = ev.evaluate([(i, ps) for i in range(len(runs))])
+                n_f[0] += 1
+                bar.update(1)
+            return cache[key]
+
+        def fun(z: np.ndarray) -> np.ndarray:
+            r = np.concatenate([b.ravel() for b in resid_blocks(outputs(z))])
+            bar.note(f"cost {0.5 * float(r @ r):.4g}")
+            return r
+
+        def fd_jac(z: np.ndarray) -> np.ndarray:
+            base = outputs(z)
+            lo, hi = tr.bounds()
+            jobs: list[tuple[int, ParameterSet]] = []
+            cols: list[tuple[int, int, float]] = []
+            for j, n in enumerate(free):
+                h = FD_STEP if z[j] + FD_STEP <= hi[j] else -FD_STEP
+                zz = z.copy()
+                zz[j] += h
+                ps = pset(zz)
+                for i, r in enumerate(runs):
+                    if _depends(n, r):
+                        cols.append((j, i, h))
+                        jobs.append((i, ps))
+            outs = ev.evaluate(jobs)
+            blocks = [np.zeros((b.size, len(free))) for b in resid_blocks(base)]
+            for (j, i, h), o in zip(cols, outs):
+                d = np.stack([(o[ci[c]] - base[i][ci[c]]) / sigma[c] for c in chans[i]]) * wrun[i] / h
+                blocks[i][:, j] = -d.ravel()
+            bar.update(len(free))
+            n_jac[0] += 1
+            return np.vstack(blocks)
+
+        # Jacobian: finite differences once, then Broyden rank-one updates between accepted
+        # iterates (each iteration then costs one campaign simulation instead of 1 + n_free)
+        state: dict[str, Any] = {}
+
+        def jac(z: np.ndarray) -> np.ndarray:
+            if "J" not in state or not broyden:
+                state["J"] = fd_jac(z)
+                state["z"] = z.copy()
+                state["r"] = fun(z)
+                state["z_fd"] = z.copy()
+                return state["J"]
+            r_new = fun(z)
+            dz = z - state["z"]
+            nz = float(dz @ dz)
+            if nz > 0:
+                jm = state["J"]
+                state["J"] = jm + np.outer(r_new - state["r"] - jm @ dz, dz / nz)
+            state["z"] = z.copy()
+            state["r"] = r_new
+            return state["J"]
+
+        z0 = np.zeros(len(free))
+        lo, hi = tr.bounds()
+        z0 = np.clip(z0, lo, hi)
+        t0 = time.perf_counter()
+        sol = least_squares(fun, z0, jac=jac, bounds=(lo, hi), method="trf", x_scale="jac", max_nfev=max_nfev,
+                            xtol=1e-4, ftol=1e-5, gtol=1e-8)
+        timing["least_squares_s"] = time.perf_counter() - t0
+        # standard errors at the solution: sandwich with per-test Newey-West meat; the Jacobian is
+        # recomputed by finite differences when the fit moved far from where it was last computed
+        t0 = time.perf_counter()
+        moved = float(np.max(np.abs(sol.x - state.get("z_fd", sol.x)))) if free else 0.0
+        if exact_stderr or (exact_stderr is None and moved > 0.05):
+            jz = fd_jac(sol.x)
+        else:
+            jz = jac(sol.x)
+        rz = fun(sol.x)
+        timing["final_jacobian_s"] = time.perf_counter() - t0
+        timing["simulations"] = ev.n_sims
+        timing["simulated_s"] = ev.sim_seconds
+        timing["simulation_wall_s"] = ev.wall_s
+    bar.close()
+    k = len(free)
+    meat = np.zeros((k, k))
+    row = 0
+    bws = {}
+    for r, b in zip(runs, meas):
+        nch, ns = b.shape
+        jb = jz[row:row + nch * ns].reshape(nch, ns, k)
+        rb = rz[row:row + nch * ns].reshape(nch, ns)
+        scores = np.einsum("cnk,cn->nk", jb, rb)
+        m, bw = _hac_meat(scores)
+        meat += m
+        bws[r.name] = bw
+        row += nch * ns
+    jtj = jz.T @ jz
+    stderr: dict[str, float] = {}
+    intervals: dict[str, tuple[float, float]] = {}
+    try:
+        bread = np.linalg.pinv(jtj, rcond=1e-12)
+        cov_z = bread @ meat @ bread
+        se_z = np.sqrt(np.maximum(np.diag(cov_z), 0.0))
+    except np.linalg.LinAlgError:
+        se_z = np.full(k, np.inf)
+    p_hat = tr.to_p(sol.x)
+    for j, n in enumerate(free):
+        if tr.log[j]:
+            stderr[n] = float(p_hat[j] * se_z[j])
+            intervals[n] = (float(p_hat[j] * math.exp(-1.96 * se_z[j])), float(p_hat[j] * math.exp(1.96 * se_z[j])))
+        else:
+            stderr[n] = float(tr.scale[j] * se_z[j])
+            intervals[n] = (float(p_hat[j] - 1.96 * stderr[n]), float(p_hat[j] + 1.96 * stderr[n]))
+    active = [n for j, n in enumerate(free) if sol.active_mask[j] != 0]
+    if active:
+        notes.append(f"refine: {', '.join(active)} at a bound; its interval is not reliable")
+    ps_hat = pset(sol.x)
+    ps_hat.name = f"{params.name}+refined"
+    corr = None
+    if np.all(np.isfinite(se_z)) and np.all(se_z > 0):
+        corr = (cov_z / np.outer(se_z, se_z)).tolist()
+    stage = {"free": free, "start": {n: params[n] for n in free}, "cost": float(sol.cost), "nfev": n_f[0],
+             "n_fd_jacobians": n_jac[0],
+             "status": int(sol.status), "message": str(sol.message), "hac_bandwidth": bws,
+             "max_step_s": step, "rate_hz": rate_hz, "correlation": corr, "sigma": sigma}
+    return IdentResult(ps_hat, stderr, {"refine": stage}, notes, float(sol.cost), free, intervals, n_f[0],
+                       time.perf_counter() - t_start, timing)
+
+
+# -- the whole identification ---------------------------------------------------------------------
+def identify(runs: Sequence[TestRun], start: ParameterSet, progress: bool = True, max_nfev: int = 8,
+             refine_fit: bool = True, extra_free: Iterable[str] = (), workers: int | None = None) -> IdentResult:
+    """Staged identification (the paper's tests) then one output-error refinement.
+
+    ``extra_free`` adds parameters (e.g. enabled effects' fit parameters) to the refinement.
+    """
+    t_start = time.perf_counter()
+    notes: list[str] = []
+    stages: dict[str, Any] = {}
+    timing: dict[str, float] = {}
+    ps = start.copy()
+    ps.name = f"{start.name}+identified"
+    identified: list[str] = []
+    kinds = {r.kind for r in runs}
+
+    def apply(stage: dict[str, Any]) -> None:
+        for n in stage.get("identified", []):
+            ps.set(n, float(min(max(stage[n], all_declarations(ps.effects)[n].lower),
+                                all_declarations(ps.effects)[n].upper)))
+            identified.append(n)
+
+    t0 = time.perf_counter()
+    st = stage_quasi_steady(runs, ps, notes)
+    stages["quasi_steady"] = st
+    apply(st)
+    st = stage_step_velocity(runs, ps, notes)
+    stages["step_velocity"] = st
+    apply(st)
+    if "beta_pa" in st.get("identified", []):  # the flow correction of stage 1 used the start beta
+        st1 = stage_quasi_steady(runs, ps, [])
+        stages["quasi_steady"] = st1
+        for n in st1.get("identified", []):
+            ps.set(n, st1[n])
+    st = stage_stationary(runs, ps, notes)
+    stages["stationary"] = st
+    apply(st)
+    st = stage_sinusoid(runs, ps, notes, va0_known="va0_m3" in identified)
+    stages["sinusoid"] = st
+    apply(st)
+    timing["algebraic_stages_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    st = stage_current_step(runs, ps, notes)
+    stages["current_step"] = st
+    apply(st)
+    timing["current_step_stage_s"] = time.perf_counter() - t0
+    stages["staged"] = {n: ps[n] for n in BASE_FREE}
+    missing_kinds = [k for k in ("stationary", "quasi_steady", "step_velocity", "sinusoid", "current_step")
+                     if k not in kinds]
+    stages["kinds"] = sorted(k for k in kinds if k)
+    if missing_kinds:
+        stages["missing_kinds"] = missing_kinds
+    free = [n for n in BASE_FREE if n in identified] + [n for n in extra_free if n not in BASE_FREE]
+    if not refine_fit or not free:
+        return IdentResult(ps, {n: math.nan for n in free}, stages, notes, math.nan, free, {}, 0,
+                           time.perf_counter() - t_start, timing)
+    res = refine(runs, ps, free, progress=progress, max_nfev=max_nfev, workers=workers, notes=notes)
+    res.stages = {**stages, **res.stages}
+    res.timing = {**timing, **res.timing}
+    res.elapsed_s = time.perf_counter() - t_start
+    res.params.name = f"{start.name}+identified"
+    return res
+
+
+def effect_fit_parameters(effects: Iterable[str]) -> list[str]:
+    """The parameters the enabled effects declare for fitting (Effect.fitted)."""
+    out: list[str] = []
+    for e in effects:
+        out.extend(get_effect(e).fitted)
+    return out
+
+
+def summary_table(res: IdentResult, truth: Mapping[str, float] | None = None) -> str:
+    """Human-readable table of the identified parameters with standard errors."""
+    decl = all_declarations(res.params.effects)
+    lines = [f"{'parameter':<14} {'value':>12} {'std err':>11}  {'95 % interval':<27} unit"]
+    for n in list(dict.fromkeys(list(BASE_FREE) + list(res.free))):
+        if n not in res.params.values:
+            continue
+        val = res.params[n]
+        se = res.stderr.get(n)
+        iv = res.intervals.get(n)
+        se_s = f"{se:11.4g}" if se is not None and math.isfinite(se) else f"{'fixed':>11}"
+        iv_s = f"[{iv[0]:.4g}, {iv[1]:.4g}]" if iv else ""
+        tr_s = f"  truth {truth[n]:.4g}" if truth and n in truth else ""
+        lines.append(f"{n:<14} {val:12.5g} {se_s}  {iv_s:<27} {decl[n].unit}{tr_s}")
+    return "\n".join(lines)

@@ -1,0 +1,155 @@
+"""Loading a campaign: bags, CSV files and directories of runs (DESIGN.md, CSV import and bags).
+
+``load_campaign(paths)`` accepts any mix of
+
+* CSV files (``io_csv.read_run``: required ``time_s,displacement_m,current_a,p_fluid_pa,p_gas_pa``,
+  optional ``force_n,current_cmd_a,velocity_m_s``; gauge Pa),
+* rosbag2 bags (a bag directory with ``metadata.yaml``, or a single ``.mcap`` / ``.db3`` file),
+  read through :mod:`mr_strut_model.bagio`: the ``daq/frames`` blocks (labels
+  ``frames.DAQ_CHANNELS``) become one run, the bag's custom_data gives the test kind and settings,
+* directories, searched recursively for bags and CSV files (sorted by path).
+
+Every run is checked (finite samples, increasing time, pressures in Pa not bar/MPa, the channels
+the workbench needs), then :func:`segment.segment_run` gives it a test kind.  Unusable input
+raises :class:`WorkbenchError` (or ``DataError`` / ``BagError`` from the readers) with one line
+naming the file and the problem; the CLI turns these into exit status 2.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from pathlib import Path
+
+import numpy as np
+
+from ..dataset import TEST_KINDS, TestRun, estimate_velocity
+from ..io_csv import MIN_PLAUSIBLE_PEAK_PA, DataError, read_run
+from .segment import segment_run
+
+BAG_SUFFIXES = (".mcap", ".db3")
+
+
+class WorkbenchError(ValueError):
+    """Unusable workbench input; one line naming the file and the problem."""
+
+
+def _is_bag_dir(p: Path) -> bool:
+    return p.is_dir() and (p / "metadata.yaml").is_file()
+
+
+def _find(path: Path) -> list[Path]:
+    """Run sources under a path: bag dirs, bag files, CSV files."""
+    if not path.exists():
+        raise WorkbenchError(f"{path}: no such file or directory")
+    if path.is_file():
+        return [path]
+    if _is_bag_dir(path):
+        return [path]
+    found: list[Path] = []
+    for child in sorted(path.iterdir()):
+        if child.name.startswith("."):
+            continue
+        if child.is_dir():
+            found.extend(_find(child))
+        elif child.suffix.lower() == ".csv" or child.suffix.lower() in BAG_SUFFIXES:
+            # files of a bag directory are found through the directory, not one by one
+            found.append(child)
+    return found
+
+
+def check_run(run: TestRun, where: str) -> None:
+    """Refuse a run the workbench cannot use (one-line WorkbenchError naming ``where``)."""
+    if run.n < 10:
+        raise WorkbenchError(f"{where}: only {run.n} samples; a run needs at least 10")
+    for name in ("time_s", "displacement_m", "velocity_m_s", "current_a", "p_fluid_pa", "p_gas_pa", "force_n",
+                 "current_cmd_a"):
+        a = getattr(run, name)
+        if a is None:
+            if name in ("p_fluid_pa", "p_gas_pa"):
+                raise WorkbenchError(f"{where}: no {name} channel (measured pressures are required)")
+            continue
+        if a.shape != run.time_s.shape:
+            raise WorkbenchError(f"{where}: {name} has {a.size} samples, time_s has {run.n}")
+        bad = np.nonzero(~np.isfinite(a))[0]
+        if bad.size:
+            raise WorkbenchError(f"{where}: {name} sample {int(bad[0]) + 1} is not finite ({a[bad[0]]})")
+    dt = np.diff(run.time_s)
+    bad = np.nonzero(dt <= 0)[0]
+    if bad.size:
+        i = int(bad[0])
+        raise WorkbenchError(f"{where}: time_s does not increase at sample {i + 2} "
+                             f"({run.time_s[i]:.9g} -> {run.time_s[i + 1]:.9g})")
+    for name in ("p_fluid_pa", "p_gas_pa"):
+        peak = float(np.max(np.abs(getattr(run, name))))
+        if peak < MIN_PLAUSIBLE_PEAK_PA:
+            unit = "MPa" if peak < 30 else "bar"
+            raise WorkbenchError(f"{where}: {name} peaks at {peak:g}: looks like {unit}, expected gauge Pa")
+    if np.max(np.abs(run.displacement_m)) > 1.0:
+        raise WorkbenchError(f"{where}: displacement_m reaches {np.max(np.abs(run.displacement_m)):g}: "
+                             "looks like mm, expected m")
+    if run.kind is not None and run.kind not in TEST_KINDS:
+        raise WorkbenchError(f"{where}: test kind '{run.kind}' is not one of {', '.join(TEST_KINDS)}")
+
+
+def _read_bag(path: Path) -> list[TestRun]:
+    try:
+        from .. import bagio
+    except ImportError as exc:  # pragma: no cover - bagio ships with the package
+        raise WorkbenchError(f"{path}: cannot read bags ({exc})") from None
+    return bagio_runs(bagio, path)
+
+
+def bagio_runs(bagio: object, path: Path) -> list[TestRun]:
+    """Runs of one bag through bagio (``read_runs`` when it offers one, else ``read_bag``)."""
+    reader = getattr(bagio, "read_runs", None) or getattr(bagio, "read_run", None)
+    if reader is None:
+        raise WorkbenchError(f"{path}: bagio offers no run reader")
+    out = reader(path)
+    runs = list(out) if isinstance(out, (list, tuple)) else [out]
+    return runs
+
+
+def load_source(path: Path) -> list[TestRun]:
+    """Runs of one file or bag (not yet segmented)."""
+    suffix = path.suffix.lower()
+    if _is_bag_dir(path) or suffix in BAG_SUFFIXES:
+        runs = _read_bag(path)
+    elif suffix == ".csv":
+        runs = [read_run(path)]
+    elif path.is_dir():
+        raise WorkbenchError(f"{path}: directory holds no bags or CSV files")
+    else:
+        raise WorkbenchError(f"{path}: not a bag (.mcap, .db3, bag directory) or a CSV file")
+    for r in runs:
+        r.meta.setdefault("source", str(path))
+        if r.velocity_m_s is None:
+            r.velocity_m_s = estimate_velocity(r.time_s, r.displacement_m)
+        check_run(r, str(path))
+    return runs
+
+
+def load_campaign(paths: Iterable[str | Path]) -> list[TestRun]:
+    """All runs under ``paths``, checked and segmented into test kinds; names made unique."""
+    sources: list[Path] = []
+    for p in paths:
+        sources.extend(_find(Path(p)))
+    if not sources:
+        raise WorkbenchError(f"{', '.join(str(p) for p in paths)}: no bags or CSV files found")
+    runs: list[TestRun] = []
+    for src in sources:
+        try:
+            loaded = load_source(src)
+        except (DataError, WorkbenchError):
+            raise
+        except (OSError, UnicodeDecodeError) as exc:
+            raise WorkbenchError(f"{src}: unreadable ({exc.__class__.__name__}: {exc})") from None
+        for r in loaded:
+            runs.extend(segment_run(r))
+    seen: dict[str, int] = {}
+    for r in runs:
+        if r.name in seen:
+            seen[r.name] += 1
+            r.name = f"{r.name}~{seen[r.name]}"
+        else:
+            seen[r.name] = 1
+    return runs
