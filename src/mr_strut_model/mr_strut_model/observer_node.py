@@ -1,0 +1,166 @@
+"""``observer_node``: the live model and state observer ``/strut/mr_strut_observer``.
+
+Subscribes ``daq/frames`` (std_msgs/Float64MultiArray, frames.DAQ_CHANNELS) and
+``current/command`` (std_msgs/Float64); publishes ``model/frames`` (frames.MODEL_CHANNELS:
+prediction and residual aligned sample for sample with the DAQ frame), ``model/state``
+(frames.STATE_CHANNELS: the EKF's tau_y, Q, P1, P2 per sample) and ``/diagnostics`` at 1 Hz
+with the live fit % per channel.  All logic is in :mod:`mr_strut_model.observer`; this file is
+the ROS shell.  Parameters: ``config_file`` (observer YAML, default the installed
+config/observer.yaml), and ``params`` / ``effects`` (comma-separated) to override the file.
+"""
+
+from __future__ import annotations
+
+import array
+import signal
+import sys
+import threading
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
+from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
+
+from . import frames
+from .observer import CONFIG_DIR, Observer, ObserverConfig
+from .params import ConfigError
+
+NAMESPACE = "/strut"
+FRAMES_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+
+
+# -- message helpers shared by the live nodes (observer, controller, replay) ----------------------
+def msg_dims(msg: Float64MultiArray) -> list[tuple[str, int, int]]:
+    return [(d.label, int(d.size), int(d.stride)) for d in msg.layout.dim]
+
+
+def msg_data(msg: Float64MultiArray) -> np.ndarray:
+    d = msg.data
+    return np.frombuffer(d, dtype=np.float64) if isinstance(d, array.array) else np.asarray(d, dtype=np.float64)
+
+
+def block_msg(labels: Sequence[str], block: np.ndarray) -> Float64MultiArray:
+    """A Float64MultiArray frame for a (C, N) block with these channel labels."""
+    dims, flat = frames.pack(tuple(labels), block)
+    msg = Float64MultiArray()
+    msg.layout.dim = [MultiArrayDimension(label=lab, size=size, stride=stride) for lab, size, stride in dims]
+    data = array.array("d")
+    data.frombytes(np.ascontiguousarray(flat, dtype=np.float64).tobytes())
+    msg.data = data
+    return msg
+
+
+def diagnostic(node: Node, name: str, level: int, message: str, values: dict[str, Any]) -> DiagnosticArray:
+    st = DiagnosticStatus()
+    st.name = name
+    st.hardware_id = "mr_strut"
+    st.level = level
+    st.message = message
+    st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+    arr = DiagnosticArray()
+    arr.header.stamp = node.get_clock().now().to_msg()
+    arr.status = [st]
+    return arr
+
+
+def run_node(factory: Callable[[], Node], prog: str, argv: Sequence[str] | None = None,
+             errors: tuple[type[BaseException], ...] = (ConfigError,)) -> int:
+    """Shared main: SIGINT/SIGTERM -> clean shutdown (exit 0); bad configuration -> one line, exit 2."""
+    args = list(sys.argv if argv is None else argv)
+    stop = threading.Event()
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    try:
+        node = factory()
+    except errors as exc:
+        print(f"{prog}: error: {exc}", file=sys.stderr)
+        rclpy.shutdown()
+        return 2
+    except (rclpy.exceptions.InvalidParameterTypeException, rclpy.exceptions.InvalidParameterValueException) as exc:
+        print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        rclpy.shutdown()
+        return 2
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    code = 0
+    try:
+        while not stop.is_set() and rclpy.ok() and not getattr(node, "done", False):
+            ex.spin_once(timeout_sec=0.05)
+        code = int(getattr(node, "exit_code", 0))
+    finally:
+        closer = getattr(node, "close", None)
+        if closer is not None:
+            closer()
+        ex.remove_node(node)
+        node.destroy_node()
+        ex.shutdown()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code
+
+
+class ObserverNode(Node):
+    def __init__(self) -> None:
+        super().__init__("mr_strut_observer", namespace=NAMESPACE)
+        path = self.declare_parameter("config_file", str(CONFIG_DIR / "observer.yaml")).value
+        params = self.declare_parameter("params", "").value
+        effects = self.declare_parameter("effects", "").value
+        self.cfg = ObserverConfig.from_yaml(path)
+        if params:
+            self.cfg.params = str(params)
+        if effects:
+            self.cfg.effects = [e.strip() for e in str(effects).split(",") if e.strip()]
+        self.obs = Observer.from_config(self.cfg)
+        self.get_logger().info(f"compiling the model (params {self.cfg.params}, effects "
+                               f"{','.join(self.cfg.effects) or 'none'}) ...")
+        self.obs.warm_up()
+        self.model_pub = self.create_publisher(Float64MultiArray, "model/frames", FRAMES_QOS)
+        self.state_pub = self.create_publisher(Float64MultiArray, "model/state", FRAMES_QOS)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_subscription(Float64MultiArray, "daq/frames", self._on_frame, FRAMES_QOS)
+        self.create_subscription(Float64, "current/command", self._on_command, 10)
+        self.create_timer(1.0, self._diagnostics)
+        self._logged_errors = 0
+        self.get_logger().info("observer ready")
+
+    def _on_command(self, msg: Float64) -> None:
+        self.obs.set_command(float(msg.data))
+
+    def _on_frame(self, msg: Float64MultiArray) -> None:
+        before = self.obs.counts["bad_frames"]
+        out = self.obs.process_message(msg_dims(msg), msg_data(msg), "daq/frames")
+        if self.obs.counts["bad_frames"] != before:
+            self.get_logger().warn(self.obs.last_error, throttle_duration_sec=1.0)
+        if out is None:
+            return
+        self.model_pub.publish(block_msg(frames.MODEL_CHANNELS, out.model))
+        self.state_pub.publish(block_msg(frames.STATE_CHANNELS, out.state))
+
+    def _diagnostics(self) -> None:
+        fit = self.obs.fit.fit_percent()
+        c = self.obs.counts
+        values: dict[str, Any] = {f"fit_{ch}_pct": f"{v:.2f}" for ch, v in fit.items()}
+        values.update({k: v for k, v in c.items()})
+        values.update({"params": self.cfg.params, "effects": ",".join(self.cfg.effects) or "none",
+                       "last_error": self.obs.last_error})
+        bad = c["bad_frames"] + c["out_of_order"] + c["nan_samples"]
+        level = DiagnosticStatus.WARN if bad else DiagnosticStatus.OK
+        msg = ("fit % " + ", ".join(f"{ch} {v:.1f}" for ch, v in fit.items())) if fit else "waiting for daq/frames"
+        if bad:
+            msg += f"; {bad} bad frames/samples ({self.obs.last_error})"
+        self.diag_pub.publish(diagnostic(self, f"{NAMESPACE}/mr_strut_observer: model", level, msg, values))
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    return run_node(ObserverNode, "observer_node", argv)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
