@@ -31,10 +31,10 @@ test keeps its start value, a note says why, and it stays out of the refinement.
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
 import os
 import time
 from collections.abc import Iterable, Mapping, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -101,36 +101,36 @@ def simulate_run(params: ParameterSet, run: TestRun, max_step_s: float = MAX_STE
     return model.simulate(run.time_s, run.displacement_m, run.velocity_m_s, run.current_a)
 
 
-def simulate_runs(params: ParameterSet, runs: Sequence[TestRun], max_step_s: float = MAX_STEP_S
-                  ) -> dict[str, Prediction]:
-    """Predictions for every run (stationary runs with m_poly = 1, as the paper does)."""
-    return {r.name: simulate_run(params, r, max_step_s) for r in runs}
+def simulate_runs(params: ParameterSet, runs: Sequence[TestRun], max_step_s: float = MAX_STEP_S,
+                  workers: int | None = None) -> dict[str, Prediction]:
+    """Predictions for every run (stationary runs with m_poly = 1, as the paper does).
 
-
-# Worker-process state for parallel simulations (inherited through fork).
-_WORK: dict[str, Any] = {}
-
-
-def _sim_task(task: tuple[int, int, ParameterSet, float]) -> tuple[int, int, np.ndarray]:
-    key, ri, ps, step = task
-    run: TestRun = _WORK["runs"][ri]
-    idx: np.ndarray = _WORK["idx"][ri]
-    pred = simulate_run(ps, run, step)
-    return key, ri, np.stack([pred.p_fluid_pa[idx], pred.p_gas_pa[idx], pred.force_n[idx]])
+    Runs are simulated in parallel threads (the kernel releases the GIL), longest first.
+    """
+    runs = list(runs)
+    n = _workers() if workers is None else workers
+    if n <= 1 or len(runs) <= 1:
+        return {r.name: simulate_run(params, r, max_step_s) for r in runs}
+    simulate_run(params, runs[0].slice(0, 2), max_step_s)  # compile / load before the threads start
+    order = sorted(runs, key=lambda r: -r.n)
+    with ThreadPoolExecutor(max_workers=n) as pool:
+        futs = {r.name: pool.submit(simulate_run, params, r, max_step_s) for r in order}
+        done = {name: f.result() for name, f in futs.items()}
+    return {r.name: done[r.name] for r in runs}
 
 
 def _workers() -> int:
     env = os.environ.get("MR_STRUT_WORKERS")
     if env:
         return max(1, int(env))
-    return max(1, min(2, os.cpu_count() or 1))
+    return max(1, min(4, os.cpu_count() or 1))
 
 
 class CampaignEvaluator:
-    """Simulates (parameter set, run) pairs, in a fork-based process pool when cores allow.
+    """Simulates (parameter set, run) jobs in parallel threads (the compiled kernel releases the GIL).
 
     Outputs are returned at each run's evaluation indices ``idx[run]`` as a (3, n) array of
-    p_fluid, p_gas, force.  Use as a context manager so the pool is closed.
+    p_fluid, p_gas, force.  Use as a context manager so the thread pool is closed.
     """
 
     def __init__(self, runs: Sequence[TestRun], idx: Sequence[np.ndarray], effects: tuple[str, ...],
@@ -139,15 +139,15 @@ class CampaignEvaluator:
         self.idx = list(idx)
         self.step_s = step_s
         self.workers = _workers() if workers is None else workers
-        self.pool = None
+        self.pool: ThreadPoolExecutor | None = None
         self.n_sims = 0
         self.sim_seconds = 0.0  # simulated time, for the throughput figure
         self.wall_s = 0.0
-        StrutModel(_dummy_params(effects))  # compile / load the kernel before forking
-        if self.workers > 1 and "fork" in mp.get_all_start_methods() and len(self.runs) > 1:
-            _WORK["runs"] = self.runs
-            _WORK["idx"] = self.idx
-            self.pool = mp.get_context("fork").Pool(self.workers)
+        r0 = self.runs[0] if self.runs else None
+        if r0 is not None:  # compile / load the kernel once before the threads start
+            simulate_run(_dummy_params(effects), r0.slice(0, 2), step_s)
+        if self.workers > 1 and len(self.runs) > 1:
+            self.pool = ThreadPoolExecutor(max_workers=self.workers)
 
     def __enter__(self) -> "CampaignEvaluator":
         return self
@@ -157,26 +157,29 @@ class CampaignEvaluator:
 
     def close(self) -> None:
         if self.pool is not None:
-            self.pool.close()
-            self.pool.join()
+            self.pool.shutdown(wait=True)
             self.pool = None
 
+    def _one(self, job: tuple[int, ParameterSet]) -> np.ndarray:
+        ri, ps = job
+        pred = simulate_run(ps, self.runs[ri], self.step_s)
+        ix = self.idx[ri]
+        return np.stack([pred.p_fluid_pa[ix], pred.p_gas_pa[ix], pred.force_n[ix]])
+
     def evaluate(self, jobs: Sequence[tuple[int, ParameterSet]]) -> list[np.ndarray]:
-        """Outputs for each (run index, parameter set) job, in job order."""
+        """Outputs for each (run index, parameter set) job, in job order (longest runs start first)."""
         t0 = time.perf_counter()
         order = sorted(range(len(jobs)), key=lambda j: -self.runs[jobs[j][0]].n)
-        tasks = [(j, jobs[j][0], jobs[j][1], self.step_s) for j in order]
         out: list[np.ndarray | None] = [None] * len(jobs)
         if self.pool is None:
-            _WORK["runs"] = self.runs
-            _WORK["idx"] = self.idx
-            results = map(_sim_task, tasks)
+            for j in order:
+                out[j] = self._one(jobs[j])
         else:
-            results = self.pool.imap_unordered(_sim_task, tasks)
-        for key, ri, arr in results:
-            out[key] = arr
-            self.sim_seconds += self.runs[ri].duration_s
+            futs = {self.pool.submit(self._one, jobs[j]): j for j in order}
+            for f, j in futs.items():
+                out[j] = f.result()
         self.n_sims += len(jobs)
+        self.sim_seconds += sum(self.runs[ri].duration_s for ri, _ in jobs)
         self.wall_s += time.perf_counter() - t0
         return out  # type: ignore[return-value]
 

@@ -96,7 +96,15 @@ def _read_bag(path: Path) -> list[TestRun]:
         from .. import bagio
     except ImportError as exc:  # pragma: no cover - bagio ships with the package
         raise WorkbenchError(f"{path}: cannot read bags ({exc})") from None
-    return bagio_runs(bagio, path)
+    try:
+        return bagio_runs(bagio, path)
+    except (DataError, WorkbenchError):
+        raise
+    except Exception as exc:  # noqa: BLE001 - any reader failure is an unreadable bag
+        if type(exc).__name__ in ("BagError", "FrameError"):
+            raise
+        msg = str(exc).splitlines()[0] if str(exc) else ""
+        raise WorkbenchError(f"{path}: unreadable bag ({type(exc).__name__}: {msg})") from None
 
 
 def bagio_runs(bagio: object, path: Path) -> list[TestRun]:

@@ -1,0 +1,270 @@
+"""``mr-strut validate PATH... [--params P] [--effects a,b] [--json FILE] [--no-fit] [--quiet]``.
+
+Compare the model with a campaign and show where it fails.
+
+1. Load every bag / CSV / directory under PATH (``loading.load_campaign``); runs without a test
+   kind are segmented by their signals (``segment``).
+2. Unless ``--no-fit``: identify the model's parameters from the campaign the paper's way
+   (``identify.identify``: quasi-steady dP-v -> mu, tau_y(I); step transients -> beta;
+   stationary points -> va0 with m = 1; sinusoids -> m; current steps -> tau_m), then one
+   output-error least-squares refinement with HAC standard errors.  ``--params`` is the start
+   (default ``identified``).  With ``--no-fit`` the given parameters are compared as they are.
+3. Per test and per channel: fit % = 100 (1 - NRMSE), NRMSE = ||y - yhat|| / ||y - mean(y)||
+   (MATLAB ``compare``); where the model fails (velocity band, current, compression vs
+   extension, transient vs steady state); residual whiteness and residual-input
+   cross-correlation against their 99 % bands (MATLAB ``resid``).
+4. ``--effects a,b``: refit with effect a added, then a and b, and show the error ladder
+   baseline -> +a -> +a+b per channel and per test.
+
+JSON (``--json FILE``, written atomically; nothing is written on error).  All values SI.
+
+* ``tests``: list, one object per test of the final model: ``name``, ``kind``, ``source``,
+  ``duration_s``, ``current_a`` (median), ``fit_percent`` and ``nrmse`` (objects keyed by channel
+  ``p_fluid``, ``p_gas``, ``force``), ``resid`` (per channel: ``white`` (bool), ``acf_outside``
+  (fraction of lags 1..25 outside the 99 % band), ``independent`` (bool), ``xcf_outside``
+  ({input: fraction}) at ``rate_hz``).
+* ``overall``: ``fit_percent`` and ``nrmse`` per channel: the mean over tests of each test's
+  NRMSE (every test weighs the same), fit % = 100 (1 - that).
+* ``parameters``: {name: value} of the final model (model and effect parameters; rig geometry
+  is in ``rig`` and is never fitted); ``stderr``: {name: standard error} of the fitted ones
+  (sandwich with Newey-West, i.e. robust to autocorrelated residuals); ``intervals``:
+  {name: [low, high]} 95 %; ``free``: the fitted names.
+* ``stages``: the staged estimates: ``quasi_steady`` (``points`` of Fig 8: run, current_a,
+  velocity_m_s, dp_pa, dp_fit_pa; ``tau_y_by_current``; ``mu_pa_s``), ``step_velocity``
+  (``per_run`` beta_pa), ``stationary`` (``points``: x_m, p_gas_pa; ``va0_m3``), ``sinusoid``
+  (``m_poly``), ``current_step`` (``tau_m_s``), ``staged`` (all base values before the
+  refinement), ``refine`` (cost, nfev, status, HAC bandwidths, correlation matrix).
+* ``breakdown``: {group: {class: {channel: {"rms": SI, "rel_rms": rms / campaign std, "n"}}}}
+  for groups ``velocity_band_m_s`` (|xdot| bands "0-0.005", ...), ``current_a`` (levels),
+  ``direction`` (compression, extension, rest), ``regime`` (transient, steady), ``kind``.
+* ``worst``: the five (group, class, channel, rel_rms) cells with the largest error.
+* ``residuals``: per channel, over tests: ``white_fraction`` (tests whose residual is white),
+  ``independent_fraction``, ``mean_acf_outside``.
+* ``ladder``: list, one step per model: ``model`` ("baseline", "+minor_loss", ...), ``effects``,
+  ``overall`` (as above), ``tests`` ({name: {"fit_percent": {...}, "nrmse": {...}}}),
+  ``parameters``, ``stderr``, ``cost``.  One step (the baseline) without ``--effects``.
+* ``notes``: list of strings: parameters that could not be identified and why, fit warnings.
+* ``model``: {"start": PARAMS, "effects": [...], "fitted": bool}; ``timing``: seconds per phase.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from ..dataset import CHANNELS, TestRun
+from ..io_csv import atomic_write_text
+from ..params import RIG_PARAMETERS, ParameterSet, load_parameter_set
+from . import metrics
+from .identify import (
+    IdentResult,
+    effect_fit_parameters,
+    identify,
+    refine,
+    simulate_runs,
+)
+from .loading import load_campaign
+
+RIG_NAMES = {p.name for p in RIG_PARAMETERS}
+
+
+def _effects(text: str | None) -> list[str]:
+    return [e.strip() for e in (text or "").split(",") if e.strip()]
+
+
+def _clean(obj: Any) -> Any:
+    """JSON-safe copy: numpy scalars/arrays to Python, NaN/inf to null, tuple keys to strings."""
+    if isinstance(obj, Mapping):
+        return {str(k): _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _clean(obj.tolist())
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, (np.integer,)):
+        return int(obj)
+    if isinstance(obj, (np.bool_,)):
+        return bool(obj)
+    return obj
+
+
+def model_parameters(ps: ParameterSet) -> dict[str, float]:
+    return {k: v for k, v in ps.values.items() if k not in RIG_NAMES}
+
+
+def evaluate(params: ParameterSet, runs: Sequence[TestRun]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(predictions, {"tests": {name: run_metrics}, "overall": ...}) at the reference step."""
+    preds = simulate_runs(params, runs)
+    tests = {r.name: metrics.run_metrics(r, preds[r.name]) for r in runs}
+    return preds, {"tests": tests, "overall": metrics.overall(runs, preds)}
+
+
+def _ladder_step(label: str, params: ParameterSet, ev: Mapping[str, Any], res: IdentResult | None
+                 ) -> dict[str, Any]:
+    return {"model": label, "effects": list(params.effects), "overall": ev["overall"], "tests": ev["tests"],
+            "parameters": model_parameters(params), "stderr": dict(res.stderr) if res else {},
+            "cost": res.cost if res else None}
+
+
+def run_validate(paths: Sequence[str], params_spec: str = "identified", effects: Sequence[str] = (),
+                 fit: bool = True, progress: bool = True) -> dict[str, Any]:
+    """Everything ``validate`` reports, as a JSON-ready dict (see the module docstring)."""
+    timing: dict[str, float] = {}
+    from ..effects import get_effect
+
+    for e in effects:
+        get_effect(e)  # unknown names fail now (ConfigError), not after the baseline fit
+    t0 = time.perf_counter()
+    runs = load_campaign(paths)
+    timing["load_s"] = time.perf_counter() - t0
+    start = load_parameter_set(params_spec)
+    notes: list[str] = []
+    unknown = [r.name for r in runs if r.kind is None]
+    if unknown:
+        notes.append(f"no test kind for {', '.join(unknown)}")
+    t0 = time.perf_counter()
+    res: IdentResult | None = None
+    if fit:
+        extra = effect_fit_parameters(start.effects)
+        res = identify(runs, start, progress=progress, extra_free=extra)
+        params = res.params
+        notes.extend(res.notes)
+    else:
+        params = start
+    timing["identify_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    preds, ev = evaluate(params, runs)
+    timing["simulate_s"] = time.perf_counter() - t0
+    ladder = [_ladder_step("baseline", params, ev, res)]
+    final_res = res
+    base_free = list(res.free) if res else []
+    added: list[str] = []
+    for eff in effects:
+        if eff in params.effects:
+            notes.append(f"--effects {eff}: already in the model; skipped")
+            continue
+        added.append(eff)
+        t0 = time.perf_counter()
+        p_k = params.with_effects(list(params.effects) + [eff])
+        if fit:
+            free = base_free + [n for n in effect_fit_parameters(p_k.effects) if n not in base_free]
+            r_k = refine(runs, p_k, free, progress=progress, notes=[])
+            notes.extend(f"+{eff}: {n}" for n in r_k.notes)
+            p_k = r_k.params
+            final_res = r_k
+        preds_k, ev_k = evaluate(p_k, runs)
+        timing[f"effect_{eff}_s"] = time.perf_counter() - t0
+        ladder.append(_ladder_step("+" + "+".join(added), p_k, ev_k, final_res if fit else None))
+        params, preds, ev = p_k, preds_k, ev_k
+    t0 = time.perf_counter()
+    tests = []
+    resid_acc: dict[str, list[dict[str, Any]]] = {}
+    for r in runs:
+        rr = metrics.run_resid(r, preds[r.name])
+        for ch, v in rr.items():
+            resid_acc.setdefault(ch, []).append(v)
+        tests.append({
+            "name": r.name, "kind": r.kind, "source": r.meta.get("source"), "duration_s": r.duration_s,
+            "current_a": float(np.median(r.current_a)), "fit_percent": ev["tests"][r.name]["fit_percent"],
+            "nrmse": ev["tests"][r.name]["nrmse"],
+            "resid": {ch: {k: v[k] for k in ("white", "acf_outside", "independent", "xcf_outside", "rate_hz")}
+                      for ch, v in rr.items()},
+        })
+    residuals = {ch: {"white_fraction": float(np.mean([v["white"] for v in vs])),
+                      "independent_fraction": float(np.mean([v["independent"] for v in vs])),
+                      "mean_acf_outside": float(np.mean([v["acf_outside"] for v in vs]))}
+                 for ch, vs in resid_acc.items()}
+    bd = metrics.breakdown(runs, preds)
+    timing["analysis_s"] = time.perf_counter() - t0
+    stages = {k: v for k, v in (res.stages.items() if res else []) if k != "kinds"}
+    out = {
+        "command": "validate", "paths": [str(p) for p in paths],
+        "model": {"start": params_spec, "effects": list(params.effects), "fitted": bool(fit)},
+        "tests": tests, "overall": ev["overall"],
+        "parameters": model_parameters(params),
+        "rig": {k: v for k, v in params.values.items() if k in RIG_NAMES},
+        "free": list(final_res.free) if final_res else [],
+        "stderr": dict(final_res.stderr) if final_res else {},
+        "intervals": {k: list(v) for k, v in final_res.intervals.items()} if final_res else {},
+        "stages": stages, "breakdown": bd,
+        "worst": [list(c) for c in metrics.worst_classes(bd)],
+        "residuals": residuals, "ladder": ladder, "notes": notes, "timing": timing,
+    }
+    return out
+
+
+def format_report(out: Mapping[str, Any]) -> str:
+    """The text ``validate`` prints."""
+    chans = [c for c in CHANNELS if any(c in t["fit_percent"] for t in out["tests"])]
+    m = out["model"]
+    how = f"fitted from {m['start']}" if m["fitted"] else f"parameters {m['start']} (no fit)"
+    lines = [f"validate: {len(out['tests'])} tests, model effects: {', '.join(m['effects']) or 'none'}, {how}"]
+    head = f"{'test':<34} {'kind':<13}" + "".join(f" {c + ' fit%':>13}" for c in chans)
+    lines += ["", head, "-" * len(head)]
+
+    def f(v: Any) -> str:
+        return f"{v:13.2f}" if isinstance(v, (int, float)) and math.isfinite(v) else f"{'-':>13}"
+
+    for t in out["tests"]:
+        lines.append(f"{t['name'][:34]:<34} {str(t['kind']):<13}" + "".join(f" {f(t['fit_percent'].get(c))}"
+                                                                              for c in chans))
+    lines.append(f"{'overall (mean NRMSE)':<48}" + "".join(f" {f(out['overall']['fit_percent'].get(c))}"
+                                                             for c in chans))
+    lines += ["", "parameters (SI):"]
+    for n, v in out["parameters"].items():
+        se = out["stderr"].get(n)
+        iv = out["intervals"].get(n)
+        extra = f"  +- {se:.3g}  95 % [{iv[0]:.4g}, {iv[1]:.4g}]" if se is not None and iv else "  (not fitted)"
+        lines.append(f"  {n:<18} {v:<12.5g}{extra}")
+    lines += ["", "where it fails (RMS error / channel std, pooled over tests):"]
+    for g, lab, ch, rel in out["worst"]:
+        lines.append(f"  {g:<18} {lab:<14} {ch:<8} {rel:.3f}")
+    bd = out["breakdown"]
+    for g in ("direction", "regime"):
+        cells = bd.get(g, {})
+        row = ", ".join(f"{lab}: " + "/".join(f"{cells[lab][c]['rel_rms']:.3f}" for c in chans if c in cells[lab])
+                        for lab in cells)
+        lines.append(f"  {g:<18} {row}  ({'/'.join(chans)})")
+    lines += ["", "residuals (99 % bands, MATLAB resid):"]
+    for ch, v in out["residuals"].items():
+        lines.append(f"  {ch:<8} white in {100 * v['white_fraction']:.0f} % of tests, independent of input in "
+                     f"{100 * v['independent_fraction']:.0f} %, mean {100 * v['mean_acf_outside']:.0f} % of lags "
+                     "outside the band")
+    if len(out["ladder"]) > 1:
+        lines += ["", "error ladder (overall fit %):"]
+        lines.append(f"  {'model':<40}" + "".join(f" {c:>10}" for c in chans))
+        for step in out["ladder"]:
+            lines.append(f"  {step['model'][:40]:<40}" + "".join(
+                f" {step['overall']['fit_percent'].get(c, math.nan):10.2f}" for c in chans))
+        lines.append("  per test (p_fluid fit %): " + ", ".join(s["model"] for s in out["ladder"]))
+        for t in out["tests"]:
+            vals = " -> ".join(f"{s['tests'][t['name']]['fit_percent'].get('p_fluid', math.nan):.1f}"
+                               for s in out["ladder"])
+            lines.append(f"    {t['name'][:34]:<34} {vals}")
+    if out["notes"]:
+        lines += ["", "notes:"] + [f"  - {n}" for n in out["notes"]]
+    return "\n".join(lines)
+
+
+def main(args: argparse.Namespace) -> int:
+    quiet = bool(getattr(args, "quiet", False))
+    out = run_validate(list(args.paths), getattr(args, "params", "identified") or "identified",
+                       _effects(getattr(args, "effects", "")), fit=not getattr(args, "no_fit", False),
+                       progress=not quiet)
+    text = json.dumps(_clean(out), indent=1, allow_nan=False)
+    if getattr(args, "json", None):
+        atomic_write_text(args.json, text + "\n")
+    print(format_report(_clean(out)))
+    if getattr(args, "json", None):
+        print(f"\nwrote {args.json}")
+    sys.stdout.flush()
+    return 0
