@@ -1,0 +1,145 @@
+"""Identification (issue 4): the paper's staged identification plus the output-error refinement.
+
+The campaign is the paper's (physics.md section 3) with fewer quasi-steady speeds, simulated by
+StrutModel with the baseline parameters moved 10-20 % from ``identified`` (the twin's truth),
+plus white sensor noise (5 kPa on each pressure, 10 N on force).  Stated tolerances
+(relative error of the refined estimate against the truth):
+
+    mu 2 %, tau_y(1 A) 2 %, beta 3 %, va0 1 %, m 1 %, tau_m 10 %
+
+and for the staged (paper-style) estimates before the refinement: 3 %, 3 %, 5 %, 2 %, 2 %, 15 %.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mr_strut_model.excitation import paper_campaign
+from mr_strut_model.params import load_parameter_set
+from mr_strut_model.workbench import metrics
+from mr_strut_model.workbench.identify import identify, plateau_window, simulate_runs
+
+MOVED = {"mu_pa_s": 0.14 * 1.15, "tau_y_1a_pa": 43e3 * 0.85, "beta_pa": 0.3e9 * 1.2, "va0_m3": 66e-6 * 0.88,
+         "m_poly": 1.33 * 1.1, "tau_m_s": 1.8e-3 * 1.2}
+TOL = {"mu_pa_s": 0.02, "tau_y_1a_pa": 0.02, "beta_pa": 0.03, "va0_m3": 0.01, "m_poly": 0.01, "tau_m_s": 0.10}
+TOL_STAGED = {"mu_pa_s": 0.03, "tau_y_1a_pa": 0.03, "beta_pa": 0.05, "va0_m3": 0.02, "m_poly": 0.02,
+              "tau_m_s": 0.15}
+SPEEDS = (0.01, 0.1, 0.4)
+
+
+def measured_campaign(truth, seed: int = 3, noise: bool = True, kinds: tuple[str, ...] | None = None,
+                      speeds: tuple[float, ...] = SPEEDS):
+    runs = paper_campaign(qs_speeds=speeds)
+    if kinds is not None:
+        runs = [r for r in runs if r.kind in kinds]
+    preds = simulate_runs(truth, runs)
+    rng = np.random.default_rng(seed)
+    for r in runs:
+        p = preds[r.name]
+        r.p_fluid_pa = p.p_fluid_pa + (rng.normal(0.0, 5e3, r.n) if noise else 0.0)
+        r.p_gas_pa = p.p_gas_pa + (rng.normal(0.0, 5e3, r.n) if noise else 0.0)
+        r.force_n = p.force_n + (rng.normal(0.0, 10.0, r.n) if noise else 0.0)
+    return runs
+
+
+@pytest.fixture(scope="module")
+def truth():
+    return load_parameter_set("identified", overrides=MOVED)
+
+
+@pytest.fixture(scope="module")
+def campaign(truth):
+    return measured_campaign(truth)
+
+
+@pytest.fixture(scope="module")
+def result(campaign):
+    return identify(campaign, load_parameter_set("initial"), progress=False)
+
+
+def rel(a: float, b: float) -> float:
+    return abs(a - b) / abs(b)
+
+
+def test_refined_estimates_recover_the_truth(result, truth):
+    errs = {n: rel(result.params[n], truth[n]) for n in TOL}
+    bad = {n: e for n, e in errs.items() if e > TOL[n]}
+    assert not bad, f"relative errors over tolerance: {bad} (all: {errs})"
+    assert "i_sat_a" in result.free and rel(result.params["i_sat_a"], truth["i_sat_a"]) < 0.05
+
+
+def test_staged_estimates_recover_the_truth(result, truth):
+    staged = result.stages["staged"]
+    errs = {n: rel(staged[n], truth[n]) for n in TOL_STAGED}
+    bad = {n: e for n, e in errs.items() if e > TOL_STAGED[n]}
+    assert not bad, f"staged estimates over tolerance: {bad}"
+    # tau_y at each test current against the truth's tau_ss(I)
+    for cur, tau in result.stages["quasi_steady"]["tau_y_by_current"].items():
+        assert rel(tau, truth.tau_ss_pa(cur)) < 0.03, (cur, tau)
+
+
+def test_standard_errors_are_finite_and_cover_the_truth(result, truth):
+    for n in TOL:
+        se = result.stderr[n]
+        assert math.isfinite(se) and se > 0, (n, se)
+        lo, hi = result.intervals[n]
+        assert lo < result.params[n] < hi
+    # |error| within 4 standard errors (a 99.99 % band) for every base parameter; the
+    # refinement's residual here is sensor noise plus the 100 us fit step's ~1e-4 model error
+    z = {n: abs(result.params[n] - truth[n]) / result.stderr[n] for n in TOL}
+    assert max(z.values()) < 4.0, z
+
+
+def test_the_papers_story_initial_underpredicts_and_identification_moves_toward_truth(campaign, result, truth):
+    initial = load_parameter_set("initial")
+    preds = simulate_runs(initial, [r for r in campaign if r.kind == "quasi_steady"])
+    for r in campaign:
+        if r.kind != "quasi_steady":
+            continue
+        a, b, _ = plateau_window(r)
+        sl = slice((a + b) // 2, b)
+        meas = np.mean(r.p_fluid_pa[sl] - r.p_gas_pa[sl])
+        model = np.mean(preds[r.name].p_fluid_pa[sl] - preds[r.name].p_gas_pa[sl])
+        assert model < meas, f"{r.name}: initial parameters give dP {model:.4g} >= measured {meas:.4g} (Fig 8)"
+    for n in ("mu_pa_s", "tau_y_1a_pa", "beta_pa", "va0_m3", "m_poly"):
+        assert abs(result.params[n] - truth[n]) < 0.2 * abs(initial[n] - truth[n]), n
+
+
+def test_fit_percent_is_100_on_noise_free_self_data(truth):
+    runs = measured_campaign(truth, noise=False, kinds=("quasi_steady", "half_sine", "current_step"), speeds=(0.1,))
+    preds = simulate_runs(truth, runs)
+    for r in runs:
+        m = metrics.run_metrics(r, preds[r.name])
+        assert set(m["fit_percent"]) == {"p_fluid", "p_gas", "force"}
+        for ch, f in m["fit_percent"].items():
+            assert f > 99.999, (r.name, ch, f)
+    assert metrics.nrmse(np.array([1.0, 2.0, 3.0]), np.array([2.0, 2.0, 2.0])) == pytest.approx(1.0)
+    assert metrics.fit_percent(np.array([1.0, 2.0, 3.0]), np.array([1.0, 2.0, 3.0])) == 100.0
+
+
+def test_campaign_without_step_tests_says_beta_cannot_come_from_steps_and_carries_on(truth):
+    runs = measured_campaign(truth, kinds=("stationary", "quasi_steady", "sinusoid"), speeds=(0.03, 0.1, 0.4))
+    res = identify(runs, load_parameter_set("initial"), progress=False, refine_fit=False)
+    notes = " | ".join(res.notes)
+    assert "beta_pa: cannot be identified from step tests" in notes
+    assert "tau_m_s: cannot be identified" in notes and "current_step" in notes
+    # tau_m keeps its start value; the rest is still identified (beta from the locked-plug rise
+    # at the start of the strokes instead)
+    assert res.params["tau_m_s"] == load_parameter_set("initial")["tau_m_s"]
+    assert rel(res.params["beta_pa"], truth["beta_pa"]) < 0.10
+    for n in ("mu_pa_s", "tau_y_1a_pa", "va0_m3", "m_poly"):
+        assert rel(res.params[n], truth[n]) < TOL_STAGED[n], n
+
+
+def test_campaign_with_nothing_for_beta_keeps_the_start_value(truth):
+    runs = measured_campaign(truth, kinds=("stationary", "sinusoid"))
+    start = load_parameter_set("initial")
+    res = identify(runs, start, progress=False, refine_fit=False)
+    notes = " | ".join(res.notes)
+    assert "beta_pa: cannot be identified from step tests" in notes and "start value kept" in notes
+    assert "mu_pa_s, tau_y_1a_pa, i_sat_a: cannot be identified" in notes
+    assert res.params["beta_pa"] == start["beta_pa"] and res.params["mu_pa_s"] == start["mu_pa_s"]
+    assert "beta_pa" not in res.free
