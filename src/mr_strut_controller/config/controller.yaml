@@ -8,7 +8,8 @@ safe_current_a: 0.0           # commanded when the observer or the DAQ goes stal
 i_min_a: 0.0
 i_max_a: 2.39                 # current clamp (physics.md: current for the maximum yield stress)
 rate_limit_a_per_s: 2000.0    # current slew limit
-stale_timeout_s: 0.02         # observer / DAQ older than this -> safe current
+stale_timeout_s: 0.05         # observer / DAQ older than this -> safe current
+max_frame_age_s: 0.01         # sample older than this on arrival -> feed-forward only (no PI update)
 lag_compensation: true        # model-based inverse of G(s) = 1/(tau_m s + 1) (Eq 7)
 tau_m_s: 1.8e-3               # yield-stress lag (paper, current-controlled amplifier)
 lag_horizon_s: 1.0e-3         # horizon of the inverse; = control period -> deadbeat

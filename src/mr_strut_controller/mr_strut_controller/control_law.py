@@ -17,7 +17,9 @@ Tracking modes share one pipeline:
    estimate) from the inverted valve map (Eq 6, :mod:`valve_inverse`), with the reference
    looked up ``preview_s`` ahead to cover the transport delay (sample -> command applied);
 2. feedback: PI on the pressure-drop error, scaled into yield-stress units by the valve's
-   sensitivity d dP / d tau_y, integrator frozen while saturated or without flow;
+   sensitivity d dP / d tau_y, integrator frozen while saturated or without flow, and held
+   (no new error fed back) for samples that arrive later than ``max_frame_age_s``: with a
+   transport delay far beyond the design's ~2 ms the PI loop would go unstable;
 3. cavitation guard: on extension the pressure drop may not pull chamber 2 below
    ``p_min_abs_pa`` (absolute), P2 = P1 - |dP| >= p_min, so tau is capped accordingly;
 4. lag compensation (:mod:`lag`): the model-based inverse of G(s) = 1/(tau_m s + 1);
@@ -85,7 +87,8 @@ class ControllerConfig:
     i_min_a: float = 0.0
     i_max_a: float = 2.39
     rate_limit_a_per_s: float = 2000.0
-    stale_timeout_s: float = 0.02
+    stale_timeout_s: float = 0.05
+    max_frame_age_s: float = 0.01
     lag_compensation: bool = True
     tau_m_s: float = 1.8e-3
     lag_horizon_s: float = 1.0e-3
@@ -120,7 +123,7 @@ class ControllerConfig:
             v = getattr(self, key)
             if not self.i_min_a <= v <= self.i_max_a:
                 raise bad(key, f"= {v} A is outside [{self.i_min_a}, {self.i_max_a}] A")
-        for key in ("rate_limit_a_per_s", "stale_timeout_s", "tau_m_s", "lag_horizon_s", "absorber_mass_kg",
+        for key in ("rate_limit_a_per_s", "stale_timeout_s", "max_frame_age_s", "tau_m_s", "lag_horizon_s", "absorber_mass_kg",
                     "absorber_x_end_m"):
             if getattr(self, key) <= 0.0:
                 raise bad(key, f"= {getattr(self, key)} must be > 0")
@@ -197,6 +200,7 @@ class Measurement:
     p_gas_pa: float           # measured P1, gauge
     q_m3_s: float             # observer's valve flow estimate (2 -> 1 positive)
     p1_abs_pa: float          # observer's (or measured) absolute gas pressure
+    late: bool = False        # the sample arrived later than max_frame_age_s: feed-forward only
 
 
 @dataclass
@@ -226,7 +230,7 @@ class CurrentController:
         self.t0_s: float | None = None
         self.integ_pa = 0.0
         self.counts = {"updates": 0, "saturated_high": 0, "saturated_low": 0, "cavitation_guard": 0,
-                       "rate_limited": 0, "clamped": 0, "safe": 0}
+                       "rate_limited": 0, "clamped": 0, "safe": 0, "late": 0}
 
     # -- mode ---------------------------------------------------------------------------
     @property
@@ -337,7 +341,10 @@ class CurrentController:
         out.saturation = sat
         # 2. feedback: PI on the pressure-drop error in yield-stress units
         fb = 0.0
-        if flowing:
+        if m.late:
+            self.counts["late"] += 1
+            fb = self.integ_pa  # a late sample would feed back stale error: hold the integrator
+        elif flowing:
             sens = max(valve.dp_sensitivity(q, max(tau_ff, 0.0)), 1e-3)
             e_tau = (abs(dp_now) - s * m.dp_pa) / sens
             pushing_past = (sat > 0 and e_tau > 0.0) or (sat < 0 and e_tau < 0.0)

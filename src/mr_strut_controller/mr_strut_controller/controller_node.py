@@ -161,7 +161,7 @@ class ControllerNode(Node):
             st = self.state
             m = Measurement(time_s=s["time_s"], displacement_m=s["displacement_m"], velocity_m_s=s["velocity_m_s"],
                             dp_pa=s["p_fluid_pa"] - s["p_gas_pa"], p_gas_pa=s["p_gas_pa"], q_m3_s=st["q_m3_s"],
-                            p1_abs_pa=st["p1_abs_pa"])
+                            p1_abs_pa=st["p1_abs_pa"], late=time.time() - s["time_s"] > self.cfg.max_frame_age_s)
             out = self.ctl.update(m)
             q = st["q_m3_s"]
         self._publish(out, s["time_s"], s["sample_index"], s["p_fluid_pa"] - s["p_gas_pa"], q)

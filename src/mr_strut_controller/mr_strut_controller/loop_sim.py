@@ -15,6 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
+
 from mr_strut_model.params import ParameterSet
 from mr_strut_model.strut import Simulator, StrutModel
 

@@ -24,10 +24,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from mr_strut_model import valve
 from mr_strut_model.params import ParameterSet
 from mr_strut_model.yield_stress import current_for_tau
-
-from mr_strut_model import valve
 
 
 @dataclass(frozen=True)

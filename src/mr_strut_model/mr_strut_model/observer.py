@@ -29,6 +29,7 @@ sample index); bad frames are counted and reported, never fed to the model.  SI 
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -228,38 +229,36 @@ def _ekf_run(z, P, e, qn, rn, t0, x0, xd0, c0, t, x, xd, cur, meas, out):
 
 
 class FitWindow:
-    """Running fit % = 100 (1 - ||y - yhat|| / ||y - mean(y)||) per channel over a time window."""
+    """Running fit % = 100 (1 - ||y - yhat|| / ||y - mean(y)||) per channel over a time window.
 
-    def __init__(self, window_s: float):
+    Keeps per-frame sums (sum r^2, sum y, sum y^2, n) per channel and running totals.
+    """
+
+    def __init__(self, window_s: float, channels: tuple[str, ...] = tuple(MEASURED)):
         self.window_s = window_s
-        self._chunks: list[tuple[float, dict[str, tuple[float, float, float, int]]]] = []
+        self.channels = channels
+        self._chunks: deque[tuple[float, np.ndarray]] = deque()
+        self._total = np.zeros((len(channels), 4))
 
-    def add(self, t_end_s: float, meas: dict[str, np.ndarray], resid: dict[str, np.ndarray]) -> None:
-        sums = {}
-        for ch, y in meas.items():
-            ok = np.isfinite(y) & np.isfinite(resid[ch])
-            yy = y[ok]
-            sums[ch] = (float(np.sum(resid[ch][ok] ** 2)), float(np.sum(yy)), float(np.sum(yy ** 2)), int(yy.size))
+    def add(self, t_end_s: float, y: np.ndarray, r: np.ndarray) -> None:
+        """y, r: (channels, N) measured values and residuals (NaN ignored)."""
+        ok = np.isfinite(y) & np.isfinite(r)
+        yy = np.where(ok, y, 0.0)
+        rr = np.where(ok, r, 0.0)
+        sums = np.column_stack([(rr * rr).sum(1), yy.sum(1), (yy * yy).sum(1), ok.sum(1)])
         self._chunks.append((t_end_s, sums))
+        self._total += sums
         while self._chunks and self._chunks[0][0] < t_end_s - self.window_s:
-            self._chunks.pop(0)
+            self._total -= self._chunks.popleft()[1]
 
     def fit_percent(self) -> dict[str, float]:
         out: dict[str, float] = {}
-        for ch in MEASURED:
-            rr = sy = syy = 0.0
-            n = 0
-            for _, sums in self._chunks:
-                if ch in sums:
-                    a, b, c, k = sums[ch]
-                    rr += a
-                    sy += b
-                    syy += c
-                    n += k
+        for k, ch in enumerate(self.channels):
+            rr, sy, syy, n = self._total[k]
             if n < 2:
                 continue
             var = syy - sy * sy / n
-            out[ch] = 100.0 * (1.0 - math.sqrt(rr / var)) if var > 0 else math.nan
+            out[ch] = 100.0 * (1.0 - math.sqrt(max(rr, 0.0) / var)) if var > 0 else math.nan
         return out
 
 
@@ -352,16 +351,15 @@ class Observer:
         if self.last_index is not None and idx[0] > self.last_index + 1:
             self.counts["lost_samples"] += int(idx[0] - self.last_index - 1)
         self.last_index = float(idx[-1])
-        meas = {ch: block[lab][sel] for ch, lab in MEASURED.items()}
+        y = block.data[[block.labels.index(lab) for lab in MEASURED.values()]][:, sel]
         pred = self._predict(t, x, xd, cur)
-        state = self._estimate(t, x, xd, cur, meas)
-        model = {ch: pred.channel(ch) for ch in MEASURED}
-        resid = {ch: meas[ch] - model[ch] for ch in MEASURED}
-        self.fit.add(float(t[-1]), meas, resid)
+        state = self._estimate(t, x, xd, cur, y)
+        model = np.vstack([pred.p_fluid_pa, pred.p_gas_pa, pred.force_n])
+        resid = y - model
+        self.fit.add(float(t[-1]), y, resid)
         self.counts["frames"] += 1
         self.counts["samples"] += int(t.size)
-        mdata = np.vstack([t, idx, model["p_fluid"], model["p_gas"], model["force"], resid["p_fluid"],
-                           resid["p_gas"], resid["force"]])
+        mdata = np.vstack([t, idx, model, resid])
         sdata = np.vstack([t, idx, state[:, 0], state[:, 1], state[:, 2], state[:, 3], x, xd,
                            state[:, 3] - state[:, 2]])
         return ObserverOutput(mdata, sdata)
@@ -378,7 +376,8 @@ class Observer:
         return self.sim.step(t, x, xd, cur)
 
     def _estimate(self, t, x, xd, cur, meas) -> np.ndarray:
-        y = np.column_stack([meas["p_fluid"] + self.patm, meas["p_gas"] + self.patm])
+        """meas: (3, N) measured p_fluid, p_gas (gauge), force."""
+        y = np.ascontiguousarray((meas[:2] + self.patm).T)
         out = np.empty((t.size, 4))
         if self.last is None:
             p1 = y[0, 1] if math.isfinite(y[0, 1]) else self.ps.pa0_abs_pa()

@@ -1,0 +1,79 @@
+"""Topic-level closed loop on the twin: hw (sim) + observer + controller as separate processes.
+
+The hw node runs the paper's 0.03 m/s constant-velocity compression (protocol
+quasi_steady_v0.03_i0.5, current from the topic); the controller tracks a 20 Hz pressure-drop
+sine with and without the lag compensation.  Asserts the tracking-error RMS ratio and that the
+current never left [0, i_max].
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import yaml
+from test_live_common import ROOT, NodeProc, Recorder, domain_id, hw_params, lifecycle, module_proc, ros_env, wait_graph
+
+STATUS = ("time_s", "sample_index", "dp_ref_pa", "dp_meas_pa", "tau_target_pa", "tau_cmd_pa",
+          "current_cmd_a", "saturation", "cavitation_guard", "safe", "q_m3_s")
+
+
+def _run(tmp_path, offset: int, lag_comp: bool) -> dict[str, np.ndarray]:
+    env = ros_env(offset)
+    cfg = yaml.safe_load((ROOT / "src/mr_strut_controller/config/controller.yaml").read_text())
+    cfg.update(mode="dp_tracking", dp_reference={"kind": "sine", "offset_pa": 0.9e6, "amplitude_pa": 0.3e6,
+                                                 "frequency_hz": 20.0, "start_s": 0.0})
+    cfg_path = tmp_path / f"ctl_{offset}.yaml"
+    cfg_path.write_text(yaml.safe_dump(cfg))
+    tag = "on" if lag_comp else "off"
+    obs = module_proc("mr_strut_model.observer_node", [], env, tmp_path / f"obs_{tag}.log")
+    ctl = module_proc("mr_strut_controller.controller_node",
+                      ["-p", f"config_file:={cfg_path}", "-p", f"lag_compensation:={str(lag_comp).lower()}"],
+                      env, tmp_path / f"ctl_{tag}.log")
+    rec = Recorder(domain_id(offset), {"daq/frames": "frames", "controller/status": "frames"})
+    hw = None
+    try:
+        obs.wait_for("observer ready")
+        ctl.wait_for("controller ready")
+        params = hw_params(tmp_path / f"hw_{tag}.yaml", protocol="quasi_steady_v0.03_i0.5", autostart="",
+                           exit_when_done=True)
+        hw = NodeProc([str(ROOT / ".venv/bin/python"), "-m", "mr_strut_hw.hw_node", "--ros-args",
+                       "--params-file", str(params)], env, tmp_path / f"hw_{tag}.log")
+        hw.wait_for("ready")
+        wait_graph(rec, ["mr_strut_hw", "mr_strut_observer", "mr_strut_controller"],
+                   {"/strut/daq/frames": 3, "/strut/current/command": 1})
+        lifecycle(rec, "/strut/mr_strut_hw", ["configure", "activate"])
+        hw.p.wait(60)
+        assert hw.p.returncode == 0, hw.text()[-2000:]
+    finally:
+        rc = [p.stop() for p in (ctl, obs)]
+        if hw is not None:
+            hw.stop()
+        rec.close()
+    assert rc == [0, 0], (ctl.text()[-1500:], obs.text()[-1500:])
+    daq = rec.frames("daq/frames")
+    st = rec.frames("controller/status")
+    return {"daq": daq, "status": st}
+
+
+def test_closed_loop_lag_compensation_on_the_twin(tmp_path):
+    res = {c: _run(tmp_path, 11 + int(c), c) for c in (True, False)}
+    rms = {}
+    for comp, r in res.items():
+        daq, st = r["daq"], r["status"]
+        assert daq.shape[1] > 5000, "the twin's protocol did not arrive"
+        t0 = daq[0, 0]
+        ok = np.isfinite(st[1])
+        s = st[:, ok]
+        t = s[0] - t0
+        cruise = (t > 0.3) & (t < 1.0)
+        assert cruise.sum() > 200, f"controller answered only {cruise.sum()} frames during the stroke"
+        assert not np.any(s[STATUS.index("safe")][cruise]), "controller fell back to safe during the run"
+        err = s[2][cruise] - s[3][cruise]
+        rms[comp] = float(np.sqrt(np.mean(err ** 2)))
+        cur = st[STATUS.index("current_cmd_a")]
+        assert np.all(cur >= 0.0) and np.all(cur <= 2.39 + 1e-12)
+        # what the hw applied (DAQ current_cmd_a) is within limits as well
+        assert np.all(daq[5] >= 0.0) and np.all(daq[5] <= 2.39 + 1e-12)
+    ratio = rms[True] / rms[False]
+    print(f"live closed loop, 20 Hz dP sine at 0.03 m/s: RMS with {rms[True]:.0f} Pa, without "
+          f"{rms[False]:.0f} Pa, ratio {ratio:.3f}")
+    assert ratio < 0.75

@@ -1,0 +1,189 @@
+"""Helpers for the multi-process (DDS) tests: node processes, an in-test recorder, configs.
+
+No tests here.  Every test gets its own ROS_DOMAIN_ID (pid-derived + an offset per test) and
+ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, so tests never see each other.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+PY = sys.executable
+SRC_PATHS = [str(ROOT / "src" / p) for p in ("mr_strut_model", "mr_strut_hw", "mr_strut_controller")]
+
+
+def ros_env(offset: int, extra_pythonpath: list[str] | None = None) -> dict[str, str]:
+    env = dict(os.environ)
+    env["ROS_DOMAIN_ID"] = str(domain_id(offset))
+    env["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+    env["PYTHONPATH"] = os.pathsep.join((extra_pythonpath or []) + SRC_PATHS + [env.get("PYTHONPATH", "")])
+    env["PYTHONUNBUFFERED"] = "1"
+    env.pop("ROS_LOCALHOST_ONLY", None)
+    return env
+
+
+def domain_id(offset: int) -> int:
+    """A test-unique domain id in 100..229 (valid for Fast DDS on localhost)."""
+    return 100 + (os.getpid() + 7 * offset) % 130
+
+
+class NodeProc:
+    """A node started as its own process; output goes to a log file."""
+
+    def __init__(self, args: list[str], env: dict[str, str], log: Path):
+        self.log = log
+        self.fh = open(log, "w")  # noqa: SIM115 - closed in stop()
+        self.p = subprocess.Popen(args, env=env, stdout=self.fh, stderr=subprocess.STDOUT, cwd=ROOT)
+
+    def text(self) -> str:
+        self.fh.flush()
+        return self.log.read_text()
+
+    def wait_for(self, needle: str, timeout_s: float = 60.0) -> None:
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            if needle in self.text():
+                return
+            if self.p.poll() is not None:
+                raise AssertionError(f"{self.log.name} exited ({self.p.returncode}) before '{needle}':\n"
+                                     f"{self.text()[-2000:]}")
+            time.sleep(0.05)
+        raise AssertionError(f"{self.log.name}: no '{needle}' within {timeout_s} s:\n{self.text()[-2000:]}")
+
+    def stop(self, sig: int = signal.SIGINT, timeout_s: float = 15.0) -> int:
+        if self.p.poll() is None:
+            self.p.send_signal(sig)
+            try:
+                self.p.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait(5)
+        self.fh.close()
+        return self.p.returncode
+
+    def kill(self) -> None:
+        if self.p.poll() is None:
+            self.p.kill()
+            self.p.wait(5)
+
+
+def module_proc(module: str, ros_args: list[str], env: dict[str, str], log: Path) -> NodeProc:
+    return NodeProc([PY, "-m", module, "--ros-args", *ros_args], env, log)
+
+
+def hw_params(path: Path, **values: object) -> Path:
+    """A hw_node params file: the installed defaults with these values changed."""
+    base = yaml.safe_load((ROOT / "src/mr_strut_hw/config/hw_node.yaml").read_text())
+    base["/**"]["ros__parameters"].update(values)
+    path.write_text(yaml.safe_dump(base))
+    return path
+
+
+class Recorder:
+    """In-test subscriber (own rclpy context, own thread) collecting frames and commands."""
+
+    def __init__(self, domain: int, topics: dict[str, str]):
+        import rclpy
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from std_msgs.msg import Float64, Float64MultiArray
+
+        from mr_strut_model import frames
+        from mr_strut_model.observer_node import FRAMES_QOS, msg_data, msg_dims
+
+        self.rclpy = rclpy
+        self.ctx = Context()
+        os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node("test_recorder", namespace="/strut", context=self.ctx)
+        self.data: dict[str, list] = {k: [] for k in topics}
+        self.stamps: dict[str, list[float]] = {k: [] for k in topics}
+        self.lock = threading.Lock()
+        for key, kind in topics.items():
+            if kind == "frames":
+                def cb(m, key=key):
+                    b = frames.unpack(msg_dims(m), msg_data(m))
+                    with self.lock:
+                        self.data[key].append(b.data.copy())
+                        self.stamps[key].append(time.time())
+                        if not hasattr(self, f"labels_{key.replace('/', '_')}"):
+                            setattr(self, f"labels_{key.replace('/', '_')}", b.labels)
+                self.node.create_subscription(Float64MultiArray, key, cb, FRAMES_QOS)
+            else:
+                def cb2(m, key=key):
+                    with self.lock:
+                        self.data[key].append(float(m.data))
+                        self.stamps[key].append(time.time())
+                self.node.create_subscription(Float64, key, cb2, 100)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.ctx.ok():
+            self.ex.spin_once(timeout_sec=0.05)
+
+    def frames(self, key: str) -> np.ndarray:
+        with self.lock:
+            return np.hstack(self.data[key]) if self.data[key] else np.zeros((0, 0))
+
+    def labels(self, key: str) -> tuple[str, ...]:
+        return getattr(self, f"labels_{key.replace('/', '_')}")
+
+    def values(self, key: str) -> tuple[np.ndarray, np.ndarray]:
+        with self.lock:
+            return np.asarray(self.stamps[key]), np.asarray(self.data[key])
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(5)
+        self.ex.remove_node(self.node)
+        self.node.destroy_node()
+        self.ex.shutdown()
+        self.rclpy.shutdown(context=self.ctx)
+
+
+def wait_graph(rec: Recorder, node_names: list[str], subscribed: dict[str, int], timeout_s: float = 30.0) -> None:
+    """Wait until these nodes are discovered and these topics have that many subscribers."""
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        names = set(rec.node.get_node_names())
+        if all(n in names for n in node_names) and all(
+                rec.node.count_subscribers(t) >= k for t, k in subscribed.items()):
+            time.sleep(0.3)  # let the endpoint discovery settle
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"graph not ready: nodes {sorted(rec.node.get_node_names())}, "
+                         + ", ".join(f"{t}: {rec.node.count_subscribers(t)} subscribers" for t in subscribed))
+
+
+def lifecycle(rec: Recorder, node: str, transitions: list[str], timeout_s: float = 20.0) -> None:
+    """Drive a lifecycle node through transitions ('configure', 'activate', ...) via its service."""
+    from lifecycle_msgs.msg import Transition
+    from lifecycle_msgs.srv import ChangeState
+
+    ids = {"configure": Transition.TRANSITION_CONFIGURE, "activate": Transition.TRANSITION_ACTIVATE,
+           "deactivate": Transition.TRANSITION_DEACTIVATE, "cleanup": Transition.TRANSITION_CLEANUP}
+    cli = rec.node.create_client(ChangeState, f"{node}/change_state")
+    assert cli.wait_for_service(timeout_sec=timeout_s), f"no {node}/change_state service"
+    for tr in transitions:
+        req = ChangeState.Request()
+        req.transition.id = ids[tr]
+        fut = cli.call_async(req)
+        t_end = time.monotonic() + timeout_s
+        while not fut.done() and time.monotonic() < t_end:
+            time.sleep(0.01)
+        assert fut.done() and fut.result().success, f"{node}: transition {tr} failed"
+    rec.node.destroy_client(cli)
