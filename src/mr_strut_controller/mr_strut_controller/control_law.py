@@ -123,8 +123,8 @@ class ControllerConfig:
             v = getattr(self, key)
             if not self.i_min_a <= v <= self.i_max_a:
                 raise bad(key, f"= {v} A is outside [{self.i_min_a}, {self.i_max_a}] A")
-        for key in ("rate_limit_a_per_s", "stale_timeout_s", "max_frame_age_s", "tau_m_s", "lag_horizon_s", "absorber_mass_kg",
-                    "absorber_x_end_m"):
+        for key in ("rate_limit_a_per_s", "stale_timeout_s", "max_frame_age_s", "tau_m_s", "lag_horizon_s",
+                    "absorber_mass_kg", "absorber_x_end_m"):
             if getattr(self, key) <= 0.0:
                 raise bad(key, f"= {getattr(self, key)} must be > 0")
         for key in ("preview_s", "kp", "ki_per_s", "q_min_m3_s", "p_min_abs_pa", "absorber_v_min_m_s"):
