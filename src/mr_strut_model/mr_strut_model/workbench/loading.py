@@ -17,8 +17,10 @@ naming the file and the problem; the CLI turns these into exit status 2.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -107,14 +109,49 @@ def _read_bag(path: Path) -> list[TestRun]:
         raise WorkbenchError(f"{path}: unreadable bag ({type(exc).__name__}: {msg})") from None
 
 
-def bagio_runs(bagio: object, path: Path) -> list[TestRun]:
-    """Runs of one bag through bagio (``read_runs`` when it offers one, else ``read_bag``)."""
-    reader = getattr(bagio, "read_runs", None) or getattr(bagio, "read_run", None)
-    if reader is None:
-        raise WorkbenchError(f"{path}: bagio offers no run reader")
-    out = reader(path)
-    runs = list(out) if isinstance(out, (list, tuple)) else [out]
-    return runs
+DAQ_REQUIRED = ("time_s", "displacement_m", "current_a", "p_fluid_pa", "p_gas_pa")
+
+
+def _custom_value(text: str) -> object:
+    try:
+        return json.loads(text)
+    except (TypeError, ValueError):
+        return text
+
+
+def bagio_runs(bagio: Any, path: Path) -> list[TestRun]:
+    """The run a bag holds: its ``daq/frames`` blocks as one run, custom_data as metadata."""
+    with bagio.read_bag(path) as bag:
+        topics = [t for t in bag.topics if t.rstrip("/").endswith("daq/frames")]
+        if not topics:
+            raise WorkbenchError(f"{path}: no daq/frames topic (has {', '.join(sorted(bag.topics)) or 'none'})")
+        fs = bag.frames(topics[0], expected=DAQ_REQUIRED)
+        custom = dict(bag.custom_data or {})
+    if fs.n_samples < 2:
+        raise WorkbenchError(f"{path}: {topics[0]} holds {fs.n_samples} samples")
+    meta: dict[str, object] = {k: _custom_value(v) for k, v in custom.items()}
+    meta["topic"] = topics[0]
+    if "sample_index" in fs.labels:
+        gaps = fs.sample_index_gaps()
+        if gaps.get("missing_samples"):
+            meta["missing_samples"] = gaps["missing_samples"]
+        if gaps.get("repeated_or_backwards"):
+            raise WorkbenchError(f"{path}: {topics[0]}: sample_index repeats or goes backwards "
+                                 f"{gaps['repeated_or_backwards']} times")
+
+    def opt(label: str) -> np.ndarray | None:
+        return np.array(fs[label], dtype=float) if label in fs.labels else None
+
+    t_abs = np.array(fs["time_s"], dtype=float)
+    meta["start_time_s"] = float(t_abs[0])
+    t = t_abs - t_abs[0]
+    x = np.array(fs["displacement_m"], dtype=float)
+    vel = opt("velocity_m_s")
+    kind = meta.get("test_kind")
+    name = str(meta.get("test_name") or meta.get("name") or path.stem)
+    return [TestRun(name, t, x, vel if vel is not None else estimate_velocity(t, x), np.array(fs["current_a"], float),
+                    np.array(fs["p_fluid_pa"], float), np.array(fs["p_gas_pa"], float), opt("force_n"),
+                    opt("current_cmd_a"), kind if isinstance(kind, str) and kind in TEST_KINDS else None, meta)]
 
 
 def load_source(path: Path) -> list[TestRun]:

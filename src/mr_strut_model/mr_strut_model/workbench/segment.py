@@ -8,7 +8,7 @@ custom_data) says what a run is, the excitation decides:
 * ``stationary``: three or more small slow moves in one direction (< 15 mm, < 0.1 m/s) separated
   by holds of at least ``MIN_HOLD_S`` (Fig 11a: points over the stroke held until the gas is at
   wall temperature), or a run with no motion at all;
-* one stroke in one direction: ``current_step`` if the current changes by more than 0.1 A,
+* one stroke in one direction: ``current_step`` if the current changes by more than 0.1 A while moving,
   else ``step_velocity`` when the velocity reaches 90 % of its plateau within ``STEP_RISE_S``
   of reaching 10 % (Fig 10), else ``quasi_steady`` (Figs 7-8);
 * velocity reversing once and the displacement returning: ``half_sine`` (Fig 14);
@@ -85,13 +85,11 @@ def smoothed_velocity(run: TestRun) -> np.ndarray:
 
 
 def motion_events(run: TestRun) -> list[Event]:
-    """Intervals of motion (or current change), merged across pauses < MERGE_GAP_S."""
+    """Intervals of motion, merged across pauses < MERGE_GAP_S (current changes at rest are not
+    events: a test's current is set before it moves)."""
     dt = _dt(run)
     vs = smoothed_velocity(run)
-    cur = _smooth(run.current_a, max(1, int(round(SMOOTH_S / dt))))
-    dcur = np.abs(np.gradient(cur, run.time_s)) if run.n > 2 else np.zeros(run.n)
-    moving = (np.abs(vs) > MOVE_SPEED_M_S) | (dcur > 10.0)
-    ivs = _intervals(moving)
+    ivs = _intervals(np.abs(vs) > MOVE_SPEED_M_S)
     merged: list[list[int]] = []
     gap = int(round(MERGE_GAP_S / dt))
     for a, b in ivs:
@@ -203,13 +201,17 @@ def classify(run: TestRun) -> tuple[str, dict[str, object]]:
     dt = _dt(run)
     lobe_iv = _lobe_intervals(vs[a:b], dt)
     lobes = [s for _, _, s in lobe_iv]
-    cur_range = float(np.ptp(_smooth(run.current_a[a:b], max(1, int(round(SMOOTH_S / _dt(run)))))))
+    if not lobes:  # motion too small to be a test: a hold
+        return "stationary", info
+    moving = np.abs(vs[a:b]) > MOVE_SPEED_M_S
+    cur_s = _smooth(run.current_a[a:b], max(1, int(round(SMOOTH_S / dt))))[moving]
+    cur_range = float(np.ptp(cur_s)) if cur_s.size else 0.0
     if len(lobes) <= 1:
         sp = np.abs(vs[a:b])
         plateau = float(np.median(sp[sp > 0.5 * sp.max()])) if sp.size else 0.0
-        info["speed_m_s"] = round(plateau, 5)
+        info["speed_m_s"] = round(plateau * lobes[0], 5)  # signed: negative for an extension stroke
         if cur_range > CURRENT_CHANGE_A:
-            c = run.current_a[a:b]
+            c = run.current_a[a:b][moving]
             info["current_a"] = round(float(np.median(c[: max(1, c.size // 10)])), 4)
             info["current_after_a"] = round(float(np.median(c[-max(1, c.size // 10):])), 4)
             return "current_step", info
