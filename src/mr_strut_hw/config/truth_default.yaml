@@ -1,0 +1,16 @@
+# Sim twin truth: what the "real" strut does.  The model side never reads this file.
+# Values: provenance tags as physics.md section 2 (paper / derived / assumed).
+truth:
+  params: identified          # base set of mr_strut_model (the paper's Part 2 identified values)
+  effects: []                 # physical effects switched on in the truth (physics.md section 4)
+  parameters: {}              # overrides / effect parameters, e.g. {k_minor: {value: 2.5, provenance: paper}}
+  form: mass                  # mass-conserving continuity
+  max_step_s: 1.0e-4          # RK4 step: stable at beta = 0.3 GPa (tau_c ~ 0.25-0.5 ms); error < 1/4 LSB
+sensor:
+  seed: 1
+  channels:                   # noise_std in the channel's unit; 16-bit ADC over the transducer range
+    p_fluid_pa:     {noise_std: 2000.0, range: [0.0, 21.0e+6], bits: 16}   # paper: 0-21 MPa gauge; noise assumed
+    p_gas_pa:       {noise_std: 1000.0, range: [0.0, 21.0e+6], bits: 16}   # paper: 0-21 MPa gauge; noise assumed
+    displacement_m: {noise_std: 5.0e-6, range: [-0.005, 0.065], bits: 16}  # assumed LVDT
+    force_n:        {noise_std: 10.0, range: [-25000.0, 25000.0], bits: 16}  # load cell, actuator range (paper)
+    current_a:      {noise_std: 0.002, range: [-3.0, 3.0], bits: 16}       # assumed amplifier current monitor
