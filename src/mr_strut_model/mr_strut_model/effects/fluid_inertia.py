@@ -1,0 +1,71 @@
+"""Inertia of the fluid column in the valve: the valve flow becomes a state.
+
+physics.md section 4, row ``fluid_inertia``.  The fluid in the annular gap (length l, section
+b h) must be accelerated by the pressure difference, so the valve law holds only for the part
+of P2 - P1 not spent on accelerating it:
+
+    I_h dQ/dt = (P2 - P1) - dP_valve(Q)                                          (F1)
+
+with the inertance of a uniform duct I_h = rho l / A, A = b h.  The entry and exit regions
+(vena contracta, the fluid pushed ahead of the gap) add to it; physics.md takes
+I_h ~ 1.2 rho l / (b h):
+
+    I_h = 1.2 * 2370 kg/m^3 * 14e-3 m / (64.15e-3 m * 0.6e-3 m) = 1.03e6 kg/m^4    (F2)
+
+Together with the chamber compliances C2 = v2/beta and C1 = va/(m P1) + v1/beta (in series
+for the loop Q runs round) this is an LC circuit; linearised about a steady flow the pressure
+rings at omega0 = sqrt((1/C1 + 1/C2) / I_h), damping ratio zeta = (R/2) sqrt(1/(I_h (1/C1 + 1/C2)))
+with R the valve's incremental resistance: about 250 Hz at beta = 0.3 GPa, v2 = 120 cm^3.
+
+The kernel integrates Q (state ``q_m3_s``) and holds it at zero while the plug holds
+(Karnopp stick at |P2 - P1| <= 2 tau_y la / h).  I_h = 0 switches the effect off: the kernel
+then uses the algebraic valve law, exactly the baseline.  Small non-zero I_h makes the model
+stiff: the RK4 step h must satisfy h R / I_h < 2.8, i.e. I_h > ~2e4 kg/m^4 at 25 us and mu = 0.14.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ..params import Parameter, ParameterSet
+from .base import Effect, StateDecl
+
+I_IH = 0
+
+
+@njit(cache=True)
+def inertance(p: np.ndarray, o: int) -> float:
+    """Valve inertance I_h [kg/m^4] (F1); 0 = no fluid inertia."""
+    return p[o + I_IH]
+
+
+def _init_states(ps: ParameterSet) -> list[float]:
+    """The strut starts at rest: valve flow 0 m^3/s."""
+    return [0.0]
+
+
+EFFECT = Effect(
+    name="fluid_inertia",
+    physics=("The fluid column in the valve gap has mass: the pressure difference must accelerate it, so "
+             "the valve flow lags the pressure and, with the chamber compliances, forms an LC circuit "
+             "that rings after fast changes of velocity or current."),
+    equations=("I_h dQ/dt = (P2 - P1) - dP_valve(Q); I_h ~ 1.2 rho l/(b h) = 1.03e6 kg/m^4; "
+               "ringing at f = (1/2 pi) sqrt((1/C1 + 1/C2)/I_h), C2 = v2/beta, C1 = va/(m P1) + v1/beta "
+               "(physics.md section 4, fluid_inertia)"),
+    signature="underdamped pressure transients after velocity steps (about 300 Hz at 0.3 GPa)",
+    shows_in=("step_velocity", "current_step", "half_sine"),
+    channels=("p_fluid", "force"),
+    parameters=(
+        Parameter("inertance_kg_m4", "kg/m^4", 1.03e6, 0.0, 1.0e8, "derived",
+                  "valve fluid inertance I_h = 1.2 rho0 l/(b h) = 1.2*2370*0.014/(0.06415*0.0006); "
+                  "0 switches the effect off"),
+    ),
+    hooks={"inertance": inertance},
+    states=(StateDecl("q_m3_s", "m^3/s"),),
+    init_states=_init_states,
+    strength="inertance_kg_m4",
+    neutral=0.0,
+    fit=("inertance_kg_m4",),
+    reference="physics.md section 4 (fluid_inertia)",
+)

@@ -1,0 +1,55 @@
+"""Minor (entry, exit and spider) losses of the MR valve: a dynamic-pressure series drop.
+
+physics.md section 4, row ``minor_loss``.  The Buckingham valve law (Eq 6) is purely viscous
+and plastic, so its pressure drop grows at most linearly with flow at 0 A.  The sudden
+contraction into the annular gap, the sudden expansion out of it and the spiders that carry
+the core lose a fraction K of the gap's dynamic pressure rho u^2 / 2 with u = Q / (b h):
+
+    dP_minor = K rho Q |Q| / (2 (b h)^2)                                         (M1)
+
+in series with the valve (it adds to P2 - P1 at a given flow), odd in Q so that extension
+mirrors compression.  rho is the density of the fluid leaving chamber 2 (the kernel passes
+rho(P2)).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+from ..layout import P_B, P_H
+from ..params import Parameter
+from .base import Effect
+
+# parameter offsets inside this effect's block of the parameter vector
+I_K = 0
+
+
+@njit(cache=True)
+def series_dp(q: float, rho: float, p: np.ndarray, o: int) -> float:
+    """Extra series pressure drop [Pa] at valve flow q [m^3/s] and fluid density rho [kg/m^3] (M1)."""
+    area = p[P_B] * p[P_H]  # gap cross-section b h [m^2]
+    return p[o + I_K] * rho * q * abs(q) / (2.0 * area * area)
+
+
+EFFECT = Effect(
+    name="minor_loss",
+    physics=("Entry, exit and spider losses of the annular gap: a fraction K of the dynamic pressure "
+             "rho u^2/2 of the gap velocity u = Q/(b h) is lost in series with the Bingham valve, so the "
+             "pressure drop grows quadratically with velocity even at 0 A."),
+    equations=("dP = dPa(Q) + dPi(Q) + K rho Q|Q| / (2 (b h)^2)  (physics.md section 4, minor_loss; "
+               "Eq 6 for dPa, dPi)"),
+    signature="dP grows faster than linearly with velocity, even at 0 A",
+    shows_in=("quasi_steady", "half_sine", "sinusoid"),
+    channels=("p_fluid", "force"),
+    parameters=(
+        Parameter("k_minor", "1", 1.5, 0.0, 10.0, "assumed",
+                  "minor-loss coefficient on the gap dynamic pressure; physics.md gives K ~ 1-3; "
+                  "default = sharp entry (0.5) + full exit loss (1.0); 0 switches the effect off"),
+    ),
+    hooks={"series_dp": series_dp},
+    strength="k_minor",
+    neutral=0.0,
+    fit=("k_minor",),
+    reference="physics.md section 4 (minor_loss)",
+)
