@@ -119,6 +119,14 @@ class Recorder:
                         if not hasattr(self, f"labels_{key.replace('/', '_')}"):
                             setattr(self, f"labels_{key.replace('/', '_')}", b.labels)
                 self.node.create_subscription(Float64MultiArray, key, cb, FRAMES_QOS)
+            elif kind == "clock":
+                from rosgraph_msgs.msg import Clock
+
+                def cb3(m, key=key):
+                    with self.lock:
+                        self.data[key].append(m.clock.sec + 1e-9 * m.clock.nanosec)
+                        self.stamps[key].append(time.time())
+                self.node.create_subscription(Clock, key, cb3, 100)
             else:
                 def cb2(m, key=key):
                     with self.lock:

@@ -55,21 +55,32 @@ class ReplayNode(Node):
         self.played = 0
         self.loops = 0
         self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._play, daemon=True)
+        self._thread = threading.Thread(target=self._play_safely, daemon=True)
         self._thread.start()
         self.get_logger().info(f"replaying {bag}: {len(self.plan)} messages, {self.plan.duration_s:.3f} s, "
                                f"rate {'max' if self.rate == 0 else self.rate}, loop {self.loop}")
 
-    def _clock(self, t_ns: int) -> None:
+    def _publish_clock(self, t_ns: int) -> None:
         msg = Clock()
         msg.clock.sec, msg.clock.nanosec = divmod(int(t_ns), 1_000_000_000)
         self.clock_pub.publish(msg)
+
+    def _play_safely(self) -> None:
+        try:
+            self._play()
+        except Exception as exc:  # report, and leave with exit code 1
+            self.get_logger().error(f"replay failed: {type(exc).__name__}: {exc}")
+            self.exit_code = 1
+            self.done = True
 
     def _play(self) -> None:
         deadline = time.monotonic() + 30.0
         while self.wait_subs and not self._stop.is_set() and time.monotonic() < deadline:
             if all(p.get_subscription_count() >= self.wait_subs for p in self.pubs.values()):
                 break
+            time.sleep(0.02)
+        clock_deadline = time.monotonic() + 1.0   # and briefly for a use_sim_time subscriber of /clock
+        while self.wait_subs and self.clock_pub.get_subscription_count() < 1 and time.monotonic() < clock_deadline:
             time.sleep(0.02)
         while not self._stop.is_set():
             start = time.monotonic()
@@ -85,7 +96,7 @@ class ReplayNode(Node):
                 if wait > 0:
                     self._stop.wait(wait)
                 if last_clock is None or m.t_ns - last_clock >= self.clock_dt_ns:
-                    self._clock(m.t_ns)
+                    self._publish_clock(m.t_ns)
                     last_clock = m.t_ns
                 pub.publish(m.data)
                 self.played += 1
