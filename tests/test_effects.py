@@ -353,8 +353,10 @@ def test_gas_heat_transfer_loop_on_sinusoid():
     expected = math.pi * amp**2 * A1O * p_mean * im_n / va_mean     # ~ 180 Pa m
     area_on, area_base = loop(on), loop(base)
     assert area_on == pytest.approx(expected, rel=0.1)
-    # the baseline's small loop is the valve's lag (chamber-2 time constant ~0.7 ms at 1 Hz)
+    # the baseline's small loop is the valve's lag (chamber-2 time constant ~0.7 ms at 1 Hz); the
+    # thermal loop adds to it: 176 Pa m against the linearised 179 Pa m
     assert abs(area_base) < 0.05 * area_on
+    assert area_on - area_base == pytest.approx(expected, rel=0.03)
 
 
 def test_gas_heat_transfer_hold_relaxes_to_isothermal():
