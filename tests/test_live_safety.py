@@ -1,0 +1,114 @@
+"""Staleness and bad input over DDS: hw (sim) + observer + controller as processes.
+
+Kill the observer mid-run: the controller commands its safe current within the timeout.  Kill
+the controller: the hw node's watchdog drives 0 A.  Bad frames / NaN samples / an unknown mode
+are rejected while the current stays within its limits.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import yaml
+from test_live_common import ROOT, NodeProc, Recorder, domain_id, hw_params, lifecycle, module_proc, ros_env, wait_graph
+
+from mr_strut_model import frames
+
+SAFE_A = 0.3
+PASSIVE_A = 1.2
+STALE_S = 0.05
+WATCHDOG_S = 0.1
+
+
+def _current_after(rec: Recorder, t_from: float, value: float, tol: float = 2e-3, wait_s: float = 5.0) -> float:
+    """Wall-clock delay from t_from until the DAQ's current_cmd_a shows value."""
+    t_end = time.monotonic() + wait_s
+    while time.monotonic() < t_end:
+        with rec.lock:
+            pairs = list(zip(rec.stamps["daq/frames"], rec.data["daq/frames"], strict=True))
+        for stamp, blk in pairs:
+            if stamp >= t_from and abs(blk[frames.DAQ_CHANNELS.index("current_cmd_a"), -1] - value) < tol:
+                return stamp - t_from
+        time.sleep(0.02)
+    raise AssertionError(f"current_cmd_a never reached {value} A within {wait_s} s")
+
+
+def _set_param(rec: Recorder, node: str, name: str, value: str):
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    cli = rec.node.create_client(SetParameters, f"{node}/set_parameters")
+    assert cli.wait_for_service(timeout_sec=10)
+    req = SetParameters.Request()
+    req.parameters = [Parameter(name=name, value=ParameterValue(type=ParameterType.PARAMETER_STRING,
+                                                                string_value=value))]
+    fut = cli.call_async(req)
+    t_end = time.monotonic() + 10
+    while not fut.done() and time.monotonic() < t_end:
+        time.sleep(0.01)
+    rec.node.destroy_client(cli)
+    return fut.result().results[0]
+
+
+def test_staleness_fallbacks_and_bad_input(tmp_path):
+    offset = 41
+    env = ros_env(offset)
+    cfg = yaml.safe_load((ROOT / "src/mr_strut_controller/config/controller.yaml").read_text())
+    cfg.update(mode="passive", passive_current_a=PASSIVE_A, safe_current_a=SAFE_A, stale_timeout_s=STALE_S)
+    cfg_path = tmp_path / "ctl.yaml"
+    cfg_path.write_text(yaml.safe_dump(cfg))
+    rec = Recorder(domain_id(offset), {"daq/frames": "frames", "controller/status": "frames"})
+    obs = module_proc("mr_strut_model.observer_node", [], env, tmp_path / "obs.log")
+    ctl = module_proc("mr_strut_controller.controller_node", ["-p", f"config_file:={cfg_path}"], env,
+                      tmp_path / "ctl.log")
+    hw = NodeProc([str(ROOT / ".venv/bin/python"), "-m", "mr_strut_hw.hw_node", "--ros-args", "--params-file",
+                   str(hw_params(tmp_path / "hw.yaml", protocol="hold", hold_x_m=0.02, autostart="",
+                                 watchdog_timeout_s=WATCHDOG_S))], env, tmp_path / "hw.log")
+    try:
+        for p, needle in ((obs, "observer ready"), (ctl, "controller ready"), (hw, "ready")):
+            p.wait_for(needle)
+        wait_graph(rec, ["mr_strut_hw", "mr_strut_observer", "mr_strut_controller"],
+                   {"/strut/daq/frames": 3, "/strut/current/command": 1})
+        lifecycle(rec, "/strut/mr_strut_hw", ["configure", "activate"])
+        _current_after(rec, time.time(), PASSIVE_A, wait_s=15.0)
+
+        # unknown mode: rejected, mode unchanged, current unchanged
+        res = _set_param(rec, "/strut/mr_strut_controller", "mode", "turbo")
+        assert not res.successful and "unknown mode 'turbo'" in res.reason
+        assert _current_after(rec, time.time(), PASSIVE_A) < 1.0
+
+        # bad frames straight to the controller (wrong labels, NaN): rejected, command stays in limits
+        from std_msgs.msg import Float64MultiArray
+
+        from mr_strut_model.observer_node import block_msg
+        pub = rec.node.create_publisher(Float64MultiArray, "daq/frames", 10)
+        bad = np.zeros((len(frames.DAQ_CHANNELS), 10))
+        labels = tuple(lab.replace("p_gas_pa", "p_gas_psi") for lab in frames.DAQ_CHANNELS)
+        pub.publish(block_msg(labels, bad))
+        nan = np.full((len(frames.DAQ_CHANNELS), 10), np.nan)
+        pub.publish(block_msg(frames.DAQ_CHANNELS, nan))
+        time.sleep(0.5)
+        assert _current_after(rec, time.time(), PASSIVE_A) < 1.0
+
+        # observer dies: safe current within the stale timeout (+ transport and the loaded machine)
+        t_kill = time.time()
+        obs.kill()
+        dt_safe = _current_after(rec, t_kill, SAFE_A)
+        print(f"observer killed -> safe current {SAFE_A} A after {dt_safe * 1e3:.0f} ms (timeout {STALE_S * 1e3:.0f} ms)")
+        assert dt_safe < STALE_S + 0.25
+        st = rec.frames("controller/status")
+        assert np.any(st[9] == 1.0)
+        # controller dies: the hw watchdog drives 0 A
+        t_kill = time.time()
+        ctl.kill()
+        dt_zero = _current_after(rec, t_kill, 0.0)
+        print(f"controller killed -> 0 A after {dt_zero * 1e3:.0f} ms (watchdog {WATCHDOG_S * 1e3:.0f} ms)")
+        assert dt_zero < WATCHDOG_S + 0.25
+        daq = rec.frames("daq/frames")
+        assert np.nanmax(daq[frames.DAQ_CHANNELS.index("current_cmd_a")]) <= 2.39 + 1e-12  # (NaN: our bad frame)
+        assert "daq/frames" in ctl.text() and "missing channels p_gas_pa" in ctl.text()
+    finally:
+        for p in (hw, ctl, obs):
+            p.stop()
+        rec.close()
