@@ -95,7 +95,7 @@ def test_staleness_fallbacks_and_bad_input(tmp_path):
         t_kill = time.time()
         obs.kill()
         dt_safe = _current_after(rec, t_kill, SAFE_A)
-        print(f"observer killed -> safe current {SAFE_A} A after {dt_safe * 1e3:.0f} ms (timeout {STALE_S * 1e3:.0f} ms)")
+        print(f"observer killed -> safe {SAFE_A} A after {dt_safe * 1e3:.0f} ms (timeout {STALE_S * 1e3:.0f} ms)")
         assert dt_safe < STALE_S + 0.25
         st = rec.frames("controller/status")
         assert np.any(st[9] == 1.0)
