@@ -39,6 +39,7 @@ from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
 
 from mr_strut_model.frames import DAQ_CHANNELS, pack
+from mr_strut_model.io_csv import DataError
 
 from .acquisition import CH, CURRENT_SOURCES, Acquisition
 from .backends import BACKENDS, make_backend
@@ -50,7 +51,9 @@ from .safety import Fault, SafetyLimits, SafetySupervisor
 
 NODE_NAME = "mr_strut_hw"
 NAMESPACE = "/strut"
-P_ATM_PA = 101325.0  # FluidPressure is absolute: gauge + atmosphere (physics.md section 2)
+P_ATM_PA = 101325.0
+FRAMES_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)  # DESIGN.md: daq/frames reliable
+COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)  # FluidPressure is absolute: gauge + atmosphere (physics.md section 2)
 
 # name: (default, description, range) -- the type is the default's type
 PARAMETERS: dict[str, tuple[Any, str, tuple[float, float] | None]] = {
@@ -112,8 +115,13 @@ class HwNode(LifecycleNode):
         self._pending_faults: list[Fault] = []
         self._pub_lock = threading.Lock()
         self.exit_requested = threading.Event()
-        self.frames_pub = self.state_pub = self.pf_pub = self.pg_pub = None
-        self.cmd_sub = None
+        # Endpoints live as long as the node (subscribers stay matched across configure/cleanup);
+        # nothing is published unless acquiring, commands are ignored unless active.
+        self.frames_pub = self.create_publisher(Float64MultiArray, "daq/frames", FRAMES_QOS)
+        self.state_pub = self.create_publisher(JointState, "joint_states", qos_profile_sensor_data)
+        self.pf_pub = self.create_publisher(FluidPressure, "pressure/fluid", qos_profile_sensor_data)
+        self.pg_pub = self.create_publisher(FluidPressure, "pressure/gas", qos_profile_sensor_data)
+        self.cmd_sub = self.create_subscription(Float64, "current/command", self._on_command, COMMAND_QOS)
         self.frames_published = 0
         self.last_error = ""
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
@@ -176,13 +184,6 @@ class HwNode(LifecycleNode):
             self.get_logger().error(f"configure failed: {exc}")
             self.backend = None
             return TransitionCallbackReturn.FAILURE
-        reliable = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE)
-        self.frames_pub = self.create_publisher(Float64MultiArray, "daq/frames", reliable)
-        self.state_pub = self.create_publisher(JointState, "joint_states", qos_profile_sensor_data)
-        self.pf_pub = self.create_publisher(FluidPressure, "pressure/fluid", qos_profile_sensor_data)
-        self.pg_pub = self.create_publisher(FluidPressure, "pressure/gas", qos_profile_sensor_data)
-        self.cmd_sub = self.create_subscription(Float64, "current/command", self._on_command,
-                                                QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self._running.set()
         self._thread = threading.Thread(target=self._loop, name="acquisition", daemon=True)
         self._thread.start()
@@ -237,13 +238,6 @@ class HwNode(LifecycleNode):
             self.acq.close()
             self.acq = None
         self.backend = None  # rebuilt on the next configure
-        for pub in (self.frames_pub, self.state_pub, self.pf_pub, self.pg_pub):
-            if pub is not None:
-                self.destroy_publisher(pub)
-        if self.cmd_sub is not None:
-            self.destroy_subscription(self.cmd_sub)
-        self.frames_pub = self.state_pub = self.pf_pub = self.pg_pub = None
-        self.cmd_sub = None
 
     def _on_command(self, msg: Float64) -> None:
         if not self.supervisor.enabled:
@@ -303,8 +297,6 @@ class HwNode(LifecycleNode):
     def _publish_block(self, block: Any, layout_dims: list[MultiArrayDimension], with_state: bool) -> None:
         with self._pub_lock:
             pub = self.frames_pub
-            if pub is None:
-                return
             msg = Float64MultiArray()
             msg.layout.dim = layout_dims
             data = array.array("d")
@@ -393,7 +385,7 @@ class HwNode(LifecycleNode):
         arr.status = [st]
         self.diag_pub.publish(arr)
 
-    def shutdown_hw(self) -> None:
+    def finish(self) -> None:
         """Process exit: lifecycle shutdown transition (0 A) whatever the state."""
         state = self._state_machine.current_state[1]
         try:
@@ -444,7 +436,7 @@ def run_node(node_cls: type, prog: str, argv: Sequence[str] | None = None,
     signal.signal(signal.SIGTERM, _handler)
     try:
         node = node_cls()
-    except (HwConfigError, BackendError) as exc:
+    except (HwConfigError, BackendError, DataError) as exc:  # DataError: e.g. BagError (bag path exists)
         print(f"{prog}: error: {exc}", file=sys.stderr)
         rclpy.shutdown()
         return 2
@@ -454,11 +446,12 @@ def run_node(node_cls: type, prog: str, argv: Sequence[str] | None = None,
         return 2
     ex = SingleThreadedExecutor()
     ex.add_node(node)
+    done = getattr(node, "exit_requested", threading.Event())
     try:
-        while not stop.is_set() and not node.exit_requested.is_set() and rclpy.ok():
+        while not stop.is_set() and not done.is_set() and rclpy.ok():
             ex.spin_once(timeout_sec=0.05)
     finally:
-        node.shutdown_hw()
+        node.finish()
         ex.remove_node(node)
         node.destroy_node()
         ex.shutdown()

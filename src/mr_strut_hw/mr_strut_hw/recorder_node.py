@@ -1,0 +1,227 @@
+"""``recorder_node``: chosen topics into a rosbag2 (version 9, MCAP, zstd chunks) bag.
+
+Lossless at 10 kHz: subscriptions take the serialized CDR bytes (``raw=True``) straight into a
+queue that a writer thread drains into :class:`mr_strut_model.bagio.BagWriter`; daq/frames
+subscriptions keep 1 s of history.  The bag is finalised on SIGINT and SIGTERM.  The running
+``sample_index`` of every frames topic is checked: gaps are counted, logged, shown in
+``/diagnostics`` and written into the bag's custom_data (``sample_index_gaps``).  An existing bag
+path is refused (exit 2), never overwritten.
+
+Parameters: ``bag_path`` (required), ``topics`` (list; default the rig's topics),
+``custom_data_json`` (JSON object of str -> str for custom_data), ``frames_topics``.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.serialization import deserialize_message
+from std_msgs.msg import Float64MultiArray
+
+from mr_strut_model.bagio import BagError, BagWriter
+from mr_strut_model.frames import FrameError, unpack
+
+from .errors import HwConfigError
+from .gaps import GapCounter
+from .hw_node import run_node
+
+DEFAULT_TOPICS = ["/strut/daq/frames", "/strut/joint_states", "/strut/pressure/fluid", "/strut/pressure/gas",
+                  "/strut/current/command", "/strut/model/frames", "/strut/model/state", "/diagnostics"]
+KNOWN_TYPES = {
+    "daq/frames": "std_msgs/msg/Float64MultiArray", "model/frames": "std_msgs/msg/Float64MultiArray",
+    "model/state": "std_msgs/msg/Float64MultiArray", "joint_states": "sensor_msgs/msg/JointState",
+    "pressure/fluid": "sensor_msgs/msg/FluidPressure", "pressure/gas": "sensor_msgs/msg/FluidPressure",
+    "current/command": "std_msgs/msg/Float64", "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    "/clock": "rosgraph_msgs/msg/Clock",
+}
+SENSOR_TOPICS = ("joint_states", "pressure/fluid", "pressure/gas")
+FRAMES_DEPTH = 10_000  # 10 s of 1 kHz frames: a slow disk write never drops a sample
+
+
+def get_message(msgtype: str) -> Any:
+    """The rclpy message class of 'pkg/msg/Type' (rosidl_runtime_py is not in the PyPI wheels)."""
+    import importlib
+
+    parts = msgtype.split("/")
+    if len(parts) != 3 or parts[1] != "msg":
+        raise HwConfigError(f"message type '{msgtype}' is not of the form pkg/msg/Type")
+    try:
+        return getattr(importlib.import_module(f"{parts[0]}.msg"), parts[2])
+    except (ImportError, AttributeError):
+        raise HwConfigError(f"message type '{msgtype}' is not installed") from None
+
+
+def topic_type(topic: str) -> str | None:
+    for suffix, t in KNOWN_TYPES.items():
+        if topic == suffix or topic.endswith("/" + suffix.lstrip("/")):
+            return t
+    return None
+
+
+def frame_indices(raw: bytes, where: str) -> Any:
+    """sample_index of one serialized daq/frames message."""
+    msg = deserialize_message(raw, Float64MultiArray)
+    import numpy as np
+
+    dims = [(d.label, int(d.size), int(d.stride)) for d in msg.layout.dim]
+    return unpack(dims, np.frombuffer(msg.data, dtype=np.float64), ("sample_index",), where)["sample_index"]
+
+
+class RecorderNode(Node):
+    def __init__(self, **kwargs: Any):
+        super().__init__("mr_strut_recorder", namespace="/strut", **kwargs)
+        d = ParameterDescriptor
+        self.bag_path = self.declare_parameter("bag_path", "", d(description="bag directory to create (must not exist)",
+                                                                 read_only=True)).value
+        topics = self.declare_parameter("topics", DEFAULT_TOPICS, d(description="topics to record",
+                                                                   read_only=True)).value
+        custom = self.declare_parameter("custom_data_json", "{}", d(
+            description="JSON object (str -> str) for the bag's custom_data", read_only=True)).value
+        frames = self.declare_parameter("frames_topics", ["/strut/daq/frames"], d(
+            description="Float64MultiArray frame topics whose sample_index is checked for gaps", read_only=True)).value
+        if not self.bag_path:
+            raise HwConfigError("parameter bag_path: required (the bag directory to create)")
+        try:
+            custom_data = json.loads(custom)
+        except json.JSONDecodeError as exc:
+            raise HwConfigError(f"parameter custom_data_json: not JSON ({exc.msg})") from None
+        if not isinstance(custom_data, dict) or not all(isinstance(v, str) for v in custom_data.values()):
+            raise HwConfigError("parameter custom_data_json: must be a JSON object of string values")
+        self.topics = [t if t.startswith("/") else f"/strut/{t}" for t in topics]
+        self.frames_topics = {t if t.startswith("/") else f"/strut/{t}" for t in frames}
+        custom_data.setdefault("recorder", "mr_strut_hw.recorder_node")
+        custom_data["recorded_topics"] = json.dumps(self.topics)
+        self.writer = BagWriter(self.bag_path, custom_data)  # BagError if the path exists
+        self.gaps = {t: GapCounter() for t in self.frames_topics if t in self.topics}
+        self.counts = {t: 0 for t in self.topics}
+        self._q: queue.SimpleQueue[tuple[str, int, bytes] | None] = queue.SimpleQueue()
+        self._pending: dict[str, str] = {}
+        self._subs: dict[str, Any] = {}
+        for t in self.topics:
+            mt = topic_type(t)
+            if mt is None:
+                self._pending[t] = ""
+            else:
+                self._subscribe(t, mt)
+        self._writer_thread = threading.Thread(target=self._write_loop, name="bag-writer", daemon=True)
+        self._writer_thread.start()
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.create_timer(1.0, self._diagnostics)
+        if self._pending:
+            self.create_timer(0.5, self._discover)
+        self.write_errors = 0
+        self.get_logger().info(f"recording {len(self.topics)} topics to {self.writer.path}")
+
+    def _subscribe(self, topic: str, msgtype: str) -> None:
+        cls = get_message(msgtype)
+        name = topic.rsplit("/", 1)[-1]
+        if topic in self.frames_topics:
+            qos = QoSProfile(depth=FRAMES_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+        elif any(topic.endswith(s) for s in SENSOR_TOPICS) or name in SENSOR_TOPICS:
+            qos = qos_profile_sensor_data
+        else:
+            qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+        preset = "sensor_data" if qos is qos_profile_sensor_data else "reliable"
+        self.writer.add_topic(topic, msgtype, preset)
+
+        def cb(raw: bytes, topic: str = topic) -> None:
+            self._q.put((topic, time.time_ns(), raw))
+
+        self._subs[topic] = self.create_subscription(cls, topic, cb, qos, raw=True)
+
+    def _discover(self) -> None:
+        if not self._pending:
+            return
+        known = dict(self.get_topic_names_and_types())
+        for t in list(self._pending):
+            if t in known and known[t]:
+                self._pending.pop(t)
+                self._subscribe(t, known[t][0])
+                self.get_logger().info(f"recording {t} ({known[t][0]})")
+
+    def _write_loop(self) -> None:
+        while True:
+            item = self._q.get()
+            if item is None:
+                return
+            topic, stamp, raw = item
+            try:
+                self.writer.write(topic, stamp, raw)
+                self.counts[topic] += 1
+            except BagError as exc:
+                self.write_errors += 1
+                if self.write_errors <= 3:
+                    self.get_logger().error(str(exc))
+                continue
+            g = self.gaps.get(topic)
+            if g is not None:
+                try:
+                    missing = g.add(frame_indices(raw, topic))
+                except (FrameError, ValueError) as exc:
+                    g.bad_frames += 1
+                    if g.bad_frames <= 3:
+                        self.get_logger().error(f"{topic}: {exc}")
+                    continue
+                if missing:
+                    self.get_logger().warn(f"{topic}: {missing} samples missing before index "
+                                           f"{g.last_index}", throttle_duration_sec=1.0)
+
+    def _diagnostics(self) -> None:
+        st = DiagnosticStatus(name="/strut/mr_strut_recorder: bag", hardware_id="mr_strut_hw/recorder")
+        lost = sum(g.samples_missing for g in self.gaps.values())
+        st.level = DiagnosticStatus.WARN if lost or self.write_errors else DiagnosticStatus.OK
+        st.message = f"{sum(self.counts.values())} messages, {lost} samples missing"
+        vals = {"bag_path": str(self.writer.path), "messages": str(sum(self.counts.values())),
+                "queue": str(self._q.qsize()), "write_errors": str(self.write_errors)}
+        for t, g in self.gaps.items():
+            vals[f"{t}: gaps"] = str(g.gaps)
+            vals[f"{t}: samples_missing"] = str(g.samples_missing)
+            vals[f"{t}: samples"] = str(g.samples)
+        st.values = [KeyValue(key=k, value=v) for k, v in vals.items()]
+        arr = DiagnosticArray(status=[st])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.diag_pub.publish(arr)
+
+    def finish(self) -> None:
+        """Drain the queue and finalise the bag (custom_data gets the gap counts)."""
+        for sub in list(self._subs.values()):
+            self.destroy_subscription(sub)
+        self._subs.clear()
+        self._q.put(None)
+        self._writer_thread.join(timeout=30.0)
+        self.writer.set_custom_data("sample_index_gaps", json.dumps({t: g.summary() for t, g in self.gaps.items()},
+                                                                    sort_keys=True))
+        self.writer.set_custom_data("message_counts", json.dumps(self.counts, sort_keys=True))
+        path = self.writer.close()
+        for t, g in self.gaps.items():
+            text = (f"{t}: {g.frames} frames, {g.samples} samples, {g.gaps} gaps, {g.samples_missing} samples "
+                    f"missing, indices {g.first_index}..{g.last_index}")
+            (self.get_logger().warn if g.samples_missing else self.get_logger().info)(text)
+        self.get_logger().info(f"bag closed: {path} ({sum(self.counts.values())} messages)")
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = list(sys.argv if argv is None else argv)
+    # refuse an existing bag before any ROS set-up (also checked by BagWriter itself)
+    for k, a in enumerate(args):
+        if a.startswith("bag_path:="):
+            p = Path(a.split(":=", 1)[1])
+            if p.exists():
+                print(f"recorder_node: error: {p}: exists already; a bag is never overwritten", file=sys.stderr)
+                return 2
+    return run_node(RecorderNode, "recorder_node", args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
