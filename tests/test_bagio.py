@@ -767,6 +767,10 @@ def test_multiarray_layout_change_is_an_error() -> None:
         decode_float64_multiarray([a[:-3]])
     with pytest.raises(BagError, match="not a plain CDR"):
         decode_float64_multiarray([b"\x07\x07\x00\x00" + a[4:]])
+    one = bytes(TS.serialize_cdr(T["std_msgs/msg/Float64"](data=1.5), FLOAT64))
+    assert decode_float64([one + b"\x00" * 3]).value[0] == 1.5  # end padding rosbags also accepts
+    with pytest.raises(BagError, match="unexpected bytes"):
+        decode_float64([one + b"\x00" * 4])
 
 
 @pytest.mark.parametrize("little_endian", [True, False])

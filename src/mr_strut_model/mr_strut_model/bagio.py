@@ -9,14 +9,23 @@ Reading (:func:`read_bag`) accepts
   from the storage files,
 * a bare ``.mcap`` or ``.db3`` file.
 
-Messages are always read from the storage files themselves, file by file, with rosbags' storage
-readers, and merged by timestamp.  rosbags' ``DirectoryReader`` is not used: it pairs the topics
-of ``metadata.yaml`` with the storage's connections by comparing the full offered QoS, and for
-real bags whose metadata QoS differs from the storage's (the fixtures ``talker``, ``convert_a``,
-sqlite3 ``convert_b``) it silently yields no messages.  :func:`read_bag` reports such a
-mismatch in :attr:`BagContents.notes` and reads the messages regardless.  An MCAP file without
-footer (a recorder killed hard) cannot be opened by rosbags; it is streamed with the ``mcap``
-library instead, which recovers every complete chunk.
+Messages are always read from the storage files themselves, file by file, and merged by
+timestamp.  rosbags' ``DirectoryReader`` is not used: it pairs the topics of ``metadata.yaml``
+with the storage's connections by comparing the full offered QoS, and for real bags whose
+metadata QoS differs from the storage's (the fixtures ``talker``, ``convert_a``, sqlite3
+``convert_b``, ``empty_bag``) it silently yields no messages.  :func:`read_bag` reports such a
+mismatch in :attr:`BagContents.notes` and reads the messages regardless.  Per storage file:
+
+* finished MCAP: indexed by rosbags, messages walked straight from the chunk index (same order
+  and bytes as rosbags' McapReader, about twice as fast);
+* MCAP without footer (a recorder killed hard): rosbags cannot open it; it is streamed with the
+  ``mcap`` library, which recovers every complete chunk;
+* sqlite3: rosbags' reader; it opens the database immutable, which ignores a write-ahead log,
+  so a non-empty ``-wal`` (recorder died) is first merged into a temporary copy.
+
+Types for deserialization: ROS 2 Jazzy plus the definitions the bag carries (service events are
+rebuilt from their stored ``.srv`` text); a bag definition that does not fit its data (rosbag2's
+sqlite3 ``talker`` stores ``uint8 level`` for Log) falls back to Jazzy's.
 
 Only CDR serialization is accepted: any other ``serialization_format`` raises :class:`BagError`.
 
@@ -35,8 +44,8 @@ so the target path only ever holds a complete bag.  Crash behaviour:
   :func:`recover_bag` turns it into a complete bag.
 
 Array helpers decode the project's topics into numpy arrays directly from the CDR bytes after
-validating each payload's layout against a parsed template (a 60 s, 10 kHz campaign loads in well
-under a second); the first message of every layout is cross-checked against rosbags'
+validating each payload's layout against a parsed template (a 60 s, 10 kHz campaign bag loads in
+about a second); the first message of every layout is cross-checked against rosbags'
 deserializer.  Frames on ``daq/frames`` / ``model/frames`` keep the raw Float64MultiArray layout
 (:class:`MultiArrayBatch`); :meth:`BagContents.frames` applies :mod:`.frames` to label the
 channels.  This module imports no rclpy.
@@ -1155,7 +1164,7 @@ class _Cursor:
         return self.string()
 
     def finish(self) -> None:
-        if len(self.buf) - self.pos >= 8:
+        if len(self.buf) - self.pos >= 4:  # up to 3 bytes of end padding, as rosbags accepts
             raise BagError(f"{self.where}: {len(self.buf) - self.pos} unexpected bytes after the message")
 
 
@@ -1256,6 +1265,14 @@ def _merged(ranges: Iterable[tuple[int, int]]) -> list[tuple[int, int]]:
         else:
             out.append((a, b))
     return out
+
+
+def _reference(typestore: Any, payload: bytes, msgtype: str, where: str, index: int) -> Any:
+    """rosbags' reading of one payload, for the cross-check of the fast decoders."""
+    try:
+        return typestore.deserialize_cdr(payload, msgtype)
+    except Exception as exc:  # noqa: BLE001 - SerdeError and friends
+        raise BagError(f"{where}: message {index}: rosbags cannot deserialize it: {_one_line(exc)}") from None
 
 
 def _sig_text(sig: Any) -> str:
@@ -1417,7 +1434,7 @@ def decode_float64_multiarray(payloads: Sequence[bytes], timestamps_ns: Sequence
     batch = MultiArrayBatch(ts, dims, int(data_offset), out["data"])
     if typestore is not None:
         for i in firsts:
-            ref = typestore.deserialize_cdr(payloads[i], FLOAT64_MULTIARRAY)
+            ref = _reference(typestore, payloads[i], FLOAT64_MULTIARRAY, where, i)
             ref_dims = tuple((d.label, int(d.size), int(d.stride)) for d in ref.layout.dim)
             if (ref_dims != dims or int(ref.layout.data_offset) != batch.data_offset
                     or not _same(ref.data, batch.data[i])):
@@ -1437,7 +1454,7 @@ def decode_joint_state(payloads: Sequence[bytes], timestamps_ns: Sequence[int] |
                             out["position"], out["velocity"], out["effort"])
     if typestore is not None:
         for i in firsts:
-            ref = typestore.deserialize_cdr(payloads[i], JOINT_STATE)
+            ref = _reference(typestore, payloads[i], JOINT_STATE, where, i)
             ok = (tuple(ref.name) == batch.names
                   and ref.header.stamp.sec * _NS_PER_S + ref.header.stamp.nanosec == batch.stamp_ns[i]
                   and _same(ref.position, batch.position_m[i]) and _same(ref.velocity, batch.velocity_m_s[i])
@@ -1458,7 +1475,7 @@ def decode_fluid_pressure(payloads: Sequence[bytes], timestamps_ns: Sequence[int
                                out["fluid_pressure"][:, 0], out["variance"][:, 0])
     if typestore is not None:
         for i in firsts:
-            ref = typestore.deserialize_cdr(payloads[i], FLUID_PRESSURE)
+            ref = _reference(typestore, payloads[i], FLUID_PRESSURE, where, i)
             ok = (ref.header.stamp.sec * _NS_PER_S + ref.header.stamp.nanosec == batch.stamp_ns[i]
                   and _same(ref.fluid_pressure, batch.fluid_pressure_pa[i])
                   and _same(ref.variance, batch.variance_pa2[i]))
@@ -1477,7 +1494,7 @@ def decode_float64(payloads: Sequence[bytes], timestamps_ns: Sequence[int] | np.
     batch = Float64Batch(ts, out["data"][:, 0])
     if typestore is not None:
         for i in firsts:
-            if not _same(typestore.deserialize_cdr(payloads[i], FLOAT64).data, batch.value[i]):
+            if not _same(_reference(typestore, payloads[i], FLOAT64, where, i).data, batch.value[i]):
                 raise BagError(f"{where}: message {i}: fast decoder disagrees with rosbags")
     return batch
 

@@ -277,8 +277,9 @@ def format_inspection(info: dict[str, Any]) -> str:
     if info["custom_data"]:
         lines.append("  custom_data:")
         for key, value in sorted(info["custom_data"].items()):
-            text = value if "\n" not in value.strip() and len(value) <= 100 else (
-                value.strip().splitlines()[0][:80] + f" ... ({len(value)} chars)")
+            one = value.strip()
+            text = one if "\n" not in one and len(one) <= 100 else (
+                (one.splitlines()[0][:80] if one else "") + f" ... ({len(value)} chars)")
             lines.append(f"    {key}: {text}")
     for note in info["notes"]:
         lines.append(f"  note: {note}")
