@@ -54,6 +54,7 @@ EVAL_RATE_HZ = 2000.0
 FULL_RATE_KINDS = ("step_velocity", "current_step")
 MAX_FIT_STEP_S = 100e-6
 FD_STEP = 2e-3
+JAC_DECIMATION = 2
 
 
 @dataclass
@@ -88,12 +89,27 @@ def fit_step_s(params: ParameterSet, runs: Sequence[TestRun], margin: float = 1.
     beta = 0.3 GPa this gives 100 us, whose outputs differ from the 25 us reference by ~1e-4 of
     a channel's spread; at 1.7 GPa it gives the 25 us the reference uses.
     """
+    tau_c = fastest_pole_s(params, runs) / margin
+    return float(min(MAX_FIT_STEP_S, max(10e-6, 0.5 * tau_c)))
+
+
+def fastest_pole_s(params: ParameterSet, runs: Sequence[TestRun]) -> float:
+    """tau_c = v2 R_N / beta [s] at the smallest chamber-2 volume the runs reach (physics.md section 1)."""
     v = params.values
     x_max = max((float(np.max(r.displacement_m)) for r in runs), default=0.0)
     v2 = max(v["v20_m3"] - v["a2i_m2"] * x_max, 0.2 * v["v20_m3"])
     r_n = 12.0 * v["mu_pa_s"] * v["l_m"] / (v["b_m"] * v["h_m"] ** 3)
-    tau_c = v2 * r_n / (v["beta_pa"] * margin)
-    return float(min(MAX_FIT_STEP_S, max(10e-6, 0.5 * tau_c)))
+    return float(v2 * r_n / v["beta_pa"])
+
+
+def decimated(run: TestRun, k: int) -> TestRun:
+    """Every k-th sample of a run (input for the cheaper finite-difference Jacobian)."""
+    def cut(a: np.ndarray | None) -> np.ndarray | None:
+        return None if a is None else np.ascontiguousarray(a[::k])
+
+    return TestRun(run.name, cut(run.time_s), cut(run.displacement_m), cut(run.velocity_m_s), cut(run.current_a),
+                   cut(run.p_fluid_pa), cut(run.p_gas_pa), cut(run.force_n), cut(run.current_cmd_a), run.kind,
+                   run.meta)
 
 
 def simulate_run(params: ParameterSet, run: TestRun, max_step_s: float = MAX_STEP_S) -> Prediction:
@@ -644,6 +660,12 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
     tr = _Transform.build(params, free)
     step = fit_step_s(params, runs)
     timing: dict[str, float] = {}
+    # Finite-difference Jacobians on every JAC_DECIMATION-th input sample at that multiple of the
+    # step, when it stays within the fastest pole (RK4 is stable to 2.8 tau_c; a Jacobian column
+    # needs a few per cent, not the outputs' 1e-4): half the cost of the Jacobian.
+    kd = JAC_DECIMATION if JAC_DECIMATION * step <= fastest_pole_s(params, runs) / 1.5 else 1
+    jruns = [decimated(r, kd) for r in runs] if kd > 1 else runs
+    jidx = [np.minimum(ix // kd, jr.n - 1) for ix, jr in zip(idx, jruns)]
 
     def pset(z: np.ndarray) -> ParameterSet:
         ps = params.copy()
@@ -659,7 +681,8 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
     n_f = [0]
     n_jac = [0]
     bar = Progress(f"refine {len(free)} parameters", total=max_nfev * (1 + len(free)), enabled=progress)
-    with CampaignEvaluator(runs, idx, params.effects, step, workers) as ev:
+    with CampaignEvaluator(runs, idx, params.effects, step, workers) as ev, \
+            CampaignEvaluator(jruns, jidx, params.effects, step * kd, workers) as jev:
         def outputs(z: np.ndarray) -> list[np.ndarray]:
             key = np.asarray(z, float).tobytes()
             if key not in cache:
@@ -680,6 +703,9 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
             lo, hi = tr.bounds()
             jobs: list[tuple[int, ParameterSet]] = []
             cols: list[tuple[int, int, float]] = []
+            if kd > 1:  # the base point on the Jacobian's own grid
+                ps0 = pset(z)
+                base = jev.evaluate([(i, ps0) for i in range(len(runs))])
             for j, n in enumerate(free):
                 h = FD_STEP if z[j] + FD_STEP <= hi[j] else -FD_STEP
                 zz = z.copy()
@@ -689,8 +715,8 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
                     if _depends(n, r):
                         cols.append((j, i, h))
                         jobs.append((i, ps))
-            outs = ev.evaluate(jobs)
-            blocks = [np.zeros((b.size, len(free))) for b in resid_blocks(base)]
+            outs = jev.evaluate(jobs)
+            blocks = [np.zeros((m.size, len(free))) for m in meas]
             for (j, i, h), o in zip(cols, outs):
                 d = np.stack([(o[ci[c]] - base[i][ci[c]]) / sigma[c] for c in chans[i]]) * wrun[i] / h
                 blocks[i][:, j] = -d.ravel()
@@ -736,9 +762,11 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
             jz = jac(sol.x)
         rz = fun(sol.x)
         timing["final_jacobian_s"] = time.perf_counter() - t0
-        timing["simulations"] = ev.n_sims
-        timing["simulated_s"] = ev.sim_seconds
-        timing["simulation_wall_s"] = ev.wall_s
+        timing["simulations"] = ev.n_sims + jev.n_sims
+        timing["simulated_s"] = ev.sim_seconds + jev.sim_seconds
+        timing["simulation_wall_s"] = ev.wall_s + jev.wall_s
+        timing["jacobian_wall_s"] = jev.wall_s if kd > 1 else float("nan")
+        timing["jacobian_decimation"] = kd
     bar.close()
     k = len(free)
     meat = np.zeros((k, k))
