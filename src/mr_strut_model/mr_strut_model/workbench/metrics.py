@@ -6,8 +6,9 @@ Conventions (MATLAB ``compare`` / ``resid``):
   (100 % is a perfect fit, 0 % is no better than the mean, negative is worse).
 * Residual whiteness: the normalised autocorrelation r_ee(k) / r_ee(0), k = 0..25, with the 99 %
   band +-2.576 / sqrt(N) of a white sequence.  Residual-input cross-correlation r_eu(k), k = -25..25,
-  normalised by sqrt(r_ee(0) r_uu(0)), with the 99 % band +-2.576 sqrt(sum_j r_ee(j) r_uu(j)) / sqrt(N)
-  ... under the null of a white residual independent of u this is 2.576 / sqrt(N).
+  normalised by sqrt(r_ee(0) r_uu(0)), with the 99 % band +-2.576 sqrt(sum_|j|<=25 r_ee(j) r_uu(j) / N)
+  (the variance of the estimate for e independent of u; 2.576 / sqrt(N) when e is white).  Both are
+  computed at most at ``RESID_RATE_HZ`` (1 kHz: 25 lags then span 25 ms, ten pressure time constants).
 * Breakdowns pool the residuals of all tests per channel and give the RMS error [SI unit of the
   channel] and the RMS relative to the channel's campaign standard deviation in each class:
   velocity band (|xdot|), coil current, compression (xdot > 5 mm/s) vs extension (xdot < -5 mm/s)
