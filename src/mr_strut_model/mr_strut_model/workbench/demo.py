@@ -1,0 +1,205 @@
+"""``mr-strut demo``: the main job (DESIGN.md): the paper's campaign on the sim twin with an effect
+hidden from the model, then the workbench loop on those recordings:
+validate -> diagnose -> add the effect it names -> refit, ending with the error ladder and the
+path of the HTML report.
+
+The campaign comes from the hardware package's campaign generator when it is installed (one bag
+per test, so bag writing, loading and segmentation are all exercised); otherwise from the model
+kernel here with the twin's sensor noise model, written as CSV runs (DESIGN.md CSV import).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shutil
+import sys
+import time
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from ..dataset import TestRun
+from ..excitation import constant_velocity, half_sine, sinusoid, stationary
+from ..params import ConfigError, ParameterSet, load_parameter_set
+from . import sensitivity as S
+
+# Sensor noise of the twin's transducers when the hw package is absent (assumed):
+# 0-21 MPa pressure transducers, ~0.02 % FS white noise; load cell ~10 N.
+NOISE_P_PA = 4.0e3
+NOISE_F_N = 10.0
+# Offsets of the baseline parameters in the twin's truth from `identified` (10-20 %, issue 4).
+TRUTH_SHIFT = {"mu_pa_s": 1.15, "tau_y_1a_pa": 0.88, "beta_pa": 1.18, "va0_m3": 0.9, "m_poly": 1.1,
+               "tau_m_s": 1.15, "i_sat_a": 1.0}
+# Plausible hidden magnitudes (issue 4) for the demo's default truth.
+DEMO_MAGNITUDE = {
+    "minor_loss": {"k_minor": 2.5},
+    "herschel_bulkley": {"n_hb": 1.4},
+    "fluid_inertia": {"inertance_kg_m4": 1.0e6},
+    "entrained_air": {"phi_air": 0.015},
+    "gas_heat_transfer": {"tau_th_s": 1.0},
+    "bypass_leakage": {"g_leak_m3_s_pa": 3.0e-11},
+    "seal_friction": {"f_coulomb_n": 200.0},
+    "cavitation": {"p_vap_pa": 2.0e3},
+    "sensor_offset": {"offset_fluid_pa": 30.0e3},
+}
+
+
+def compact_campaign(fs_hz: float = 10_000.0) -> list[TestRun]:
+    """A shorter version of the paper's campaign (about 20 s) with every test kind.
+
+    Quasi-steady compressions at four speeds and three currents (several currents at the same
+    velocities separate velocity-squared losses from shear-rate effects), both step-velocity
+    tests, two sinusoids, both half-sines and one current step; stationary holds every 12 mm.
+    """
+    runs: list[TestRun] = [stationary(step_m=12e-3, hold_s=0.8, fs_hz=fs_hz)]
+    for i in (0.0, 1.0, 2.0):
+        for v in (0.03, 0.1, 0.2, 0.4):
+            runs.append(constant_velocity(v, i, fs_hz=fs_hz))
+    for i in (0.5, 1.0):
+        runs.append(constant_velocity(0.1, i, stroke_m=0.04, ramp_s=1e-3, kind="step_velocity", fs_hz=fs_hz))
+    runs.append(sinusoid(0.025, 0.5, 0.5, fs_hz=fs_hz, cycles=1))
+    runs.append(sinusoid(0.025, 1.0, 0.0, fs_hz=fs_hz))
+    for i in (0.0, 1.0):
+        runs.append(half_sine(0.025, 3.0, i, fs_hz=fs_hz))
+    runs.append(constant_velocity(0.1, 0.5, stroke_m=0.045, kind="current_step", fs_hz=fs_hz,
+                                  current_step=(0.26, 2.0)))
+    return runs
+
+
+def truth_parameters(hidden: Sequence[str] = ("minor_loss",), magnitudes: dict | None = None,
+                     shift: dict | None = None) -> ParameterSet:
+    """`identified` moved by TRUTH_SHIFT, with the hidden effects at their magnitudes."""
+    ps = load_parameter_set("identified")
+    for k, f in (shift if shift is not None else TRUTH_SHIFT).items():
+        ps.set(k, ps[k] * f)
+    ps = ps.with_effects(list(hidden))
+    for e in hidden:
+        for k, v in ((magnitudes or {}).get(e) or DEMO_MAGNITUDE.get(e, {})).items():
+            ps.set(k, v)
+    return ps
+
+
+def synthesize(truth: ParameterSet, runs: Sequence[TestRun], seed: int = 0, noise_p_pa: float = NOISE_P_PA,
+               noise_f_n: float = NOISE_F_N, max_step_s: float = 50e-6) -> list[TestRun]:
+    """Measured runs from the truth model plus white sensor noise (seeded)."""
+    rng = np.random.default_rng(seed)
+    preds = S.simulate(truth, runs, max_step_s=max_step_s)
+    out = []
+    for r in runs:
+        p = preds[r.name]
+        m = TestRun(r.name, r.time_s, r.displacement_m, r.velocity_m_s, r.current_a,
+                    p.p_fluid_pa + rng.normal(0, noise_p_pa, r.n), p.p_gas_pa + rng.normal(0, noise_p_pa, r.n),
+                    p.force_n + rng.normal(0, noise_f_n, r.n), r.current_a.copy(), r.kind, dict(r.meta))
+        out.append(m)
+    return out
+
+
+def _write_csv_campaign(runs: Sequence[TestRun], out: Path) -> None:
+    from ..io_csv import write_run
+
+    out.mkdir(parents=True, exist_ok=True)
+    for r in runs:
+        write_run(out / f"{r.name}.csv", r)
+
+
+def _hw_campaign(truth: ParameterSet, out: Path, seed: int, quiet: bool) -> bool:
+    """Bags from the hw package's campaign generator, when it is there; False if not."""
+    try:
+        from mr_strut_hw import campaign as hwc  # type: ignore[import-not-found]
+    except Exception:
+        return False
+    fn = getattr(hwc, "generate_campaign", None) or getattr(hwc, "write_campaign", None)
+    if fn is None:
+        return False
+    try:
+        fn(out, params=truth, seed=seed)
+    except TypeError:
+        return False
+    return any(out.iterdir())
+
+
+def ladder_lines(rows: list[tuple[str, dict]]) -> list[str]:
+    lines = [f"{'model':<40} {'p_fluid':>9} {'p_gas':>9} {'force':>9}   (campaign NRMSE; fit % = 100 (1 - NRMSE))"]
+    for label, nr in rows:
+        cells = []
+        for ch in ("p_fluid", "p_gas", "force"):
+            v = nr.get(ch)
+            cells.append(f"{v:9.4f}" if v is not None else f"{'-':>9}")
+        lines.append(f"{label:<40} {' '.join(cells)}")
+    return lines
+
+
+def main(args: argparse.Namespace) -> int:
+    from ..effects import get_effect
+    from .diagnose import diagnose, format_result
+
+    hidden = [h.strip() for h in str(args.hidden).split(",") if h.strip()]
+    for h in hidden:
+        get_effect(h)
+    quiet = bool(args.quiet)
+    say = (lambda s: None) if quiet else (lambda s: print(s, flush=True))
+    out = Path(args.out)
+    t_start = time.perf_counter()
+    truth = truth_parameters(hidden)
+    work = out.with_name(out.name + ".tmp")
+    if work.exists():
+        shutil.rmtree(work)
+    work.mkdir(parents=True)
+    data_dir = work / "campaign"
+    data_dir.mkdir()
+    say(f"demo: sim twin with hidden effect(s) {', '.join(hidden)}; baseline parameters moved 10-20 % from "
+        f"'identified'")
+    t0 = time.perf_counter()
+    if _hw_campaign(truth, data_dir, 0, quiet):
+        source = "bags from mr_strut_hw.campaign"
+    else:
+        runs = synthesize(truth, compact_campaign(), seed=0)
+        _write_csv_campaign(runs, data_dir)
+        source = "CSV runs from the model kernel + sensor noise"
+    say(f"campaign: {source} -> {data_dir} ({time.perf_counter() - t0:.1f} s)")
+    from .loading import load_campaign
+
+    runs = load_campaign([data_dir])
+    start = load_parameter_set("identified")
+    prog = None if quiet else S.Progress(quiet=False, stream=sys.stdout)
+    t0 = time.perf_counter()
+    res = diagnose(runs, start, progress=prog)
+    say(f"diagnose ({time.perf_counter() - t0:.1f} s):")
+    say(format_result(res))
+    (work / "diagnose.json").write_text(json.dumps(res, indent=2) + "\n")
+    rows = []
+    first = next((c for c in res["candidates"]), None)
+    if first is not None:
+        rows.append(("baseline (refit, no effects)", first["nrmse_before"]))
+    added: list[str] = []
+    for e in res["verdict"]["missing"]:
+        c = next(c for c in res["candidates"] if c["effect"] == e)
+        added.append(e)
+        rows.append(("+ " + " + ".join(added), c["nrmse_after"]))
+    report_path = None
+    try:
+        from .report import write_report
+
+        t0 = time.perf_counter()
+        report_path = write_report(runs, work / "report", diagnosis=res, start=start, quiet=quiet)
+        say(f"report ({time.perf_counter() - t0:.1f} s)")
+    except ImportError:
+        pass
+    if out.exists():
+        shutil.rmtree(out)
+    work.rename(out)
+    print("\nerror ladder:")
+    print("\n".join(ladder_lines(rows)))
+    found = res["verdict"]["missing"]
+    print(f"hidden: {', '.join(hidden)}; diagnosis names: {', '.join(found) or 'none'}"
+          + ("  [match]" if found[:len(hidden)] and set(found[:len(hidden)]) == set(hidden) else "  [MISMATCH]"))
+    if report_path is not None:
+        print(f"report: {out / 'report' / 'index.html'}")
+    print(f"total {time.perf_counter() - t_start:.1f} s")
+    return 0 if math.isfinite(0.0) else 1
+
+
+__all__ = ["compact_campaign", "truth_parameters", "synthesize", "main", "ConfigError"]

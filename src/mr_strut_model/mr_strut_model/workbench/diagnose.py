@@ -1,0 +1,601 @@
+"""``mr-strut diagnose``: which effect of physics.md section 4 does the data need?
+
+For each effect, at the current fitted model (the baseline, then the baseline plus the effects
+added so far):
+
+1. **Score (Lagrange-multiplier) test.**  The effect's signature Z (d outputs / d fitted
+   parameters at neutral, ``sensitivity.effect_signatures``) is tested against the weighted
+   residual r of the fitted model, with the fitted parameters' sensitivities X as nuisance
+   columns projected out: S = (M_X Z)' r, M_X = I - X X^+.  Its covariance is the Newey-West
+   (Bartlett) HAC estimate of u_t = (M_X Z)_t r_t within each run and channel, because
+   simulation residuals are autocorrelated; LM = S' V^-1 S ~ chi2(k).  Effects whose strength
+   can move one way only from neutral get the one-sided normal test.  The level is
+   ALPHA / (number of effects) (Bonferroni).
+2. **Refit** with the effect's parameters plus the free baseline parameters on the training
+   tests (``sensitivity.lm_fit``), judged by the BIC with an effective sample size
+   n_eff = n / tau_int (tau_int: integrated autocorrelation time of the residual), and by the
+   error on tests held out of the fit.
+3. **Greedy**: the significant effect with the lowest BIC is added, and the loop repeats
+   until no effect is significant.  Effects whose refits the BIC cannot tell apart (|BIC
+   difference| < 10, "very strong" on the Kass-Raftery scale) are reported as an ambiguous
+   group with the experiment that would separate them.
+
+No threshold here is tuned to a data set: ALPHA, the BIC margin and the held-out rule are
+statistical conventions, and the noise level is estimated from the data.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import stats
+
+from ..dataset import CHANNELS, TestRun
+from ..effects import all_effects, get_effect
+from ..params import ParameterSet, load_parameter_set
+from . import sensitivity as S
+
+ALPHA = 1e-3                 # family-wise level of the score tests (Bonferroni over the effects)
+BIC_MARGIN = 10.0            # "very strong" evidence (Kass & Raftery 1995)
+HELDOUT_Z = 2.0              # held-out error may not rise by more than 2 standard errors
+SCREEN_P = 0.01              # score tests below this (uncorrected) get a nonlinear refit
+REFIT_SECONDS = 40.0         # wall-clock cap of one candidate refit (a diverging refit is not evidence)
+MAX_LAG_EVAL = 2000          # longest HAC bandwidth, evaluation samples (2 s at 1 kHz)
+
+# Experiments that separate effects the standard campaign may confuse (physics.md section 4).
+SEPARATING_TESTS = {
+    frozenset({"minor_loss", "herschel_bulkley"}):
+        "constant-velocity compressions at several currents (0, 0.5, 1, 2 A) at the same velocities "
+        "(0.05-0.4 m/s): a minor loss K rho Q|Q|/(2 (b h)^2) is the same at every current, shear "
+        "thickening scales with the shear rate in the active gap and shrinks as the plug grows",
+    frozenset({"fluid_inertia", "entrained_air"}):
+        "velocity steps (0 -> 0.1 m/s, 1 ms ramp) at two gas pre-charges or displacements: inertia "
+        "rings at sqrt(beta / (I_h v2)) independent of pressure, entrained air slows the rise at low "
+        "pressure only",
+    frozenset({"entrained_air", "gas_heat_transfer"}):
+        "stationary holds after fast moves: heat transfer relaxes the gas pressure with tau_th at "
+        "constant displacement, entrained air does not change the held pressure",
+    frozenset({"bypass_leakage", "herschel_bulkley"}):
+        "holds under load at high current (below the yield pressure): a bypass leak lets the pressure "
+        "decay with time, a non-Newtonian index does not act without flow through the gap",
+    frozenset({"bypass_leakage", "minor_loss"}):
+        "slow constant-velocity strokes (0.005-0.01 m/s) at 2 A: a leak carries flow below the yield "
+        "pressure, a minor loss vanishes at low flow",
+    frozenset({"seal_friction", "sensor_offset"}):
+        "a stroke reversal at constant pressure: friction flips sign with velocity, an offset stays",
+    frozenset({"cavitation", "entrained_air"}):
+        "fast extensions at 1-2 A from two gas pre-charges: cavitation floors chamber 2 at the vapour "
+        "pressure regardless of charge, entrained air softens the fluid at low pressure",
+    frozenset({"gas_heat_transfer", "sensor_offset"}):
+        "long stationary holds at several displacements: heat transfer decays with tau_th, an offset "
+        "is constant in time",
+}
+
+
+def separating_test(names: Sequence[str]) -> str:
+    """The experiment that would tell these effects apart (a table, or built from signatures)."""
+    key = frozenset(names)
+    if key in SEPARATING_TESTS:
+        return SEPARATING_TESTS[key]
+    for pair, text in SEPARATING_TESTS.items():
+        if pair <= key:
+            return text
+    parts = []
+    for n in names:
+        e = get_effect(n)
+        parts.append(f"{n} shows as '{e.signature}' in {', '.join(e.shows_in)} tests")
+    return ("tests that excite one signature without the other: " + "; ".join(parts)
+            + "; vary velocity, current and pressure independently")
+
+
+# --- statistics ---------------------------------------------------------------------------------
+def _acov(u: np.ndarray, max_lag: int) -> np.ndarray:
+    """Autocovariance sums sum_t u_t u_{t+l}, l = 0..max_lag (FFT)."""
+    n = u.size
+    lag = min(max_lag, n - 1)
+    m = 1 << (2 * n - 1).bit_length()
+    f = np.fft.rfft(u, m)
+    ac = np.fft.irfft(f * np.conj(f), m)[:lag + 1]
+    out = np.zeros(max_lag + 1)
+    out[:lag + 1] = ac
+    return out
+
+
+def residual_lag(r: np.ndarray, slices: Sequence[slice], max_lag: int = MAX_LAG_EVAL) -> tuple[int, float]:
+    """HAC bandwidth L and integrated autocorrelation time tau_int of a segmented residual.
+
+    The pooled autocorrelation rho(l) over the (run, channel) segments; L is twice the first lag
+    where rho < 0.05 (at least 2), tau_int = 1 + 2 sum_{l<=L} (1 - l/(L+1)) rho(l).
+    """
+    ac = np.zeros(max_lag + 1)
+    for s in slices:
+        seg = r[s]
+        if seg.size > 2:
+            ac += _acov(seg - seg.mean(), max_lag)
+    if ac[0] <= 0:
+        return 2, 1.0
+    rho = ac / ac[0]
+    below = np.nonzero(rho < 0.05)[0]
+    first = int(below[0]) if below.size else max_lag
+    lag = int(min(max_lag, max(2, 2 * first)))
+    w = 1.0 - np.arange(1, lag + 1) / (lag + 1.0)
+    tau = 1.0 + 2.0 * float(np.sum(w * rho[1:lag + 1]))
+    return lag, float(max(tau, 1.0))
+
+
+def hac_cov(u: np.ndarray, slices: Sequence[slice], lag: int) -> np.ndarray:
+    """Newey-West (Bartlett) covariance of sum_t u_t, u (n, k), no cross-segment lags."""
+    k = u.shape[1]
+    v = np.zeros((k, k))
+    w = 1.0 - np.arange(0, lag + 1) / (lag + 1.0)
+    for s in slices:
+        seg = u[s]
+        n = seg.shape[0]
+        if n == 0:
+            continue
+        v += seg.T @ seg
+        for j in range(1, min(lag, n - 1) + 1):
+            g = seg[j:].T @ seg[:-j]
+            v += w[j] * (g + g.T)
+    return v
+
+
+def hac_cov_fast(u: np.ndarray, slices: Sequence[slice], lag: int) -> np.ndarray:
+    """As :func:`hac_cov` via FFT cross-covariances (fast for long bandwidths)."""
+    k = u.shape[1]
+    v = np.zeros((k, k))
+    w = 1.0 - np.arange(0, lag + 1) / (lag + 1.0)
+    for s in slices:
+        seg = u[s]
+        n = seg.shape[0]
+        if n < 2:
+            continue
+        m = 1 << (2 * n - 1).bit_length()
+        f = np.fft.rfft(seg, m, axis=0)
+        L = min(lag, n - 1)
+        for a in range(k):
+            for b in range(a, k):
+                cc = np.fft.irfft(f[:, a] * np.conj(f[:, b]), m)
+                # cc[l] = sum_t u_a[t+l] u_b[t]; negative lags at the end
+                tot = cc[0] + float(np.sum(w[1:L + 1] * (cc[1:L + 1] + cc[m - L:][::-1])))
+                v[a, b] += tot
+                if b != a:
+                    v[b, a] += tot
+    return v
+
+
+@dataclass
+class ScoreResult:
+    stat: float
+    df: int
+    p_value: float
+    z: float
+    explained: float   # share of the signature the nuisance columns explain (collinearity)
+
+
+def score_test(r: np.ndarray, x: np.ndarray, z: np.ndarray, slices: Sequence[slice], lag: int,
+               one_sided: bool, r_var: np.ndarray | None = None) -> ScoreResult:
+    """LM test of the columns z against residual r with nuisance columns x (all weighted).
+
+    The HAC covariance is taken from u_t = (M_X z)_t e_t with e = r (restricted residual, the
+    classical LM form) or, when given, e = r_var: the residual of the refit with the effect, which
+    is asymptotically the same under the null and is not inflated by the very misfit the effect
+    explains under the alternative (a robust LM form).
+    """
+    if x.shape[1]:
+        q, _ = np.linalg.qr(x)
+        zp = z - q @ (q.T @ z)
+        rp = r - q @ (q.T @ r)
+    else:
+        zp, rp = z, r
+    nz = float(np.sum(z * z))
+    explained = 1.0 - float(np.sum(zp * zp)) / nz if nz > 0 else 1.0
+    s = zp.T @ rp
+    e = rp if r_var is None else (r_var - q @ (q.T @ r_var) if x.shape[1] else r_var)
+    u = zp * e[:, None]
+    u = u - u.mean(axis=0)
+    v = hac_cov_fast(u, slices, lag)
+    k = z.shape[1]
+    if k == 1:
+        var = float(v[0, 0])
+        zval = float(s[0] / math.sqrt(var)) if var > 0 else 0.0
+        stat = zval * zval
+        p = float(stats.norm.sf(zval)) if one_sided else float(stats.chi2.sf(stat, 1))
+        return ScoreResult(stat, 1, p, zval, explained)
+    vinv = np.linalg.pinv(v)
+    stat = float(s @ vinv @ s)
+    return ScoreResult(stat, k, float(stats.chi2.sf(stat, k)), math.sqrt(max(stat, 0.0)), explained)
+
+
+def nrmse_channels(y: np.ndarray, yhat: np.ndarray, camp: S.Campaign, runs: set[str] | None = None
+                   ) -> dict[str, float | None]:
+    """Pooled NRMSE ||y - yhat|| / ||y - mean(y)|| per channel over the runs (DESIGN.md)."""
+    out: dict[str, float | None] = {c: None for c in CHANNELS}
+    for c in camp.channels:
+        m = camp.channel_mask(c, runs)
+        if not m.any():
+            continue
+        yy = y[m]
+        den = float(np.linalg.norm(yy - yy.mean()))
+        out[c] = float(np.linalg.norm(yy - yhat[m]) / den) if den > 0 else None
+    return out
+
+
+def heldout_split(runs: Sequence[TestRun]) -> set[str]:
+    """Every third test (campaign order) of each kind that has three or more (stratified, deterministic)."""
+    by_kind: dict[str, list[str]] = {}
+    for r in runs:
+        by_kind.setdefault(r.kind or str(r.meta.get("test_kind", "unknown")), []).append(r.name)
+    held: set[str] = set()
+    for names in by_kind.values():
+        if len(names) >= 3:
+            held.update(names[1::3])
+    return held
+
+
+# --- the diagnosis ---------------------------------------------------------------------------------
+@dataclass
+class Candidate:
+    effect: str
+    round: int
+    score: ScoreResult
+    rank: int
+    refit: str = "none"
+    significant: bool = False
+    nrmse_before: dict = field(default_factory=dict)
+    nrmse_after: dict = field(default_factory=dict)
+    parameters: dict = field(default_factory=dict)
+    delta_bic: float | None = None
+    bic: float | None = None
+    n_eff: float | None = None
+    heldout_before: float | None = None
+    heldout_after: float | None = None
+    heldout_z: float | None = None
+    fit: S.FitResult | None = None
+
+    def to_json(self) -> dict:
+        return {
+            "effect": self.effect,
+            "significant": bool(self.significant),
+            "nrmse_before": self.nrmse_before,
+            "nrmse_after": self.nrmse_after,
+            "parameters": self.parameters,
+            "score_stat": _f(self.score.stat),
+            "score_df": self.score.df,
+            "score_z": _f(self.score.z),
+            "p_value": _f(self.score.p_value),
+            "p_threshold": None,
+            "collinear_with_model": _f(self.score.explained),
+            "delta_bic": _f(self.delta_bic),
+            "n_eff": _f(self.n_eff),
+            "heldout_nrmse_before": _f(self.heldout_before),
+            "heldout_nrmse_after": _f(self.heldout_after),
+            "heldout_z": _f(self.heldout_z),
+            "refit": self.refit,
+            "round": self.round,
+            "rank_in_round": self.rank,
+        }
+
+
+def _f(v: float | None) -> float | None:
+    if v is None or not math.isfinite(float(v)):
+        return None
+    return float(v)
+
+
+def _weighted_rms(y: np.ndarray, yhat: np.ndarray, m: np.ndarray) -> float:
+    d = (y - yhat)[m]
+    return float(math.sqrt(np.mean(d * d))) if d.size else math.nan
+
+
+def _heldout_nrmse(y: np.ndarray, yhat: np.ndarray, camp: S.Campaign, held: set[str]) -> float | None:
+    """Held-out error: mean over channels of the pooled NRMSE on the held-out tests."""
+    if not held:
+        return None
+    vals = [v for v in nrmse_channels(y, yhat, camp, held).values() if v is not None]
+    return float(np.mean(vals)) if vals else None
+
+
+def _refit_worker(args: tuple) -> S.FitResult:
+    probe, free, y_probe, jac0, mask, max_nfev = args
+    assert S._WORKER_CAMPAIGN is not None
+    ev = S.Evaluator(S._WORKER_CAMPAIGN, workers=1)
+    return S.lm_fit(ev, probe, free, y0=y_probe, jac0=jac0, mask=mask, max_nfev=max_nfev, max_seconds=REFIT_SECONDS)
+
+
+class Diagnoser:
+    """The greedy diagnosis on one campaign (see module docstring)."""
+
+    def __init__(self, runs: Sequence[TestRun], start: ParameterSet, progress: Callable[[str], None] | None = None,
+                 alpha: float = ALPHA, max_effects: int = 3, max_refits: int = 3, refit_nfev: int = 14,
+                 base_nfev: int = 40, workers: int | None = None, effects: Sequence[str] | None = None,
+                 heldout: bool = True):
+        self.camp = S.Campaign.build(runs)
+        if not self.camp.channels:
+            raise ValueError("no measured channel common to all runs")
+        self.start = start
+        self.progress = progress or (lambda s: None)
+        self.effects = [e for e in (effects or list(all_effects())) if e not in start.effects]
+        self.alpha = alpha
+        self.level = alpha / max(1, len(self.effects))
+        self.max_effects = max_effects
+        self.max_refits = max_refits
+        self.refit_nfev = refit_nfev
+        self.base_nfev = base_nfev
+        self.ev = S.Evaluator(self.camp, workers)
+        self.held = heldout_split(self.camp.runs) if heldout else set()
+        self.train = self.camp.run_mask({r.name for r in self.camp.runs} - self.held)
+        self.hmask = self.camp.run_mask(self.held)
+        self.timing: dict[str, float] = {}
+
+    def free_of(self, ps: ParameterSet) -> tuple[str, ...]:
+        free = list(S.BASE_FREE)
+        for e in ps.effects:
+            free.extend(p for p in get_effect(e).fitted if p not in free)
+        return tuple(free)
+
+    def _tick(self, key: str, t0: float) -> None:
+        self.timing[key] = self.timing.get(key, 0.0) + time.perf_counter() - t0
+
+    def run(self) -> dict:
+        try:
+            return self._run()
+        finally:
+            self.ev.close()
+
+    def _stats_model(self, fit_res: S.FitResult, n_params: int, lag_tau: tuple[int, float]) -> tuple[float, float]:
+        """(BIC, n_eff) of a fit on the training samples."""
+        n = int(self.train.sum())
+        n_eff = max(n / lag_tau[1], float(len(self.camp.runs)))
+        sigma2 = fit_res.ssr / n
+        return n_eff * math.log(max(sigma2, 1e-300)) + n_params * math.log(n_eff), n_eff
+
+    def _run(self) -> dict:
+        camp, y = self.camp, self.camp.y
+        t0 = time.perf_counter()
+        free = self.free_of(self.start)
+        self.progress(f"diagnose: {len(camp.runs)} tests, {camp.n} samples at ~{S.EVAL_RATE_HZ:g} Hz, "
+                      f"{len(self.held)} held out; fitting the baseline ({', '.join(free)})")
+        model = S.lm_fit(self.ev, self.start, free, mask=self.train, max_nfev=self.base_nfev,
+                         progress=self.progress)
+        self._tick("baseline fit", t0)
+        missing: list[str] = []
+        ambiguous: list[dict] = []
+        cands: dict[str, Candidate] = {}
+        remaining = list(self.effects)
+        rnd = 0
+        while remaining and len(missing) < self.max_effects:
+            rnd += 1
+            t0 = time.perf_counter()
+            ps = model.params
+            free = self.free_of(ps)
+            yhat = model.yhat
+            x = S.jacobian(self.ev, ps, free, yhat)
+            self._tick("nuisance Jacobian", t0)
+            t0 = time.perf_counter()
+            sigs = S.effect_signatures(self.ev, ps, remaining, yhat)
+            self._tick("effect signatures", t0)
+            t0 = time.perf_counter()
+            r = y - yhat
+            tr = self.train
+            idx = np.nonzero(tr)[0]
+            slices = _mask_slices(camp, tr)
+            r_t = r[idx]
+            lag_tau = residual_lag(r_t, slices)
+            before_all = nrmse_channels(y, yhat, camp)
+            held_before = _heldout_nrmse(y, yhat, camp, self.held)
+            base_bic, n_eff0 = self._stats_model(model, len(free), lag_tau)
+            scores: dict[str, ScoreResult] = {}
+            for e in remaining:
+                scores[e] = score_test(r_t, x[idx], sigs[e].columns[idx], slices, lag_tau[0], S.one_sided(e)
+                                       if sigs[e].columns.shape[1] == 1 else False)
+            order = sorted(remaining, key=lambda e: (scores[e].p_value, -scores[e].stat))
+            self._tick("score tests", t0)
+            self.progress(f"round {rnd}: HAC lag {lag_tau[0]} samples, tau_int {lag_tau[1]:.1f}; scores: "
+                          + ", ".join(f"{e} p={scores[e].p_value:.2g}" for e in order))
+            for rank, e in enumerate(order, start=1):
+                cands[e] = Candidate(e, rnd, scores[e], rank, nrmse_before=before_all)
+            # linearised estimate for every effect (cheap): one Gauss-Newton step
+            for e in order:
+                c = cands[e]
+                a = np.hstack([x, sigs[e].columns])
+                delta = np.linalg.lstsq(a[idx], r_t, rcond=None)[0]
+                k = sigs[e].columns.shape[1]
+                c.nrmse_after = nrmse_channels(y, yhat + a @ delta, camp)
+                c.parameters = _linear_parameters(sigs[e], delta[-k:])
+                c.refit = "linearized"
+            # nonlinear refits of the significant ones (best scores first), in parallel
+            t0 = time.perf_counter()
+            to_fit = [e for e in order if scores[e].p_value < SCREEN_P][:self.max_refits]
+            fits = self._refits(ps, free, x, sigs, to_fit)
+            self._tick("refits", t0)
+            sig_fits: list[tuple[float, str]] = []
+            for e in to_fit:
+                c, f = cands[e], fits[e]
+                c.fit = f
+                c.refit = "nonlinear"
+                c.nrmse_after = nrmse_channels(y, f.yhat, camp)
+                eff = get_effect(e)
+                c.parameters = {p: float(f.params.values[p]) for p in eff.fitted}
+                bic, n_eff = self._stats_model(f, len(f.free), lag_tau)
+                c.bic, c.n_eff = bic, n_eff
+                c.delta_bic = bic - base_bic
+                # robust score: HAC variance from the refit's residual (see score_test)
+                c.score = score_test(r_t, x[idx], sigs[e].columns[idx], slices, lag_tau[0],
+                                     S.one_sided(e) if sigs[e].columns.shape[1] == 1 else False,
+                                     r_var=(y - f.yhat)[idx])
+                c.heldout_before = held_before
+                c.heldout_after = _heldout_nrmse(y, f.yhat, camp, self.held)
+                ok_held = True
+                if self.held:
+                    hz = _heldout_z(y, yhat, f.yhat, camp, self.hmask, lag_tau[0])
+                    c.heldout_z = hz
+                    ok_held = hz > -HELDOUT_Z  # not significantly worse out of sample
+                c.significant = bool(c.score.p_value < self.level and c.delta_bic < -BIC_MARGIN and ok_held)
+                if c.significant:
+                    sig_fits.append((bic, e))
+            if not sig_fits:
+                break
+            sig_fits.sort()
+            best_bic, best = sig_fits[0]
+            # ambiguity: BIC of the alternatives within the margin of the best, n_eff of the best fit
+            best_fit = cands[best].fit
+            assert best_fit is not None
+            lt_best = residual_lag((y - best_fit.yhat)[idx], slices)
+            group = [best]
+            for _bic, e in sig_fits[1:]:
+                fe = cands[e].fit
+                assert fe is not None
+                n = int(tr.sum())
+                n_eff_b = max(n / lt_best[1], float(len(camp.runs)))
+                d = n_eff_b * math.log(fe.ssr / best_fit.ssr) + (len(fe.free) - len(best_fit.free)) * math.log(n_eff_b)
+                if d < BIC_MARGIN:
+                    group.append(e)
+            if len(group) > 1:
+                ambiguous.append({"effects": group, "separating_test": separating_test(group)})
+            missing.append(best)
+            self.progress(f"round {rnd}: adding {best} (delta BIC {cands[best].delta_bic:.4g})"
+                          + (f"; ambiguous with {', '.join(group[1:])}" if len(group) > 1 else ""))
+            model = best_fit
+            remaining.remove(best)
+        self.final = model
+        level = self.level
+        out_c = []
+        for e in self.effects:
+            if e in cands:
+                j = cands[e].to_json()
+                j["p_threshold"] = level
+                out_c.append(j)
+        # effects in the order added first, then by evidence
+        order_key = {e: i for i, e in enumerate(missing)}
+        out_c.sort(key=lambda c: (order_key.get(c["effect"], len(order_key)), c["round"] * -1,
+                                  c["p_value"] if c["p_value"] is not None else 1.0))
+        return {
+            "candidates": out_c,
+            "verdict": {"missing": missing, "ambiguous": ambiguous},
+            "final_parameters": {k: float(v) for k, v in model.params.values.items()
+                                 if k in self.free_of(model.params)},
+            "settings": {"alpha": self.alpha, "alpha_per_effect": level, "bic_margin": BIC_MARGIN,
+                         "heldout_tests": sorted(self.held), "eval_rate_hz": S.EVAL_RATE_HZ,
+                         "noise_sigma": camp.sigma, "simulations": self.ev.nsim,
+                         "timing_s": {k: round(v, 3) for k, v in self.timing.items()}},
+        }
+
+    def _refits(self, ps: ParameterSet, free: tuple[str, ...], x: np.ndarray, sigs: dict,
+                names: list[str]) -> dict[str, S.FitResult]:
+        if not names:
+            return {}
+        jobs = []
+        for e in names:
+            sig = sigs[e]
+            jac0 = np.hstack([x, sig.columns])
+            fr = tuple(free) + tuple(p for p in sig.names if p not in free)
+            jobs.append((sig.probe, fr, sig.y_probe, jac0, self.train, self.refit_nfev))
+        pool = self.ev._get_pool() if len(jobs) > 1 else None
+        if pool is not None:
+            res = list(pool.map(_refit_worker, jobs))
+            self.ev.nsim += sum(f.nfev for f in res)
+        else:
+            res = [S.lm_fit(self.ev, *j[:2], y0=j[2], jac0=j[3], mask=j[4], max_nfev=j[5], max_seconds=REFIT_SECONDS)
+                   for j in jobs]
+        for e, f in zip(names, res):
+            self.progress(f"  refit +{e}: {f.nfev} simulations, cost {f.history[0]:.5g} -> {f.ssr:.5g}")
+        return dict(zip(names, res))
+
+
+def _mask_slices(camp: S.Campaign, mask: np.ndarray) -> list[slice]:
+    """Segment slices re-indexed into the compressed vector v[mask]."""
+    out = []
+    k = 0
+    for s in camp.run_slices():
+        if mask[s.start]:
+            n = s.stop - s.start
+            out.append(slice(k, k + n))
+            k += n
+    return out
+
+
+def _heldout_z(y: np.ndarray, before: np.ndarray, after: np.ndarray, camp: S.Campaign, hmask: np.ndarray,
+               lag: int) -> float:
+    """Improvement of the held-out squared error in HAC standard errors (positive = better)."""
+    idx = np.nonzero(hmask)[0]
+    d = ((y - before) ** 2 - (y - after) ** 2)[idx]
+    sl = _mask_slices(camp, hmask)
+    v = hac_cov_fast((d - d.mean())[:, None], sl, lag)[0, 0]
+    return float(d.sum() / math.sqrt(v)) if v > 0 else 0.0
+
+
+def _linear_parameters(sig: S.Signature, delta_u: np.ndarray) -> dict[str, float]:
+    """Effect parameters after the linearised step (SI), clipped to their bounds."""
+    from ..params import all_declarations
+
+    out = {}
+    decls = all_declarations(sig.probe.effects)
+    eff = get_effect(sig.effect)
+    for i, name in enumerate(sig.names):
+        sc = S.param_scale(sig.probe, name)
+        if name == eff.strength:
+            base = sig.probe.values[name] if S._sentinel(sig.effect) else eff.neutral
+        else:
+            base = sig.probe.values[name]
+        v = base + float(delta_u[i]) * sc
+        out[name] = float(np.clip(v, decls[name].lower, decls[name].upper))
+    return out
+
+
+def diagnose(runs: Sequence[TestRun], start: ParameterSet | None = None,
+             progress: Callable[[str], None] | None = None, **kw: object) -> dict:
+    """Diagnose a campaign; returns the JSON-ready result (DESIGN.md keys)."""
+    d = Diagnoser(runs, start or load_parameter_set("identified"), progress, **kw)  # type: ignore[arg-type]
+    return d.run()
+
+
+# --- CLI ---------------------------------------------------------------------------------------------
+def format_result(res: dict) -> str:
+    lines = ["effect               signif  p-value    dBIC      nrmse p_fluid  p_gas   force   (before -> after)"]
+    for c in res["candidates"]:
+        b, a = c["nrmse_before"], c["nrmse_after"]
+
+        def pair(ch: str, b: dict = b, a: dict = a) -> str:
+            if b.get(ch) is None or a.get(ch) is None:
+                return "   -   "
+            return f"{b[ch]:.3f}->{a[ch]:.3f}"
+        dbic = f"{c['delta_bic']:.4g}" if c["delta_bic"] is not None else "-"
+        p = f"{c['p_value']:.2g}" if c["p_value"] is not None else "-"
+        lines.append(f"{c['effect']:<20} {'yes' if c['significant'] else 'no':<6} {p:<10} {dbic:<9} "
+                     f"{pair('p_fluid')}  {pair('p_gas')}  {pair('force')}")
+    v = res["verdict"]
+    lines.append("missing: " + (", ".join(v["missing"]) if v["missing"] else "none"))
+    for g in v["ambiguous"]:
+        lines.append(f"ambiguous: {' / '.join(g['effects'])}: {g['separating_test']}")
+    return "\n".join(lines)
+
+
+def load_runs(paths: Sequence[str]) -> list[TestRun]:
+    from .loading import load_campaign
+
+    return load_campaign(paths)
+
+
+def main(args: argparse.Namespace) -> int:
+    from ..cli import _effects_arg
+    from ..io_csv import atomic_write_text
+
+    runs = load_runs(args.paths)
+    start = load_parameter_set(args.params, _effects_arg(getattr(args, "effects", "")))
+    quiet = bool(getattr(args, "quiet", False))
+    t0 = time.perf_counter()
+    res = diagnose(runs, start, progress=None if quiet else S.Progress(quiet=False))
+    res["settings"]["elapsed_s"] = round(time.perf_counter() - t0, 2)
+    print(format_result(res))
+    if getattr(args, "json", None):
+        atomic_write_text(args.json, json.dumps(res, indent=2) + "\n")
+        print(f"wrote {args.json}", file=sys.stderr if quiet else sys.stdout)
+    return 0
