@@ -46,7 +46,8 @@ class NodeProc:
         self.p = subprocess.Popen(args, env=env, stdout=self.fh, stderr=subprocess.STDOUT, cwd=ROOT)
 
     def text(self) -> str:
-        self.fh.flush()
+        if not self.fh.closed:
+            self.fh.flush()
         return self.log.read_text()
 
     def wait_for(self, needle: str, timeout_s: float = 60.0) -> None:
