@@ -51,9 +51,9 @@ from .safety import Fault, SafetyLimits, SafetySupervisor
 
 NODE_NAME = "mr_strut_hw"
 NAMESPACE = "/strut"
-P_ATM_PA = 101325.0
+P_ATM_PA = 101325.0  # FluidPressure is absolute: gauge + atmosphere (physics.md section 2)
 FRAMES_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)  # DESIGN.md: daq/frames reliable
-COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)  # FluidPressure is absolute: gauge + atmosphere (physics.md section 2)
+COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 # name: (default, description, range) -- the type is the default's type
 PARAMETERS: dict[str, tuple[Any, str, tuple[float, float] | None]] = {

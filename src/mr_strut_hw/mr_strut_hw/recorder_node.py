@@ -214,7 +214,7 @@ class RecorderNode(Node):
 def main(argv: Sequence[str] | None = None) -> int:
     args = list(sys.argv if argv is None else argv)
     # refuse an existing bag before any ROS set-up (also checked by BagWriter itself)
-    for k, a in enumerate(args):
+    for a in args:
         if a.startswith("bag_path:="):
             p = Path(a.split(":=", 1)[1])
             if p.exists():

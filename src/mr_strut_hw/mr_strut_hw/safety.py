@@ -185,15 +185,19 @@ class SafetySupervisor:
 
     def _debounced(self, ch: str, over: np.ndarray) -> int | None:
         """Index of the sample completing `debounce_samples` consecutive violations, or None."""
-        run = self._over[ch]
         need = self.limits.debounce_samples
-        for k, o in enumerate(over):
-            run = run + 1 if o else 0
-            if run == need:
-                self._over[ch] = run
-                return k
-        self._over[ch] = run
-        return None
+        run0 = self._over[ch]
+        if not over.any():
+            self._over[ch] = 0
+            return None
+        # run length ending at each sample, carrying the run from the previous block
+        o = over.astype(np.int64)
+        idx = np.arange(o.size)
+        last_false = np.maximum.accumulate(np.where(o == 0, idx, -1))
+        run = np.where(last_false >= 0, idx - last_false, idx + 1 + run0)
+        self._over[ch] = int(run[-1])
+        hit = np.flatnonzero(run == need) if run0 < need else np.empty(0, int)
+        return int(hit[0]) if hit.size else None
 
     def latch(self, fault: Fault) -> None:
         with self._lock:

@@ -1,0 +1,253 @@
+"""``campaign``: the paper's whole campaign on the sim twin, one rosbag2 bag per test.
+
+Fast path (default, no ROS needed): the twin runs as fast as possible through the very code the
+node runs (:class:`~mr_strut_hw.acquisition.Acquisition` + :class:`~mr_strut_hw.backends.sim.SimBackend`
++ safety supervisor, current from the protocol), and its 10-sample daq/frames blocks are written
+straight into the bag (rosbag2 v9, MCAP, zstd chunks), stamped with the time of each frame's last
+sample.  ``--ros`` instead starts ``hw_node`` (real time) and ``recorder_node`` as processes per
+test, over DDS.
+
+custom_data of every bag: test_name, test_kind, excitation, currents_a, test_meta (JSON), truth
+(the truth config, JSON), rig (rig parameters, JSON), generator, sample_rate_hz, frame_samples.
+
+    python -m mr_strut_hw.campaign --out DIR [--truth truth_default.yaml] [--tests a,b] [--jobs 2]
+    python -m mr_strut_hw.campaign --reference --out bags      # the reference bags of the repo
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mr_strut_model.frames import DAQ_CHANNELS, pack
+from mr_strut_model.io_csv import DataError
+from mr_strut_model.params import RIG_PARAMETERS, ConfigError
+
+from .acquisition import CH, Acquisition
+from .backends.sim import SimBackend
+from .errors import HwConfigError
+from .protocols import Protocol, campaign_protocols
+from .safety import SafetyLimits, SafetySupervisor
+from .twin import TruthConfig, load_truth
+
+FRAMES_TOPIC = "/strut/daq/frames"
+REFERENCE_TRUTH = "truth_reference.yaml"
+# The reference bags: a subset of the campaign small enough for git (< 20 MB) that still holds
+# every test kind of physics.md section 3 (velocity and current ranges for minor_loss vs yield,
+# velocity steps for fluid inertia, sinusoids for gas heat transfer, half-sines, current steps).
+REFERENCE_TESTS = (
+    "stationary",
+    "quasi_steady_v0.01_i0", "quasi_steady_v0.1_i0", "quasi_steady_v0.4_i0",
+    "quasi_steady_v0.03_i0.5", "quasi_steady_v0.2_i0.5",
+    "quasi_steady_v0.01_i1", "quasi_steady_v0.1_i1", "quasi_steady_v0.4_i1",
+    "quasi_steady_v0.03_i2", "quasi_steady_v0.2_i2",
+    "step_velocity_v0.1_i0.5", "step_velocity_v0.1_i1",
+    "sinusoid_a25mm_f0.5_i0.5", "sinusoid_a10mm_f0.5_i0.5", "sinusoid_a25mm_f1_i0",
+    "half_sine_a25mm_f3_i0", "half_sine_a25mm_f3_i1",
+    "current_step_v0.1_i0.5_to1", "current_step_v0.1_i0.5_to2",
+)
+REFERENCE_T0_S = 1_767_225_600.0  # 2026-01-01T00:00:00Z: fixed, so regenerated bags are identical
+
+
+def custom_data(protocol: Protocol, truth: TruthConfig, fs_hz: float, frame_samples: int,
+                generator: str) -> dict[str, str]:
+    meta = protocol.meta
+    currents = sorted({float(c) for c in np.unique(protocol.current_a)})
+    rig = {p.name: truth.params.values[p.name] for p in RIG_PARAMETERS}
+    return {
+        "test_name": protocol.name,
+        "test_kind": str(meta.get("test_kind", protocol.kind)),
+        "excitation": str(meta.get("excitation", protocol.name)),
+        "currents_a": json.dumps(currents),
+        "test_meta": json.dumps(meta, sort_keys=True, default=float),
+        "truth": truth.describe_json(),
+        "rig": json.dumps(rig, sort_keys=True),
+        "generator": generator,
+        "sample_rate_hz": f"{fs_hz:g}",
+        "frame_samples": str(frame_samples),
+        "duration_s": f"{protocol.duration_s:.6f}",
+    }
+
+
+def record_test(protocol: Protocol, truth: TruthConfig, out: Path, fs_hz: float = 10_000.0,
+                frame_samples: int = 10, t0_s: float | None = None, block_samples: int = 2000,
+                ideal_sensor: bool = False) -> dict[str, Any]:
+    """Run one protocol on the twin as fast as possible and write its bag at ``out`` (must not exist)."""
+    from mr_strut_model.bagio import BagWriter, encode_float64_multiarray
+
+    t_start = time.perf_counter()
+    backend = SimBackend(truth, fs_hz, frame_samples, realtime=False, t0_s=t0_s, ideal_sensor=ideal_sensor)
+    sup = SafetySupervisor(SafetyLimits(i_max_a=truth.params.values["i_max_a"]))
+    sup.set_enabled(True)
+    acq = Acquisition(backend, sup, protocol, current_source="protocol")
+    data = custom_data(protocol, truth, fs_hz, frame_samples, "mr_strut_hw.campaign (fast path, no DDS)")
+    # bulk generation: no fsync per bag; chunks closed by size only, so regenerated bags are identical
+    writer = BagWriter(out, data, fsync_on_close=False, flush_interval_s=1e9)
+    try:
+        writer.add_topic(FRAMES_TOPIC, "std_msgs/msg/Float64MultiArray", "reliable")
+        acq.open()
+        block_samples -= block_samples % frame_samples
+        dims = pack(DAQ_CHANNELS, np.zeros((len(DAQ_CHANNELS), frame_samples)))[0]
+        n_bytes = len(DAQ_CHANNELS) * frame_samples * 8
+        template = encode_float64_multiarray(dims, np.zeros(len(DAQ_CHANNELS) * frame_samples))
+        prefix = template[:len(template) - n_bytes]  # the CDR up to the data: the same for every frame
+        n_total = -(-protocol.n // frame_samples) * frame_samples  # whole frames covering the test
+        done = 0
+        faults: list[str] = []
+        while done < n_total:
+            n = min(block_samples, n_total - done)
+            block, new = acq.step(n)
+            faults += [f.message for f in new]
+            for k in range(0, n, frame_samples):
+                frame = block[:, k:k + frame_samples]
+                stamp_ns = int(round(frame[CH["time_s"], -1] * 1e9))
+                writer.write(FRAMES_TOPIC, stamp_ns, prefix + np.ascontiguousarray(frame, dtype="<f8").tobytes())
+            done += n
+        acq.close()
+        cnt = sup.counters
+        writer.set_custom_data("safety", json.dumps({"faults": faults, "commands_clamped": cnt.clamped}))
+    except BaseException:
+        writer.abort()
+        raise
+    writer.close()
+    elapsed = time.perf_counter() - t_start
+    return {"test": protocol.name, "bag": str(out), "samples": done, "duration_s": done / fs_hz,
+            "elapsed_s": elapsed, "faults": faults}
+
+
+def _worker(args: tuple[str, str, str, float, int, float | None, bool]) -> dict[str, Any]:
+    name, truth_spec, out, fs_hz, frame_samples, t0_s, ideal = args
+    truth = load_truth(truth_spec)
+    protocol = campaign_protocols(fs_hz, [name])[0]
+    return record_test(protocol, truth, Path(out), fs_hz, frame_samples, t0_s, ideal_sensor=ideal)
+
+
+def run_fast(tests: list[str], truth_spec: str, out_dir: Path, jobs: int, fs_hz: float, frame_samples: int,
+             t0_s: float | None, ideal: bool, quiet: bool = False) -> list[dict[str, Any]]:
+    load_truth(truth_spec)  # fail early, one line, before any bag is started
+    todo = [(n, truth_spec, str(out_dir / n), fs_hz, frame_samples, t0_s, ideal) for n in tests]
+    results: list[dict[str, Any]] = []
+    if jobs <= 1:
+        for item in todo:
+            results.append(_worker(item))
+            if not quiet:
+                _progress(results[-1])
+        return results
+    with ProcessPoolExecutor(max_workers=jobs) as pool:
+        for res in pool.map(_worker, todo):
+            results.append(res)
+            if not quiet:
+                _progress(res)
+    return results
+
+
+def _progress(res: dict[str, Any]) -> None:
+    extra = f"  FAULTS: {'; '.join(res['faults'])}" if res["faults"] else ""
+    print(f"  {res['test']:<32} {res['duration_s']:7.3f} s of rig time in {res['elapsed_s']:6.2f} s{extra}",
+          flush=True)
+
+
+def run_ros(tests: list[str], truth_spec: str, out_dir: Path, fs_hz: float, frame_samples: int,
+            quiet: bool = False) -> list[dict[str, Any]]:
+    """The same campaign over DDS: hw_node (real time, current from the protocol) + recorder_node."""
+    truth = load_truth(truth_spec)
+    py = sys.executable
+    results = []
+    for name in tests:
+        protocol = campaign_protocols(fs_hz, [name])[0]
+        bag = out_dir / name
+        data = custom_data(protocol, truth, fs_hz, frame_samples, "mr_strut_hw.campaign --ros (hw_node + recorder)")
+        t_start = time.perf_counter()
+        rec = subprocess.Popen([py, "-m", "mr_strut_hw.recorder_node", "--ros-args", "-p", f"bag_path:={bag}",
+                                "-p", f"custom_data_json:={json.dumps(data)}",
+                                "-p", "topics:=['/strut/daq/frames', '/diagnostics']"])
+        time.sleep(3.0)  # recorder up and discovered before the twin starts
+        hw = subprocess.Popen([py, "-m", "mr_strut_hw.hw_node", "--ros-args", "-p", f"protocol:={name}",
+                               "-p", f"truth_config:={truth.source}", "-p", "current_source:=protocol",
+                               "-p", "autostart:=active", "-p", "exit_when_done:=true",
+                               "-p", f"sample_rate_hz:={fs_hz:.1f}", "-p", f"frame_samples:={frame_samples}"])
+        rc_hw = hw.wait(timeout=protocol.duration_s + 120)
+        time.sleep(0.5)
+        rec.send_signal(2)
+        rc_rec = rec.wait(timeout=60)
+        if rc_hw or rc_rec:
+            raise DataError(f"{bag}: hw_node exit {rc_hw}, recorder exit {rc_rec}")
+        res = {"test": name, "bag": str(bag), "samples": protocol.n, "duration_s": protocol.duration_s,
+               "elapsed_s": time.perf_counter() - t_start, "faults": []}
+        results.append(res)
+        if not quiet:
+            _progress(res)
+    return results
+
+
+def bags_size_bytes(out_dir: Path) -> int:
+    return sum(f.stat().st_size for f in out_dir.rglob("*") if f.is_file())
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="campaign", description=__doc__.split("\n")[0])
+    ap.add_argument("--out", required=True, help="directory for the bags (one per test); must be new or empty")
+    ap.add_argument("--truth", default=None, help="truth config (name in share/mr_strut_hw/config or path); "
+                    "default truth_default.yaml, or truth_reference.yaml with --reference")
+    ap.add_argument("--reference", action="store_true",
+                    help="the repository's reference bags: reference truth, fixed start time, test subset")
+    ap.add_argument("--tests", default="", help="comma-separated test names (default: all, or the reference subset)")
+    ap.add_argument("--all", action="store_true", help="with --reference: every test of the campaign")
+    ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), help="parallel processes (fast path)")
+    ap.add_argument("--ros", action="store_true", help="run over DDS: hw_node in real time + recorder_node")
+    ap.add_argument("--ideal-sensor", action="store_true", help="no noise, no quantisation")
+    ap.add_argument("--t0", type=float, default=None, help="absolute time of sample 0 [s since epoch]")
+    ap.add_argument("--quiet", action="store_true")
+    return ap
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    a = build_parser().parse_args(argv)
+    fs_hz, frame_samples = 10_000.0, 10
+    out = Path(a.out)
+    try:
+        if out.exists() and (not out.is_dir() or any(out.iterdir())):
+            raise HwConfigError(f"{out}: exists and is not an empty directory; refusing to overwrite bags")
+        truth_spec = a.truth or (REFERENCE_TRUTH if a.reference else "truth_default.yaml")
+        all_names = [p.name for p in campaign_protocols(fs_hz)]
+        if a.tests:
+            tests = [t.strip() for t in a.tests.split(",") if t.strip()]
+            campaign_protocols(fs_hz, tests)  # unknown names refused
+        elif a.reference and not a.all:
+            tests = list(REFERENCE_TESTS)
+        else:
+            tests = all_names
+        t0 = a.t0 if a.t0 is not None else (REFERENCE_T0_S if a.reference else None)
+        load_truth(truth_spec)
+        out.mkdir(parents=True, exist_ok=True)
+        if not a.quiet:
+            print(f"campaign: {len(tests)} tests, truth {truth_spec}, {'over DDS' if a.ros else 'fast path'} -> {out}")
+        t_start = time.perf_counter()
+        if a.ros:
+            results = run_ros(tests, truth_spec, out, fs_hz, frame_samples, a.quiet)
+        else:
+            results = run_fast(tests, truth_spec, out, max(1, a.jobs), fs_hz, frame_samples, t0, a.ideal_sensor,
+                               a.quiet)
+        wall = time.perf_counter() - t_start
+    except (ConfigError, DataError) as exc:
+        print(f"campaign: error: {exc}", file=sys.stderr)
+        return 2
+    rig_s = sum(r["duration_s"] for r in results)
+    size = bags_size_bytes(out)
+    print(f"campaign: {len(results)} bags, {rig_s:.2f} s of rig time in {wall:.2f} s ({rig_s / wall:.1f}x real time), "
+          f"{size / 1e6:.2f} MB in {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

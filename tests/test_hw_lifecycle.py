@@ -1,0 +1,112 @@
+"""The hardware node over DDS: lifecycle services, command clamping, watchdog, over-pressure fault."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import numpy as np
+
+from mr_strut_hw.testing import Proc, RosClient, domain_id, ros_env
+
+
+def _start(tmp_path, offset, *ros_args):
+    dom = domain_id(offset)
+    env = ros_env(dom)
+    hw = Proc.module("mr_strut_hw.hw_node", ["-p", "watchdog_timeout_s:=0.1", *ros_args], env, tmp_path / "hw.log")
+    client = RosClient(dom)
+    return hw, client
+
+
+def test_lifecycle_commands_clamped_and_watchdog(tmp_path):
+    hw, c = _start(tmp_path, 1)
+    try:
+        hw.wait_for("ready")
+        c.wait_services()
+        assert c.state() == "unconfigured"
+        assert c.transition("configure")
+        assert c.state() == "inactive"
+        c.wait(lambda: c.samples().get("sample_index", np.empty(0)).size > 2000, 30, "frames while inactive")
+        # inactive: commands ignored, coil at 0 A
+        for _ in range(20):
+            c.command(1.0)
+            time.sleep(0.01)
+        s = c.samples()
+        assert np.all(s["current_cmd_a"] == 0.0) and np.all(np.diff(s["sample_index"]) == 1)
+        assert c.transition("activate") and c.state() == "active"
+        # bad commands: clamped and counted, never passed on
+        for v in (float("nan"), -1.0, 5.0):
+            c.command(v)
+            time.sleep(0.05)
+        # steady commands at 100 Hz, then silence: watchdog -> 0 A within one frame after the timeout
+        for _ in range(50):
+            c.command(1.2)
+            time.sleep(0.01)
+        t_last = time.time()
+        time.sleep(0.5)
+        s = c.samples()
+        assert s["current_cmd_a"].max() <= 2.39 + 1e-12 and s["current_cmd_a"].min() >= 0.0
+        assert np.any(np.isclose(s["current_cmd_a"], 2.39)), "above-limit command clamped to I_max"
+        on = np.flatnonzero(np.isclose(s["current_cmd_a"], 1.2))
+        assert on.size > 1000, "1.2 A applied while commands arrived"
+        after = np.flatnonzero((s["time_s"] > s["time_s"][on[-1]]) & (s["current_cmd_a"] == 0.0))
+        t_zero = s["time_s"][after[0]]
+        frame_s = 10 / 1e4
+        # the command's transport delay only makes the measured delay shorter; allow 2 ms scheduling jitter
+        delay = t_zero - t_last
+        assert delay <= 0.1 + frame_s + 0.002, f"0 A {delay * 1e3:.2f} ms after the last command"
+        assert np.all(s["current_cmd_a"][after[0]:] == 0.0)
+        c.wait(lambda: any(int(d["commands_clamped"]) >= 3 and int(d["watchdog_trips"]) >= 1 for d in c.hw_diag()),
+               5, "diagnostics with the clamped commands and the watchdog trip")
+        d = c.hw_diag()[-1]
+        assert (d["commands_nan"], d["commands_negative"], d["commands_above_limit"]) == ("1", "1", "1")
+        assert int(d["watchdog_trips"]) >= 1 and d["backend"] == "sim"
+        assert 9000 < float(d["rate_hz"]) < 11000, d
+        assert d["samples_lost"] == "0"
+        # back down the lifecycle, 0 A all along
+        assert c.transition("deactivate") and c.state() == "inactive"
+        assert c.transition("cleanup") and c.state() == "unconfigured"
+        n = c.samples()["sample_index"].size
+        time.sleep(0.3)
+        assert c.samples()["sample_index"].size - n < 200, "no frames after cleanup"
+        assert c.transition("configure") and c.transition("activate")
+        assert c.transition("shutdown") and c.state() == "finalized"
+    finally:
+        c.close()
+        rc = hw.stop()
+    assert rc == 0, hw.text()[-2000:]
+
+
+def test_over_pressure_fault_zero_current_error_until_reset(tmp_path):
+    truth = tmp_path / "overcharged.yaml"
+    # a strut charged at 19.5 MPa: a few mm of compression take the gas over the 21 MPa transducer range
+    truth.write_text("truth:\n  params: identified\n  parameters: {pa0_gauge_pa: 19.5e+6}\n  max_step_s: 1.0e-4\n"
+                     "sensor:\n  seed: 1\n  channels:\n    p_gas_pa: {noise_std: 1000.0, range: [0.0, 21.0e+6], "
+                     "bits: 16}\n    p_fluid_pa: {noise_std: 1000.0, range: [0.0, 21.0e+6], bits: 16}\n")
+    hw, c = _start(tmp_path, 2, "-p", f"truth_config:={truth}", "-p", "protocol:=quasi_steady_v0.03_i0.5",
+                   "-p", "current_source:=protocol")
+    try:
+        hw.wait_for("ready")
+        c.wait_services()
+        c.wait_matched("/strut/daq/frames", publishers=1)
+        assert c.transition("configure") and c.transition("activate")
+        hw.wait_for("FAULT over_pressure", 30)
+        c.wait(lambda: c.state() == "unconfigured", 10, "error processing -> unconfigured")
+        s = c.samples()
+        p_max = np.maximum(s["p_gas_pa"], s["p_fluid_pa"])
+        k = int(np.argmax(p_max >= 21e6))
+        assert p_max[k] >= 21e6 and np.all(p_max[:k] < 21e6)
+        assert np.any(s["current_cmd_a"][:k] == 0.5), "coil at the protocol's 0.5 A before the fault"
+        assert np.all(s["current_cmd_a"][k + 10:] == 0.0), "0 A from the frame after the fault on"
+        c.wait(lambda: any(d["fault_latched"] == "true" for d in c.hw_diag()), 5, "fault in diagnostics")
+        d = [d for d in c.hw_diag() if d["fault_latched"] == "true"][-1]
+        assert d["_level"] == 2 and "over_pressure" in d["_message"] and "over_pressure" in json.loads(d["faults"])[0]
+        assert not c.transition("configure"), "configure refused while the fault is latched"
+        assert "configure refused: fault latched" in hw.text()
+        ok, msg = c.reset_fault()
+        assert ok, msg
+        assert c.transition("configure") and c.state() == "inactive"
+    finally:
+        c.close()
+        rc = hw.stop()
+    assert rc == 0, hw.text()[-2000:]
