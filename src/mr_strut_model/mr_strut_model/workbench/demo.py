@@ -105,19 +105,45 @@ def _write_csv_campaign(runs: Sequence[TestRun], out: Path) -> None:
         write_run(out / f"{r.name}.csv", r)
 
 
+# The paper-campaign tests the demo records on the twin (names of excitation.paper_campaign):
+# every test kind, quasi-steady strokes at three currents and four common velocities.
+DEMO_TESTS = tuple(
+    ["stationary"]
+    + [f"quasi_steady_v{v:g}_i{i:g}" for i in (0.0, 1.0, 2.0) for v in (0.03, 0.1, 0.2, 0.4)]
+    + ["step_velocity_v0.1_i0.5", "step_velocity_v0.1_i1", "sinusoid_a25mm_f0.5_i0.5", "sinusoid_a25mm_f1_i0",
+       "half_sine_a25mm_f3_i0", "half_sine_a25mm_f3_i1", "current_step_v0.1_i0.5_to2"])
+
+
+def write_truth_yaml(truth: ParameterSet, path: Path, seed: int) -> None:
+    """A truth config for mr_strut_hw's twin: `identified` + the moved values + hidden effects."""
+    import yaml
+
+    base = load_parameter_set("identified")
+    params = {k: {"value": float(v), "provenance": "assumed"} for k, v in truth.values.items()
+              if k not in base.values or base.values[k] != v}
+    data = {"truth": {"params": "identified", "effects": list(truth.effects), "parameters": params,
+                      "form": "mass", "max_step_s": 5.0e-5},
+            "sensor": {"seed": int(seed), "channels": {
+                "p_fluid_pa": {"noise_std": 2000.0, "range": [0.0, 21.0e6], "bits": 16},
+                "p_gas_pa": {"noise_std": 1000.0, "range": [0.0, 21.0e6], "bits": 16},
+                "displacement_m": {"noise_std": 5.0e-6, "range": [-0.005, 0.065], "bits": 16},
+                "force_n": {"noise_std": 10.0, "range": [-25000.0, 25000.0], "bits": 16},
+                "current_a": {"noise_std": 0.002, "range": [-3.0, 3.0], "bits": 16}}}}
+    path.write_text("# written by mr-strut demo: the hidden truth of the sim twin\n" + yaml.safe_dump(data))
+
+
 def _hw_campaign(truth: ParameterSet, out: Path, seed: int, quiet: bool) -> bool:
-    """Bags from the hw package's campaign generator, when it is there; False if not."""
+    """Bags from the hw package's fast campaign path, when it is installed; False if not."""
     try:
         from mr_strut_hw import campaign as hwc  # type: ignore[import-not-found]
     except Exception:
         return False
-    fn = getattr(hwc, "generate_campaign", None) or getattr(hwc, "write_campaign", None)
-    if fn is None:
+    run_fast = getattr(hwc, "run_fast", None)
+    if run_fast is None:
         return False
-    try:
-        fn(out, params=truth, seed=seed)
-    except TypeError:
-        return False
+    truth_yaml = out.parent / "truth.yaml"
+    write_truth_yaml(truth, truth_yaml, seed)
+    run_fast(list(DEMO_TESTS), str(truth_yaml), out, 2, 10_000.0, 10, None, False, quiet)
     return any(out.iterdir())
 
 

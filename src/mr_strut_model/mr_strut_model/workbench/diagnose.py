@@ -368,6 +368,9 @@ class Diagnoser:
         self._tick("baseline fit", t0)
         missing: list[str] = []
         ambiguous: list[dict] = []
+        ladder = [{"model": "baseline", "effects": list(model.params.effects),
+                   "nrmse": nrmse_channels(y, model.yhat, camp),
+                   "parameters": {k: float(model.params.values[k]) for k in self.free_of(model.params)}}]
         cands: dict[str, Candidate] = {}
         remaining = list(self.effects)
         rnd = 0
@@ -465,6 +468,9 @@ class Diagnoser:
                           + (f"; ambiguous with {', '.join(group[1:])}" if len(group) > 1 else ""))
             model = best_fit
             remaining.remove(best)
+            ladder.append({"model": "+ " + " + ".join(missing), "effects": list(model.params.effects),
+                           "nrmse": nrmse_channels(y, model.yhat, camp),
+                           "parameters": {k: float(model.params.values[k]) for k in self.free_of(model.params)}})
         self.final = model
         level = self.level
         out_c = []
@@ -482,6 +488,7 @@ class Diagnoser:
             "verdict": {"missing": missing, "ambiguous": ambiguous},
             "final_parameters": {k: float(v) for k, v in model.params.values.items()
                                  if k in self.free_of(model.params)},
+            "ladder": ladder,
             "settings": {"alpha": self.alpha, "alpha_per_effect": level, "bic_margin": BIC_MARGIN,
                          "heldout_tests": sorted(self.held), "eval_rate_hz": S.EVAL_RATE_HZ,
                          "noise_sigma": camp.sigma, "simulations": self.ev.nsim,
@@ -547,6 +554,18 @@ def _linear_parameters(sig: S.Signature, delta_u: np.ndarray) -> dict[str, float
             base = sig.probe.values[name]
         v = base + float(delta_u[i]) * sc
         out[name] = float(np.clip(v, decls[name].lower, decls[name].upper))
+    return out
+
+
+def ladder_parameter_sets(res: dict, base: ParameterSet | None = None) -> list[tuple[str, ParameterSet]]:
+    """The fitted models of a diagnosis result's ladder as parameter sets."""
+    base = base or load_parameter_set("identified")
+    out = []
+    for step in res.get("ladder", []):
+        ps = base.with_effects(step["effects"])
+        for k, v in step["parameters"].items():
+            ps.values[k] = float(v)
+        out.append((step["model"], ps))
     return out
 
 
