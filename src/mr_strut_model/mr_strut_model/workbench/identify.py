@@ -47,7 +47,7 @@ from ..params import MODEL_PARAMETERS, ParameterSet, all_declarations
 from ..strut import MAX_STEP_S, Prediction, StrutModel
 from ..valve import dp_of_q, yield_dp
 from .progress import Progress
-from .segment import smoothed_velocity
+from .segment import smoothed_velocity, velocity_noise_m_s
 
 BASE_FREE: tuple[str, ...] = tuple(p.name for p in MODEL_PARAMETERS)
 EVAL_RATE_HZ = 2000.0
@@ -55,6 +55,7 @@ FULL_RATE_KINDS = ("step_velocity", "current_step")
 MAX_FIT_STEP_S = 100e-6
 FD_STEP = 2e-3
 JAC_DECIMATION = 2
+HOLD_SMOOTH_S = 0.05
 
 
 @dataclass
@@ -75,8 +76,10 @@ class IdentResult:
 
 # -- simulation ---------------------------------------------------------------------------------
 def run_params(params: ParameterSet, run: TestRun) -> ParameterSet:
-    """The parameter set a run is simulated with: stationary tests are isothermal (m = 1)."""
-    if run.kind == "stationary" and params.values.get("m_poly", 1.0) != 1.0:
+    """The parameter set a run is simulated with: stationary tests are isothermal (m = 1), unless
+    ``params.meta["stationary_isothermal"]`` is False (identification found the holds adiabatic)."""
+    if run.kind == "stationary" and params.meta.get("stationary_isothermal", True) \
+            and params.values.get("m_poly", 1.0) != 1.0:
         return params.copy(m_poly=1.0)
     return params
 
@@ -112,9 +115,48 @@ def decimated(run: TestRun, k: int) -> TestRun:
                    run.meta)
 
 
+_INPUT_CACHE: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+INPUT_LOWPASS_S = 0.05
+
+
+def model_inputs(run: TestRun) -> tuple[np.ndarray, np.ndarray]:
+    """(x, xdot) to drive the model with: a displacement consistent with the velocity channel.
+
+    The kernel interpolates x between samples with xdot as its derivative, so sample-to-sample
+    LVDT noise on x (a few um) would act as a velocity of 0.05 m/s and pump the chambers
+    (a2i dx / v2 * beta ~ 15 kPa at 0.3 GPa).  The displacement is therefore rebuilt as the
+    integral of the velocity plus a 50 ms moving average of (measured x - that integral), which
+    keeps x's absolute level and slow drift but not its noise.  For consistent noise-free inputs
+    it returns x unchanged to within the trapezoid rule's error.
+    """
+    key = id(run.displacement_m)
+    hit = _INPUT_CACHE.get(key)
+    if hit is not None and hit[0] is run.displacement_m and hit[1] is run.velocity_m_s:
+        return hit[2], run.velocity_m_s
+    t, x, v = run.time_s, run.displacement_m, run.velocity_m_s
+    if run.n < 3:
+        return x, v
+    xi = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
+    d = x - xi
+    dt = float(np.median(np.diff(t)))
+    k = max(1, int(round(INPUT_LOWPASS_S / dt)))
+    if k > 1 and run.n > k:
+        pad = k // 2
+        dp = np.concatenate([np.full(pad, d[:k].mean()), d, np.full(k - 1 - pad, d[-k:].mean())])
+        c = np.concatenate([[0.0], np.cumsum(dp)])
+        d = (c[k:] - c[:-k]) / k
+    xm = np.ascontiguousarray(xi + d)
+    if len(_INPUT_CACHE) > 256:
+        _INPUT_CACHE.clear()
+    _INPUT_CACHE[key] = (run.displacement_m, run.velocity_m_s, xm)
+    return xm, v
+
+
 def simulate_run(params: ParameterSet, run: TestRun, max_step_s: float = MAX_STEP_S) -> Prediction:
+    """Prediction for one run (inputs from :func:`model_inputs`)."""
     model = StrutModel(run_params(params, run), max_step_s=max_step_s)
-    return model.simulate(run.time_s, run.displacement_m, run.velocity_m_s, run.current_a)
+    x, v = model_inputs(run)
+    return model.simulate(run.time_s, x, v, run.current_a)
 
 
 def simulate_runs(params: ParameterSet, runs: Sequence[TestRun], max_step_s: float = MAX_STEP_S,
@@ -225,6 +267,7 @@ def plateau_window(run: TestRun, tol: float = 0.05) -> tuple[int, int, float] | 
         return None
     plateau = float(np.median(sp[sp > 0.5 * sp.max()]))
     sign = float(np.sign(vs[int(np.argmax(sp))]))
+    tol = max(tol, 4.0 * velocity_noise_m_s(run) / plateau)
     w = _longest(np.abs(vs - sign * plateau) < tol * plateau)
     if w is None or w[1] - w[0] < 10:
         return None
@@ -333,12 +376,13 @@ def _beta_from_rise(r: TestRun, ps: ParameterSet) -> dict[str, Any] | None:
     if dpy < 1e5:
         return None
     vs = smoothed_velocity(r)
-    moving = np.nonzero(np.abs(vs) > 2e-3)[0]
-    if moving.size == 0:
+    w = plateau_window(r)
+    if w is None:
         return None
     dt = float(np.median(np.diff(r.time_s)))
-    # back up to the last sample before the displacement starts to change
-    i0 = int(moving[0])
+    # motion onset: back from the plateau to where the speed falls below 10 % of it
+    below = np.nonzero(np.abs(vs[:w[0]]) < 0.1 * abs(w[2]))[0]
+    i0 = int(below[-1]) if below.size else 0
     x0 = float(np.median(r.displacement_m[max(0, i0 - int(0.01 / dt)):max(1, i0 - int(0.002 / dt))]))
     dp = r.p_fluid_pa - r.p_gas_pa
     dp0 = float(np.median(dp[max(0, i0 - int(0.01 / dt)):max(1, i0 - int(0.002 / dt))]))
@@ -395,9 +439,12 @@ def stage_step_velocity(runs: Sequence[TestRun], ps: ParameterSet, notes: list[s
 
 # -- stage 3: stationary points -> va0 (m = 1) ---------------------------------------------------
 def hold_points(r: TestRun, min_hold_s: float = 0.3) -> list[tuple[float, float, float]]:
-    """(x, p_gas, p_fluid) averaged over the last 40 % of each hold of a run."""
-    vs = smoothed_velocity(r)
-    rest = np.abs(vs) < 5e-4
+    """(x, p_gas, p_fluid) averaged over the last 40 % of each hold of a run.
+
+    Holds: speed (50 ms Savitzky-Golay derivative of x) below 0.5 mm/s or six times its noise.
+    """
+    vs = smoothed_velocity(r, HOLD_SMOOTH_S)
+    rest = np.abs(vs) < max(5e-4, 6.0 * velocity_noise_m_s(r, HOLD_SMOOTH_S))
     d = np.diff(np.concatenate([[0], rest.astype(np.int8), [0]]))
     dt = float(np.median(np.diff(r.time_s)))
     pts = []
@@ -411,10 +458,20 @@ def hold_points(r: TestRun, min_hold_s: float = 0.3) -> list[tuple[float, float,
 
 
 def stage_stationary(runs: Sequence[TestRun], ps: ParameterSet, notes: list[str]) -> dict[str, Any]:
+    """va0 from the hold pressures (Fig 11a), and a check that the holds are isothermal.
+
+    At rest P1 = P2 = P and the gas and the fluid fill the strut:
+    va0 (Pa0 / P)^(1/n) + V_f exp(-(P - Pa0) / beta) = V_f + va0 - a1o x.  The paper takes n = 1
+    (held until the gas is at wall temperature), which makes it linear in va0.  With three or
+    more holds the curvature of P(x) also gives n; when n differs from 1 by more than three
+    standard errors (and 0.03) the holds are not isothermal, va0 comes from the joint fit, and the
+    stationary runs are simulated with m_poly instead of m = 1 (a note says so).
+    """
     v = ps.values
     pa0 = ps.pa0_abs_pa()
     vf = v["v10_m3"] + v["v20_m3"]
     beta = v["beta_pa"]
+    a1o = v["a1o_m2"]
     pts = []
     for r in runs:
         if r.kind != "stationary":
@@ -422,8 +479,8 @@ def stage_stationary(runs: Sequence[TestRun], ps: ParameterSet, notes: list[str]
         for x, pg, pf in hold_points(r):
             p = pg + v["p_atm_pa"]
             pts.append({"run": r.name, "x_m": x, "p_gas_pa": pg, "p_fluid_pa": pf,
-                        "a": pa0 / p - 1.0, "b": vf * (1.0 - math.exp(-(p - pa0) / beta)) - v["a1o_m2"] * x})
-    out: dict[str, Any] = {"points": pts}
+                        "a": pa0 / p - 1.0, "b": vf * (1.0 - math.exp(-(p - pa0) / beta)) - a1o * x})
+    out: dict[str, Any] = {"points": pts, "isothermal": True}
     informative = [p for p in pts if p["x_m"] > 2e-3]
     if not informative:
         notes.append("va0_m3: cannot be identified: no stationary hold away from full extension (Fig 11a); "
@@ -434,8 +491,32 @@ def stage_stationary(runs: Sequence[TestRun], ps: ParameterSet, notes: list[str]
     b = np.array([p["b"] for p in pts])
     va0 = float(np.dot(a, b) / np.dot(a, a))
     out["va0_m3"] = va0
-    for p in pts:  # the isothermal curve P(x) with this va0, for Fig 11a
-        p["va0_fit_m3"] = va0
+    if len(informative) >= 3:
+        x = np.array([p["x_m"] for p in pts])
+        pabs = np.array([p["p_gas_pa"] for p in pts]) + v["p_atm_pa"]
+
+        def vol_res(th: np.ndarray) -> np.ndarray:
+            va0_, n_ = th[0] * 1e-6, th[1]
+            return 1e6 * (va0_ * (pa0 / pabs) ** (1.0 / n_) + vf * np.exp(-(pabs - pa0) / beta) - vf - va0_ + a1o * x)
+
+        sol = least_squares(vol_res, [va0 * 1e6, 1.0], bounds=([1.0, 0.8], [1e3, 2.0]))
+        dof = max(1, len(pts) - 2)
+        s2 = float(sol.fun @ sol.fun) / dof
+        try:
+            cov = np.linalg.inv(sol.jac.T @ sol.jac) * s2
+            se_n = float(math.sqrt(max(cov[1, 1], 0.0)))
+        except np.linalg.LinAlgError:
+            se_n = math.inf
+        n_st = float(sol.x[1])
+        out.update({"n_stationary": n_st, "n_stationary_stderr": se_n})
+        if abs(n_st - 1.0) > max(0.03, 3.0 * se_n):
+            out["isothermal"] = False
+            out["va0_m3"] = float(sol.x[0] * 1e-6)
+            notes.append(f"stationary holds are not isothermal: the hold pressures give a gas exponent "
+                         f"n = {n_st:.3f} +- {se_n:.3f} (the paper's model takes 1, gas at wall temperature); "
+                         "va0_m3 from the joint fit, stationary runs simulated with m_poly")
+    for p in pts:  # the fitted curve's va0, for Fig 11a
+        p["va0_fit_m3"] = out["va0_m3"]
     out["identified"] = ["va0_m3"]
     return out
 
@@ -587,14 +668,14 @@ def eval_indices(run: TestRun, rate_hz: float = EVAL_RATE_HZ) -> np.ndarray:
     return np.arange(0, run.n, k)
 
 
-def _depends(name: str, run: TestRun) -> bool:
+def _depends(name: str, run: TestRun, params: ParameterSet) -> bool:
     """False where a parameter cannot change a run's outputs (Jacobian sparsity)."""
     if name in ("tau_y_1a_pa", "i_sat_a"):
         return float(np.max(np.abs(run.current_a))) > 0.02
     if name == "tau_m_s":
         return float(np.ptp(run.current_a)) > 0.05
     if name == "m_poly":
-        return run.kind != "stationary"
+        return run.kind != "stationary" or not params.meta.get("stationary_isothermal", True)
     return True
 
 
@@ -712,7 +793,7 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
                 zz[j] += h
                 ps = pset(zz)
                 for i, r in enumerate(runs):
-                    if _depends(n, r):
+                    if _depends(n, r, params):
                         cols.append((j, i, h))
                         jobs.append((i, ps))
             outs = jev.evaluate(jobs)
@@ -851,6 +932,8 @@ def identify(runs: Sequence[TestRun], start: ParameterSet, progress: bool = True
     st = stage_stationary(runs, ps, notes)
     stages["stationary"] = st
     apply(st)
+    if not st.get("isothermal", True):
+        ps.meta["stationary_isothermal"] = False
     st = stage_sinusoid(runs, ps, notes, va0_known="va0_m3" in identified)
     stages["sinusoid"] = st
     apply(st)

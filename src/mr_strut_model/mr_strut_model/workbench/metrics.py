@@ -11,7 +11,7 @@ Conventions (MATLAB ``compare`` / ``resid``):
   computed at most at ``RESID_RATE_HZ`` (1 kHz: 25 lags then span 25 ms, ten pressure time constants).
 * Breakdowns pool the residuals of all tests per channel and give the RMS error [SI unit of the
   channel] and the RMS relative to the channel's campaign standard deviation in each class:
-  velocity band (|xdot|), coil current, compression (xdot > 5 mm/s) vs extension (xdot < -5 mm/s)
+  velocity band (|xdot|, 10 ms derivative of x), coil current, compression (xdot > 5 mm/s) vs extension (xdot < -5 mm/s)
   vs rest, transient (within 20 ms after |xddot| > 2 m/s^2 or |dI/dt| > 20 A/s) vs steady state.
 """
 
@@ -21,8 +21,10 @@ import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+from scipy.signal import savgol_filter
 
 from ..dataset import CHANNELS, TestRun
+from .segment import smoothed_velocity
 
 Z99 = 2.5758293035489  # two-sided 99 % normal quantile
 VELOCITY_BANDS_M_S = (0.0, 0.005, 0.02, 0.05, 0.15, 0.3, math.inf)
@@ -84,12 +86,21 @@ def _current_level(current_a: np.ndarray) -> np.ndarray:
 
 
 def transient_mask(run: TestRun) -> np.ndarray:
-    """True within TRANSIENT_WINDOW_S after a fast change of velocity or current."""
+    """True within TRANSIENT_WINDOW_S after a fast change of velocity or current.
+
+    Acceleration: a 20 ms Savitzky-Golay second derivative of the displacement; dI/dt: the
+    derivative of the current smoothed over 5 ms (both robust to sensor noise).
+    """
     t = run.time_s
-    if run.n < 3:
+    if run.n < 7:
         return np.zeros(run.n, bool)
-    acc = np.gradient(run.velocity_m_s, t)
-    didt = np.gradient(run.current_a, t)
+    dt = float(np.median(np.diff(t)))
+    win = min(max(7, int(round(0.02 / dt)) | 1), run.n - (1 - run.n % 2))
+    acc = savgol_filter(run.displacement_m, win, 3, deriv=2, delta=dt) if win >= 5 else np.gradient(
+        np.gradient(run.displacement_m, t), t)
+    k = max(1, int(round(0.005 / dt)))
+    cur = np.convolve(run.current_a, np.ones(k) / k, mode="same") if k > 1 else run.current_a
+    didt = np.gradient(cur, t)
     hit = (np.abs(acc) > TRANSIENT_ACCEL_M_S2) | (np.abs(didt) > TRANSIENT_DIDT_A_S)
     if not hit.any():
         return hit
@@ -104,7 +115,7 @@ def transient_mask(run: TestRun) -> np.ndarray:
 
 def sample_classes(run: TestRun) -> dict[str, dict[str, np.ndarray]]:
     """Boolean masks of the run's samples per breakdown class."""
-    v = run.velocity_m_s
+    v = smoothed_velocity(run)
     sp = np.abs(v)
     bands: dict[str, np.ndarray] = {}
     for lo, hi in zip(VELOCITY_BANDS_M_S[:-1], VELOCITY_BANDS_M_S[1:]):

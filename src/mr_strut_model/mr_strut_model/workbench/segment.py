@@ -3,8 +3,9 @@
 When neither the run's ``kind`` nor its metadata (``meta["test_kind"]``, from a bag's
 custom_data) says what a run is, the excitation decides:
 
-* motion events: samples where the smoothed speed exceeds ``MOVE_SPEED_M_S`` or the current
-  changes, merged across pauses shorter than ``MERGE_GAP_S``;
+* motion events: samples where the speed (a 10 ms Savitzky-Golay derivative of the displacement)
+  exceeds ``MOVE_SPEED_M_S`` or six times its noise (estimated from the displacement), merged
+  across pauses shorter than ``MERGE_GAP_S``; current changes at rest are not events;
 * ``stationary``: three or more small slow moves in one direction (< 15 mm, < 0.1 m/s) separated
   by holds of at least ``MIN_HOLD_S`` (Fig 11a: points over the stroke held until the gas is at
   wall temperature), or a run with no motion at all;
@@ -21,9 +22,11 @@ the piece's first displacement, so cuts are only made at rests.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.signal import savgol_coeffs
 
 from ..dataset import TEST_KINDS, TestRun, estimate_velocity
 
@@ -36,7 +39,7 @@ MIN_LOBE_M = 0.3e-3
 CURRENT_CHANGE_A = 0.1
 
 
-_VS_CACHE: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
+_VS_CACHE: dict[tuple[int, float], tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
 
 @dataclass
@@ -71,17 +74,44 @@ def _dt(run: TestRun) -> float:
     return float(np.median(np.diff(run.time_s))) if run.n > 1 else 1e-4
 
 
-def smoothed_velocity(run: TestRun) -> np.ndarray:
-    """Velocity [m/s] from the displacement by a 10 ms Savitzky-Golay derivative (noise-robust)."""
-    key = id(run.displacement_m)
+def smoothed_velocity(run: TestRun, window_s: float = SMOOTH_S) -> np.ndarray:
+    """Velocity [m/s] from the displacement by a Savitzky-Golay derivative (default 10 ms window).
+
+    A measured LVDT signal carries noise and quantisation; the velocity channel of a run may be
+    a 2 ms estimate or missing, so classification always differentiates the displacement itself.
+    """
+    key = (id(run.displacement_m), window_s)
     hit = _VS_CACHE.get(key)
     if hit is not None and hit[0] is run.displacement_m and hit[1] is run.time_s:
         return hit[2]
-    vs = estimate_velocity(run.time_s, run.displacement_m, window_s=SMOOTH_S)
+    vs = estimate_velocity(run.time_s, run.displacement_m, window_s=window_s)
     if len(_VS_CACHE) > 512:
         _VS_CACHE.clear()
     _VS_CACHE[key] = (run.displacement_m, run.time_s, vs)
     return vs
+
+
+def displacement_noise_m(run: TestRun) -> float:
+    """Robust standard deviation of the displacement noise [m]: MAD of second differences / sqrt(6)."""
+    if run.n < 5:
+        return 0.0
+    d2 = np.diff(run.displacement_m, 2)
+    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6.0))
+
+
+def velocity_noise_m_s(run: TestRun, window_s: float = SMOOTH_S) -> float:
+    """Standard deviation [m/s] that the displacement noise leaves in :func:`smoothed_velocity`."""
+    dt = _dt(run)
+    win = max(5, int(round(window_s / dt)) | 1)
+    if win >= run.n:
+        return 0.0
+    c = savgol_coeffs(win, 3, deriv=1, delta=dt)
+    return displacement_noise_m(run) * float(np.linalg.norm(c))
+
+
+def move_threshold_m_s(run: TestRun) -> float:
+    """Speed above which a run is moving: MOVE_SPEED_M_S or six noise standard deviations."""
+    return max(MOVE_SPEED_M_S, 6.0 * velocity_noise_m_s(run))
 
 
 def motion_events(run: TestRun) -> list[Event]:
@@ -89,7 +119,7 @@ def motion_events(run: TestRun) -> list[Event]:
     events: a test's current is set before it moves)."""
     dt = _dt(run)
     vs = smoothed_velocity(run)
-    ivs = _intervals(np.abs(vs) > MOVE_SPEED_M_S)
+    ivs = _intervals(np.abs(vs) > move_threshold_m_s(run))
     merged: list[list[int]] = []
     gap = int(round(MERGE_GAP_S / dt))
     for a, b in ivs:
@@ -97,23 +127,25 @@ def motion_events(run: TestRun) -> list[Event]:
             merged[-1][1] = b
         else:
             merged.append([a, b])
-    # drop blips shorter than 2 ms (noise spikes)
-    return [Event(a, b) for a, b in merged if (b - a) * dt >= 2e-3]
+    # drop blips: shorter than 2 ms, or moving less than MIN_LOBE_M (noise)
+    x = run.displacement_m
+    return [Event(a, b) for a, b in merged
+            if (b - a) * dt >= 2e-3 and float(np.ptp(x[a:min(b + 1, run.n)])) >= MIN_LOBE_M]
 
 
 def _is_small_move(run: TestRun, ev: Event, vs: np.ndarray) -> bool:
     dx = abs(run.displacement_m[min(ev.stop, run.n - 1)] - run.displacement_m[ev.start])
     sp = float(np.max(np.abs(vs[ev.start:ev.stop])))
-    lobes = _lobes(vs[ev.start:ev.stop], _dt(run))
+    lobes = _lobes(vs[ev.start:ev.stop], _dt(run), move_threshold_m_s(run))
     return dx < 15e-3 and sp < 0.1 and len(lobes) == 1
 
 
-def _lobe_intervals(vs: np.ndarray, dt: float) -> list[tuple[int, int, int]]:
-    """(start, stop, sign) of the successive motion lobes: |v| above max(MOVE_SPEED_M_S, 5 % of the
-    peak) and moving at least MIN_LOBE_M; consecutive lobes of one sign are merged."""
+def _lobe_intervals(vs: np.ndarray, dt: float, floor_m_s: float = MOVE_SPEED_M_S) -> list[tuple[int, int, int]]:
+    """(start, stop, sign) of the successive motion lobes: |v| above max(floor, 5 % of the peak)
+    and moving at least MIN_LOBE_M; consecutive lobes of one sign are merged."""
     if vs.size == 0:
         return []
-    thr = max(MOVE_SPEED_M_S, 0.05 * float(np.max(np.abs(vs))))
+    thr = max(floor_m_s, 0.05 * float(np.max(np.abs(vs))))
     out: list[tuple[int, int, int]] = []
     for a, b in _intervals(np.abs(vs) > thr):
         if abs(float(np.sum(vs[a:b])) * dt) < MIN_LOBE_M:
@@ -126,8 +158,8 @@ def _lobe_intervals(vs: np.ndarray, dt: float) -> list[tuple[int, int, int]]:
     return out
 
 
-def _lobes(vs: np.ndarray, dt: float = 1e-4) -> list[int]:
-    return [s for _, _, s in _lobe_intervals(vs, dt)]
+def _lobes(vs: np.ndarray, dt: float = 1e-4, floor_m_s: float = MOVE_SPEED_M_S) -> list[int]:
+    return [s for _, _, s in _lobe_intervals(vs, dt, floor_m_s)]
 
 
 def ramp_time_s(run: TestRun, a: int, b: int, speed: float) -> float:
@@ -199,11 +231,12 @@ def classify(run: TestRun) -> tuple[str, dict[str, object]]:
         return "stationary", info
     a, b = events[0].start, events[-1].stop
     dt = _dt(run)
-    lobe_iv = _lobe_intervals(vs[a:b], dt)
+    thr = move_threshold_m_s(run)
+    lobe_iv = _lobe_intervals(vs[a:b], dt, thr)
     lobes = [s for _, _, s in lobe_iv]
     if not lobes:  # motion too small to be a test: a hold
         return "stationary", info
-    moving = np.abs(vs[a:b]) > MOVE_SPEED_M_S
+    moving = np.abs(vs[a:b]) > thr
     cur_s = _smooth(run.current_a[a:b], max(1, int(round(SMOOTH_S / dt))))[moving]
     cur_range = float(np.ptp(cur_s)) if cur_s.size else 0.0
     if len(lobes) <= 1:
