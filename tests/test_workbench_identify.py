@@ -143,3 +143,34 @@ def test_campaign_with_nothing_for_beta_keeps_the_start_value(truth):
     assert "mu_pa_s, tau_y_1a_pa, i_sat_a: cannot be identified" in notes
     assert res.params["beta_pa"] == start["beta_pa"] and res.params["mu_pa_s"] == start["mu_pa_s"]
     assert "beta_pa" not in res.free
+
+
+def test_rig_like_data_noisy_lvdt_and_adiabatic_holds(truth):
+    """Data as the sim twin records them: 5 um LVDT noise quantised to 16 bits over 70 mm, an
+    exact velocity channel, and stationary holds that stay adiabatic (no heat transfer in the
+    truth).  The holds' curvature shows they are not isothermal, va0 and m still come back, and
+    the model driven by the noisy displacement still fits (the inputs are made consistent)."""
+    runs = paper_campaign(qs_speeds=(0.1,), qs_currents=(0.0, 1.0))
+    runs = [r for r in runs if r.kind in ("stationary", "quasi_steady", "sinusoid", "step_velocity")]
+    adiabatic = truth.copy()
+    adiabatic.meta["stationary_isothermal"] = False
+    preds = simulate_runs(adiabatic, runs)
+    rng = np.random.default_rng(9)
+    lsb = 0.07 / 2**16
+    for r in runs:
+        p = preds[r.name]
+        r.displacement_m = np.round((r.displacement_m + rng.normal(0.0, 5e-6, r.n)) / lsb) * lsb
+        r.p_fluid_pa = p.p_fluid_pa + rng.normal(0.0, 2e3, r.n)
+        r.p_gas_pa = p.p_gas_pa + rng.normal(0.0, 1e3, r.n)
+        r.force_n = p.force_n + rng.normal(0.0, 10.0, r.n)
+    res = identify(runs, load_parameter_set("initial"), progress=False, refine_fit=False)
+    st = res.stages["stationary"]
+    assert st["isothermal"] is False and abs(st["n_stationary"] - truth["m_poly"]) < 0.02
+    assert any("not isothermal" in n for n in res.notes)
+    assert rel(res.params["va0_m3"], truth["va0_m3"]) < 0.01
+    assert rel(res.params["m_poly"], truth["m_poly"]) < 0.01
+    assert res.params.meta.get("stationary_isothermal") is False
+    fitted = simulate_runs(res.params, runs)
+    for r in runs:
+        f = metrics.run_metrics(r, fitted[r.name])["fit_percent"]
+        assert f["p_gas"] > 99.0 and f["p_fluid"] > 98.5, (r.name, f)

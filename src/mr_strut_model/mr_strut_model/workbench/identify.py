@@ -337,11 +337,11 @@ def stage_quasi_steady(runs: Sequence[TestRun], ps: ParameterSet, notes: list[st
         p["dp_fit_pa"] = float(m)
     out.update({"mu_pa_s": mu, "tau_y_by_current": tau_by, "levels_a": levels})
     ident: list[str] = []
-    if len(speeds) >= 2:
-        ident.append("mu_pa_s")
+    if len(speeds) >= 2 or any(lv <= 0.02 for lv in levels):
+        ident.append("mu_pa_s")  # two speeds, or a stroke at 0 A (no yield stress) fix the viscosity
     else:
-        notes.append("mu_pa_s: cannot be separated from tau_y with one stroke speed; need strokes at two or "
-                     "more speeds (Fig 8)")
+        notes.append("mu_pa_s: cannot be separated from tau_y with one stroke speed and no stroke at 0 A; "
+                     "need strokes at two or more speeds (Fig 8); start value kept")
     # tau_ss(I) through 1 A
     cur = np.array(list(tau_by))
     tau = np.array([tau_by[c] for c in cur])
