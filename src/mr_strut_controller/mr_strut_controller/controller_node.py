@@ -75,8 +75,10 @@ class ControllerNode(Node):
                                              QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self.status_pub = self.create_publisher(Float64MultiArray, "controller/status", FRAMES_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
-        self.create_subscription(Float64MultiArray, "daq/frames", self._on_frame, FRAMES_QOS)
-        self.create_subscription(Float64MultiArray, "model/state", self._on_state, FRAMES_QOS)
+        # depth 1: a controller that falls behind answers the newest sample, never a queue of old ones
+        newest = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
+        self.create_subscription(Float64MultiArray, "daq/frames", self._on_frame, newest)
+        self.create_subscription(Float64MultiArray, "model/state", self._on_state, newest)
         self.create_timer(0.005, self._watch)
         self.create_timer(1.0, self._diagnostics)
         self.state: dict[str, float] | None = None
@@ -126,9 +128,13 @@ class ControllerNode(Node):
         self.state = last
         self.t_state = time.monotonic()
 
-    def _stale(self, now: float) -> bool:
+    def _stale(self, now: float, t_sample: float | None = None) -> bool:
+        """Observer or DAQ silent for stale_timeout_s (wall clock), or the observer's newest state
+        older than that in data time than the sample being answered (observer fallen behind)."""
         to = self.cfg.stale_timeout_s
-        return self.state is None or now - self.t_state > to or now - self.t_frame > to
+        if self.state is None or now - self.t_state > to or now - self.t_frame > to:
+            return True
+        return t_sample is not None and t_sample - self.state["time_s"] > to
 
     def _on_frame(self, msg: Float64MultiArray) -> None:
         try:
@@ -153,7 +159,7 @@ class ControllerNode(Node):
         now = time.monotonic()
         self.t_frame = now
         self.counts["frames"] += 1
-        if self._stale(now):
+        if self._stale(now, s["time_s"]):
             self.counts["stale_updates"] += 1
             out = self.ctl.safe(s["time_s"])
             q = math.nan

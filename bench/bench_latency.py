@@ -1,0 +1,223 @@
+"""Sample-to-command latency of the live chain at 1 kHz frames over DDS, against a baseline.
+
+Run: ``python bench/bench_latency.py [--duration 60]``.
+
+Two phases in one run, each ``--duration`` seconds, each on its own ROS domain:
+
+* baseline: rig -> echo node -> rig (the echo answers every frame with a Float64 at once:
+  the floor set by Python rclpy + Fast DDS on this machine);
+* system: rig -> observer_node + controller_node -> rig (the controller answers each frame
+  using the observer's newest state, as on the rig).
+
+The rig process stands in for the hw node: it publishes ``daq/frames`` (10 samples at 10 kHz
+per frame, 1 kHz of frames; the samples are a 0.1 m/s compression from the strut model, time
+stamped with the wall clock) and records when each ``current/command`` and ``controller/status``
+row arrives.  Latency = receipt time of the status row (published right after the command, same
+path, naming the DAQ sample it answers) - time stamp of that newest DAQ sample.  A control period is
+missed when a frame gets no command before the next frame is sent + one period.  CPU per
+process from /proc over the phase.  Targets (issue 5): p99 < 3 ms, no missed period.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+SRC = [str(ROOT / "src" / p) for p in ("mr_strut_model", "mr_strut_hw", "mr_strut_controller")]
+sys.path[:0] = SRC
+FRAME_N = 10
+FS = 10_000.0
+
+
+def cpu_s(pid: int) -> float:
+    parts = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(parts[11]) + int(parts[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def rig(duration_s: float, out: str) -> None:
+    """The hw-node stand-in: publish frames at 1 kHz, record commands and status."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from std_msgs.msg import Float64, Float64MultiArray
+
+    from mr_strut_model import excitation, frames
+    from mr_strut_model.observer_node import FRAMES_QOS, block_msg, msg_data, msg_dims
+    from mr_strut_model.params import load_parameter_set
+    from mr_strut_model.strut import StrutModel
+
+    ps = load_parameter_set("identified")
+    run = excitation.constant_velocity(0.1, 0.5, stroke_m=0.04)
+    pr = StrutModel(ps).simulate(run.time_s, run.displacement_m, run.velocity_m_s, run.current_a)
+    base = np.vstack([run.time_s, np.zeros(run.n), run.displacement_m, run.velocity_m_s, run.current_a,
+                      run.current_a, pr.p_fluid_pa, pr.p_gas_pa, pr.force_n, run.displacement_m])
+    rclpy.init()
+    node = rclpy.create_node("bench_rig", namespace="/strut")
+    pub = node.create_publisher(Float64MultiArray, "daq/frames", FRAMES_QOS)
+    cmd_t: list[float] = []
+    status: list[tuple[float, float, float]] = []
+    node.create_subscription(Float64, "current/command", lambda m: cmd_t.append(time.time()), 1000)
+
+    def on_status(m):
+        b = frames.unpack(msg_dims(m), msg_data(m))
+        status.append((time.time(), float(b.data[0, -1]), float(b.data[1, -1])))
+    node.create_subscription(Float64MultiArray, "controller/status", on_status, FRAMES_QOS)
+    ex = SingleThreadedExecutor()
+    ex.add_node(node)
+    stop = threading.Event()
+    th = threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.05) for _ in iter(stop.is_set, True)])
+    th.start()
+    while node.count_subscribers("/strut/daq/frames") < 1:
+        time.sleep(0.05)
+    time.sleep(1.0)
+    sent: list[tuple[float, float]] = []
+    period = FRAME_N / FS
+    t_next = time.time()
+    k = 0
+    idx0 = 0
+    t_end = time.time() + duration_s
+    while time.time() < t_end:
+        while True:
+            now = time.time()
+            if now >= t_next:
+                break
+            if t_next - now > 3e-4:
+                time.sleep(t_next - now - 2e-4)
+        j = (k * FRAME_N) % (run.n - FRAME_N)
+        blk = base[:, j:j + FRAME_N].copy()
+        now = time.time()
+        blk[0] = now - (FRAME_N - 1 - np.arange(FRAME_N)) / FS
+        blk[1] = idx0 + np.arange(FRAME_N)
+        pub.publish(block_msg(frames.DAQ_CHANNELS, blk))
+        sent.append((now, float(blk[1, -1])))
+        idx0 += FRAME_N
+        k += 1
+        t_next += period
+        if t_next < time.time() - period:  # fell behind: do not burst, count it
+            t_next = time.time()
+    time.sleep(0.5)
+    stop.set()
+    th.join()
+    Path(out).write_text(json.dumps({"sent": sent, "cmd_t": cmd_t, "status": status}))
+    node.destroy_node()
+    rclpy.shutdown()
+
+
+def echo() -> None:
+    """Baseline: answer every frame at once with a command and a status row (same messages)."""
+    import rclpy
+    from std_msgs.msg import Float64, Float64MultiArray
+
+    from mr_strut_controller.controller_node import STATUS_CHANNELS
+    from mr_strut_model import frames
+    from mr_strut_model.observer_node import FRAMES_QOS, block_msg, msg_data, msg_dims
+
+    rclpy.init()
+    node = rclpy.create_node("bench_echo", namespace="/strut")
+    cmd = node.create_publisher(Float64, "current/command", 10)
+    st = node.create_publisher(Float64MultiArray, "controller/status", FRAMES_QOS)
+
+    def cb(m):
+        b = frames.unpack(msg_dims(m), msg_data(m))
+        cmd.publish(Float64(data=0.5))
+        row = np.zeros((len(STATUS_CHANNELS), 1))
+        row[0, 0], row[1, 0] = b.data[0, -1], b.data[1, -1]
+        st.publish(block_msg(STATUS_CHANNELS, row))
+    node.create_subscription(Float64MultiArray, "daq/frames", cb, FRAMES_QOS)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
+        pass
+    rclpy.try_shutdown()
+
+
+def analyse(path: str) -> dict[str, float]:
+    d = json.loads(Path(path).read_text())
+    sent = np.array(d["sent"])
+    status = np.array(d["status"]) if d["status"] else np.zeros((0, 3))
+    answered = np.isfinite(status[:, 2])
+    # the status row is published right after the command, on the same path: its receipt
+    # time stands for the command's, and it names the sample the command answers
+    lat = status[answered, 0] - status[answered, 1]
+    idx_answer = dict(zip(status[answered, 2], status[answered, 0], strict=True))
+    period = FRAME_N / FS
+    missed = 0
+    for t_sent, idx in sent:
+        t_cmd = idx_answer.get(idx)
+        if t_cmd is None or t_cmd > t_sent + 2 * period:
+            missed += 1
+    gaps = np.diff(sent[:, 0])
+    return {"frames": int(len(sent)), "commands": len(d["cmd_t"]), "answered_frames": int(answered.sum()),
+            "latency_median_ms": float(np.median(lat) * 1e3) if lat.size else float("nan"),
+            "latency_p99_ms": float(np.percentile(lat, 99) * 1e3) if lat.size else float("nan"),
+            "latency_max_ms": float(np.max(lat) * 1e3) if lat.size else float("nan"),
+            "missed_periods": int(missed), "rig_late_frames": int(np.sum(gaps > 1.5 * period))}
+
+
+def phase(name: str, duration: float, domain: int, procs: list[list[str]], tmp: Path) -> dict:
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
+               PYTHONPATH=os.pathsep.join(SRC))
+    logs = [open(tmp / f"{name}_{i}.log", "w") for i in range(len(procs))]  # noqa: SIM115
+    ps = [subprocess.Popen(a, env=env, stdout=f, stderr=subprocess.STDOUT, cwd=ROOT) for a, f in zip(procs, logs,
+                                                                                                     strict=True)]
+    time.sleep(8.0)  # start-up (the observer compiles / loads its kernels)
+    out = tmp / f"{name}.json"
+    rig_p = subprocess.Popen([sys.executable, __file__, "--role", "rig", "--duration", str(duration), "--out",
+                              str(out)], env=env, cwd=ROOT)
+    time.sleep(1.5)
+    c0 = {p.pid: cpu_s(p.pid) for p in [*ps, rig_p]}
+    t0 = time.time()
+    rig_p.wait()
+    wall = time.time() - t0
+    c1 = {p.pid: cpu_s(p.pid) for p in ps if p.poll() is None}
+    for p in ps:
+        p.send_signal(2)
+        p.wait(20)
+    for f in logs:
+        f.close()
+    res = analyse(str(out))
+    res["cpu_pct"] = {" ".join(a[-3:]): round(100 * (c1.get(p.pid, c0[p.pid]) - c0[p.pid]) / wall, 1)
+                      for a, p in zip(procs, ps, strict=True)}
+    return res
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=60.0, help="seconds per phase (default 60)")
+    ap.add_argument("--role", choices=["bench", "rig", "echo"], default="bench")
+    ap.add_argument("--out", default="")
+    a = ap.parse_args()
+    if a.role == "rig":
+        rig(a.duration, a.out)
+        return 0
+    if a.role == "echo":
+        echo()
+        return 0
+    tmp = Path(os.environ.get("TMPDIR", "/tmp")) / f"bench_latency_{os.getpid()}"
+    tmp.mkdir(parents=True, exist_ok=True)
+    dom = 200 + os.getpid() % 30
+    base = phase("baseline", a.duration, dom, [[sys.executable, __file__, "--role", "echo"]], tmp)
+    system = phase("system", a.duration, dom + 1,
+                   [[sys.executable, "-m", "mr_strut_model.observer_node"],
+                    [sys.executable, "-m", "mr_strut_controller.controller_node", "--ros-args", "-p",
+                     "mode:=dp_tracking"]], tmp)
+    print(f"baseline (echo node): {json.dumps(base)}")
+    print(f"system (observer + controller): {json.dumps(system)}")
+    for key in ("latency_median_ms", "latency_p99_ms"):
+        print(f"{key}: system {system[key]:.2f} ms, baseline {base[key]:.2f} ms, "
+              f"ratio {system[key] / base[key]:.2f}")
+    ok = system["latency_p99_ms"] < 3.0 and system["missed_periods"] == 0
+    print(f"targets (p99 < 3 ms, no missed period): {'met' if ok else 'NOT met'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
