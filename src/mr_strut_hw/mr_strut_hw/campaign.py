@@ -169,7 +169,7 @@ def run_ros(tests: list[str], truth_spec: str, out_dir: Path, fs_hz: float, fram
         data = custom_data(protocol, truth, fs_hz, frame_samples, "mr_strut_hw.campaign --ros (hw_node + recorder)")
         t_start = time.perf_counter()
         rec = subprocess.Popen([py, "-m", "mr_strut_hw.recorder_node", "--ros-args", "-p", f"bag_path:={bag}",
-                                "-p", f"custom_data_json:={json.dumps(data)}",
+                                "-p", "custom_data_json:='" + json.dumps(data).replace("'", "''") + "'",
                                 "-p", "topics:=['/strut/daq/frames', '/diagnostics']"])
         time.sleep(3.0)  # recorder up and discovered before the twin starts
         hw = subprocess.Popen([py, "-m", "mr_strut_hw.hw_node", "--ros-args", "-p", f"protocol:={name}",

@@ -52,7 +52,9 @@ from .safety import Fault, SafetyLimits, SafetySupervisor
 NODE_NAME = "mr_strut_hw"
 NAMESPACE = "/strut"
 P_ATM_PA = 101325.0  # FluidPressure is absolute: gauge + atmosphere (physics.md section 2)
-FRAMES_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)  # DESIGN.md: daq/frames reliable
+# DESIGN.md: daq/frames reliable.  Keep-last with 10 s of frames: a reliable subscriber that falls
+# behind (a recorder on a loaded PC) still gets every frame, and the publisher never blocks.
+FRAMES_QOS = QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE)
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 # name: (default, description, range) -- the type is the default's type
@@ -431,7 +433,11 @@ def run_node(node_cls: type, prog: str, argv: Sequence[str] | None = None,
     def _handler(signum: int, frame: Any) -> None:
         stop.set()
 
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rcl refuses the arguments (e.g. a -p value that is not YAML)
+        print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
     signal.signal(signal.SIGINT, _handler)
     signal.signal(signal.SIGTERM, _handler)
     try:

@@ -52,7 +52,8 @@ class Proc:
         return cls([sys.executable, "-m", module, "--ros-args", *ros_args], env, log)
 
     def text(self) -> str:
-        self.fh.flush()
+        if not self.fh.closed:
+            self.fh.flush()
         return self.log.read_text()
 
     def wait_for(self, needle: str, timeout_s: float = 90.0) -> None:
@@ -67,6 +68,8 @@ class Proc:
         raise AssertionError(f"{self.log.name}: no '{needle}' within {timeout_s} s:\n{self.text()[-3000:]}")
 
     def stop(self, sig: int = signal.SIGINT, timeout_s: float = 30.0) -> int:
+        if self.fh.closed:
+            return int(self.p.returncode)
         if self.p.poll() is None:
             self.p.send_signal(sig)
             try:

@@ -1,0 +1,114 @@
+"""Multi-process over DDS: the twin at 10 kHz in real time while recorders write bags.
+
+One hw_node run of 10 s feeds two recorder processes: one stopped with SIGINT after the run
+(the bag must hold every sample: zero gaps), one sent SIGTERM mid-run (its bag must still be
+complete and readable up to that point).  The bags are read with rosbags and, independently,
+with the mcap + mcap-ros2-support libraries.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import time
+
+import numpy as np
+import yaml
+
+from mr_strut_hw.testing import Proc, RosClient, domain_id, ros_env
+
+RUN_S = 10.0
+
+
+def _rosbags_frames(path):
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    idx = []
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+        conns = [c for c in r.connections if c.topic == "/strut/daq/frames"]
+        for conn, _t, raw in r.messages(connections=conns):
+            m = r.deserialize(raw, conn.msgtype)
+            c, n = m.layout.dim[0].size, m.layout.dim[1].size
+            labels = m.layout.dim[0].label.split(":", 1)[1].split(",")
+            idx.append(np.asarray(m.data).reshape(c, n)[labels.index("sample_index")])
+    return np.concatenate(idx)
+
+
+def _mcap_frames(path):
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    files = sorted(path.glob("*.mcap"))
+    assert len(files) == 1
+    idx = []
+    with open(files[0], "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _schema, channel, _message, msg in reader.iter_decoded_messages(topics=["/strut/daq/frames"]):
+            assert channel.message_encoding == "cdr"
+            labels = msg.layout.dim[0].label.split(":", 1)[1].split(",")
+            n = msg.layout.dim[1].size
+            idx.append(np.asarray(msg.data).reshape(len(labels), n)[labels.index("sample_index")])
+    return np.concatenate(idx)
+
+
+def test_record_10khz_realtime_zero_gaps_and_sigterm(tmp_path):
+    dom = domain_id(3)
+    env = ros_env(dom)
+    full, cut = tmp_path / "full", tmp_path / "cut"
+    info = json.dumps({"test_kind": "hold", "excitation": "hold at 0 mm"})
+    rec_a = Proc.module("mr_strut_hw.recorder_node", ["-p", f"bag_path:={full}", "-p", f"custom_data_json:='{info}'"],
+                        env, tmp_path / "rec_full.log")
+    rec_b = Proc.module("mr_strut_hw.recorder_node", ["-p", f"bag_path:={cut}",
+                                                      "-p", "topics:=['/strut/daq/frames']"], env,
+                        tmp_path / "rec_cut.log")
+    hw = Proc.module("mr_strut_hw.hw_node", [], env, tmp_path / "hw.log")
+    c = RosClient(dom, frames=False)
+    try:
+        for p in (rec_a, rec_b):
+            p.wait_for("recording")
+        hw.wait_for("ready")
+        c.wait_services()
+        c.wait_matched("/strut/daq/frames", publishers=1, subscribers=2)
+        time.sleep(1.0)  # endpoints matched pairwise, not only present in the graph
+        assert c.transition("configure")
+        t0 = time.monotonic()
+
+        def produced(n):  # samples the twin has produced, from its 1 Hz diagnostics
+            return lambda: any(int(d["samples"]) >= n for d in c.hw_diag())
+
+        c.wait(produced(RUN_S / 2 * 1e4), 3 * RUN_S, "half the run")
+        assert rec_b.stop(signal.SIGTERM) == 0, rec_b.text()[-2000:]
+        c.wait(produced(RUN_S * 1e4), 3 * RUN_S, "the whole run")
+        elapsed = time.monotonic() - t0
+        assert c.transition("cleanup")
+        print(f"twin: {RUN_S:g} s of samples in {elapsed:.2f} s wall")
+        c.wait(lambda: any(d["state"] == "unconfigured" for d in c.hw_diag()), 5, "cleanup in diagnostics")
+        diag = [d for d in c.hw_diag() if d["state"] == "inactive"]
+        time.sleep(0.5)
+    finally:
+        c.close()
+        rc_hw = hw.stop()
+        rc_a = rec_a.stop()
+        rec_b.stop()
+    assert rc_hw == 0 and rc_a == 0, (hw.text()[-2000:], rec_a.text()[-2000:])
+    assert diag and all(d["samples_lost"] == "0" for d in diag)
+
+    from mr_strut_model.bagio import read_bag
+
+    meta = yaml.safe_load((full / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    assert meta["version"] == 9 and meta["storage_identifier"] == "mcap"
+    assert meta["custom_data"]["test_kind"] == "hold" and meta["custom_data"]["excitation"] == "hold at 0 mm"
+    gaps = json.loads(meta["custom_data"]["sample_index_gaps"])["/strut/daq/frames"]
+    assert gaps["gaps"] == 0 and gaps["samples_missing"] == 0 and gaps["first_index"] == 0, gaps
+
+    for bag, least_s, most_s in ((full, RUN_S, RUN_S + 2.0), (cut, RUN_S / 2, RUN_S / 2 + 2.0)):
+        with read_bag(bag) as b:
+            fr = b.frames("/strut/daq/frames")
+            idx = fr["sample_index"]
+        assert idx[0] == 0, f"{bag.name}: recording starts at sample 0"
+        assert np.all(np.diff(idx) == 1), f"{bag.name}: every sample, in order"
+        assert least_s * 1e4 <= idx.size <= most_s * 1e4, f"{bag.name}: {idx.size} samples"
+        assert np.array_equal(_rosbags_frames(bag), idx)
+        assert np.array_equal(_mcap_frames(bag), idx)
+    assert "bag closed" in rec_b.text()
