@@ -17,6 +17,7 @@ naming the file and the problem; the CLI turns these into exit status 2.
 
 from __future__ import annotations
 
+import ast
 import json
 from collections.abc import Iterable
 from pathlib import Path
@@ -113,9 +114,14 @@ DAQ_REQUIRED = ("time_s", "displacement_m", "current_a", "p_fluid_pa", "p_gas_pa
 
 
 def _custom_value(text: str) -> object:
+    """A custom_data value: JSON or a Python literal when it parses, else the text."""
     try:
         return json.loads(text)
     except (TypeError, ValueError):
+        pass
+    try:
+        return ast.literal_eval(text)
+    except (ValueError, SyntaxError, TypeError, MemoryError, RecursionError):
         return text
 
 

@@ -42,7 +42,8 @@ JSON (``--json FILE``, written atomically; nothing is written on error).  All va
   ``independent_fraction``, ``mean_acf_outside``.
 * ``ladder``: list, one step per model: ``model`` ("baseline", "+minor_loss", ...), ``effects``,
   ``overall`` (as above), ``tests`` ({name: {"fit_percent": {...}, "nrmse": {...}}}),
-  ``parameters``, ``stderr``, ``cost``.  One step (the baseline) without ``--effects``.
+  ``parameters``, ``stderr``, ``cost``, ``rel_rms`` ({"velocity_band_m_s": {band: {channel: RMS / std}},
+  "kind": {kind: {...}}}: where each step's error falls).  One step (the baseline) without ``--effects``.
 * ``notes``: list of strings: parameters that could not be identified and why, fit warnings.
 * ``model``: {"start": PARAMS, "effects": [...], "fitted": bool}; ``timing``: seconds per phase.
 """
@@ -97,6 +98,22 @@ def _clean(obj: Any) -> Any:
     return obj
 
 
+def rig_notes(runs: Sequence[TestRun], ps: ParameterSet) -> list[str]:
+    """Notes where a bag's recorded rig (custom_data ``rig``) differs from the model's rig config."""
+    out: list[str] = []
+    for r in runs:
+        rig = r.meta.get("rig")
+        if not isinstance(rig, Mapping):
+            continue
+        diff = [f"{k} {float(val):g} (model {ps[k]:g})" for k, val in rig.items()
+                if k in RIG_NAMES and isinstance(val, (int, float))
+                and abs(float(val) - ps[k]) > 1e-9 * max(abs(ps[k]), 1e-30)]
+        if diff:
+            out.append(f"{r.name}: recorded on a rig with {', '.join(diff)}; the model uses its rig config "
+                       "(geometry is never fitted)")
+    return out
+
+
 def model_parameters(ps: ParameterSet) -> dict[str, float]:
     return {k: v for k, v in ps.values.items() if k not in RIG_NAMES}
 
@@ -108,11 +125,14 @@ def evaluate(params: ParameterSet, runs: Sequence[TestRun]) -> tuple[dict[str, A
     return preds, {"tests": tests, "overall": metrics.overall(runs, preds)}
 
 
-def _ladder_step(label: str, params: ParameterSet, ev: Mapping[str, Any], res: IdentResult | None
-                 ) -> dict[str, Any]:
+def _ladder_step(label: str, params: ParameterSet, ev: Mapping[str, Any], res: IdentResult | None,
+                 runs: Sequence[TestRun], preds: Mapping[str, Any]) -> dict[str, Any]:
+    bd = metrics.breakdown(runs, preds)
+    by_band = {g: {lab: {ch: c["rel_rms"] for ch, c in chans.items()} for lab, chans in bd.get(g, {}).items()}
+               for g in ("velocity_band_m_s", "kind")}
     return {"model": label, "effects": list(params.effects), "overall": ev["overall"], "tests": ev["tests"],
             "parameters": model_parameters(params), "stderr": dict(res.stderr) if res else {},
-            "cost": res.cost if res else None}
+            "cost": res.cost if res else None, "rel_rms": by_band}
 
 
 def run_validate(paths: Sequence[str], params_spec: str = "identified", effects: Sequence[str] = (),
@@ -127,7 +147,7 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
     runs = load_campaign(paths)
     timing["load_s"] = time.perf_counter() - t0
     start = load_parameter_set(params_spec)
-    notes: list[str] = []
+    notes: list[str] = rig_notes(runs, start)
     unknown = [r.name for r in runs if r.kind is None]
     if unknown:
         notes.append(f"no test kind for {', '.join(unknown)}")
@@ -144,7 +164,7 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
     t0 = time.perf_counter()
     preds, ev = evaluate(params, runs)
     timing["simulate_s"] = time.perf_counter() - t0
-    ladder = [_ladder_step("baseline", params, ev, res)]
+    ladder = [_ladder_step("baseline", params, ev, res, runs, preds)]
     final_res = res
     base_free = list(res.free) if res else []
     added: list[str] = []
@@ -163,7 +183,7 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
             final_res = r_k
         preds_k, ev_k = evaluate(p_k, runs)
         timing[f"effect_{eff}_s"] = time.perf_counter() - t0
-        ladder.append(_ladder_step("+" + "+".join(added), p_k, ev_k, final_res if fit else None))
+        ladder.append(_ladder_step("+" + "+".join(added), p_k, ev_k, final_res if fit else None, runs, preds_k))
         params, preds, ev = p_k, preds_k, ev_k
     t0 = time.perf_counter()
     tests = []
@@ -188,7 +208,8 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
     stages = {k: v for k, v in (res.stages.items() if res else []) if k != "kinds"}
     out = {
         "command": "validate", "paths": [str(p) for p in paths],
-        "model": {"start": params_spec, "effects": list(params.effects), "fitted": bool(fit)},
+        "model": {"start": params_spec, "effects": list(params.effects), "fitted": bool(fit),
+                  "stationary_isothermal": bool(params.meta.get("stationary_isothermal", True))},
         "tests": tests, "overall": ev["overall"],
         "parameters": model_parameters(params),
         "rig": {k: v for k, v in params.values.items() if k in RIG_NAMES},
@@ -245,6 +266,12 @@ def format_report(out: Mapping[str, Any]) -> str:
         for step in out["ladder"]:
             lines.append(f"  {step['model'][:40]:<40}" + "".join(
                 f" {step['overall']['fit_percent'].get(c, math.nan):10.2f}" for c in chans))
+        bands = list(out["ladder"][0]["rel_rms"].get("velocity_band_m_s", {}))
+        lines.append("  p_fluid RMS error / std by |velocity| band [m/s]: " + ", ".join(bands))
+        for step in out["ladder"]:
+            vb = step["rel_rms"].get("velocity_band_m_s", {})
+            lines.append(f"    {step['model'][:36]:<36} " + " ".join(
+                f"{vb.get(b, {}).get('p_fluid') or math.nan:7.4f}" for b in bands))
         lines.append("  per test (p_fluid fit %): " + ", ".join(s["model"] for s in out["ladder"]))
         for t in out["tests"]:
             vals = " -> ".join(f"{s['tests'][t['name']]['fit_percent'].get('p_fluid', math.nan):.1f}"
