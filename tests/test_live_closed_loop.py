@@ -21,8 +21,8 @@ def _run(tmp_path, offset: int, lag_comp: bool) -> dict[str, np.ndarray]:
     cfg = yaml.safe_load((ROOT / "src/mr_strut_controller/config/controller.yaml").read_text())
     # control quality is measured here (the timeout itself in test_live_safety): a loaded 2-core
     # machine may let the observer fall behind for a moment, which must not end the run in safe mode
-    cfg.update(mode="dp_tracking", stale_timeout_s=0.2, dp_reference={"kind": "sine", "offset_pa": 0.9e6, "amplitude_pa": 0.3e6,
-                                                 "frequency_hz": 20.0, "start_s": 0.0})
+    ref = {"kind": "sine", "offset_pa": 0.9e6, "amplitude_pa": 0.3e6, "frequency_hz": 20.0, "start_s": 0.0}
+    cfg.update(mode="dp_tracking", stale_timeout_s=0.2, dp_reference=ref)
     cfg_path = tmp_path / f"ctl_{offset}.yaml"
     cfg_path.write_text(yaml.safe_dump(cfg))
     tag = "on" if lag_comp else "off"
