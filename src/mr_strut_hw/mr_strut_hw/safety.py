@@ -110,10 +110,10 @@ class SafetySupervisor:
     def set_enabled(self, enabled: bool) -> None:
         with self._lock:
             self.enabled = enabled
-            if not enabled:  # a command from before deactivation must not come back
-                self._command_a = 0.0
-                self._last_command_s = None
-                self._stale = True
+            # a command from before (de)activation never applies afterwards
+            self._command_a = 0.0
+            self._last_command_s = None
+            self._stale = True
 
     @property
     def faulted(self) -> bool:
