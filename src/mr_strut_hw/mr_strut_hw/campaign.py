@@ -42,20 +42,7 @@ from .twin import TruthConfig, load_truth
 
 FRAMES_TOPIC = "/strut/daq/frames"
 REFERENCE_TRUTH = "truth_reference.yaml"
-# The reference bags: a subset of the campaign small enough for git (< 20 MB) that still holds
-# every test kind of physics.md section 3 (velocity and current ranges for minor_loss vs yield,
-# velocity steps for fluid inertia, sinusoids for gas heat transfer, half-sines, current steps).
-REFERENCE_TESTS = (
-    "stationary",
-    "quasi_steady_v0.01_i0", "quasi_steady_v0.1_i0", "quasi_steady_v0.4_i0",
-    "quasi_steady_v0.03_i0.5", "quasi_steady_v0.2_i0.5",
-    "quasi_steady_v0.01_i1", "quasi_steady_v0.1_i1", "quasi_steady_v0.4_i1",
-    "quasi_steady_v0.03_i2", "quasi_steady_v0.2_i2",
-    "step_velocity_v0.1_i0.5", "step_velocity_v0.1_i1",
-    "sinusoid_a25mm_f0.5_i0.5", "sinusoid_a10mm_f0.5_i0.5", "sinusoid_a25mm_f1_i0",
-    "half_sine_a25mm_f3_i0", "half_sine_a25mm_f3_i1",
-    "current_step_v0.1_i0.5_to1", "current_step_v0.1_i0.5_to2",
-)
+# The reference bags hold the whole campaign (30 tests, ~43 s of rig time, ~13 MB with zstd chunks).
 REFERENCE_T0_S = 1_767_225_600.0  # 2026-01-01T00:00:00Z: fixed, so regenerated bags are identical
 
 
@@ -200,9 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--truth", default=None, help="truth config (name in share/mr_strut_hw/config or path); "
                     "default truth_default.yaml, or truth_reference.yaml with --reference")
     ap.add_argument("--reference", action="store_true",
-                    help="the repository's reference bags: reference truth, fixed start time, test subset")
-    ap.add_argument("--tests", default="", help="comma-separated test names (default: all, or the reference subset)")
-    ap.add_argument("--all", action="store_true", help="with --reference: every test of the campaign")
+                    help="the reference bags: reference truth, fixed start time (identical on regeneration)")
+    ap.add_argument("--tests", default="", help="comma-separated test names (default: the whole campaign)")
     ap.add_argument("--jobs", type=int, default=min(2, os.cpu_count() or 1), help="parallel processes (fast path)")
     ap.add_argument("--ros", action="store_true", help="run over DDS: hw_node in real time + recorder_node")
     ap.add_argument("--ideal-sensor", action="store_true", help="no noise, no quantisation")
@@ -223,8 +209,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         if a.tests:
             tests = [t.strip() for t in a.tests.split(",") if t.strip()]
             campaign_protocols(fs_hz, tests)  # unknown names refused
-        elif a.reference and not a.all:
-            tests = list(REFERENCE_TESTS)
         else:
             tests = all_names
         t0 = a.t0 if a.t0 is not None else (REFERENCE_T0_S if a.reference else None)
