@@ -33,7 +33,7 @@ from types import ModuleType
 from .effects import check_compatible, get_effect
 from .params import ConfigError
 
-KERNEL_VERSION = "10"
+KERNEL_VERSION = "11"
 
 
 def _cache_dir() -> Path:
@@ -129,8 +129,10 @@ N_STATE = {n_state}
 INERTIA = {inertia}
 KQ = {kq}
 CONSTANT_DENSITY = {form == "constant_density"}
-A_VA = 0
-A_OUT = 1
+A_VA = 0            # aux: gas volume of the last evaluation (Newton warm start) [m^3]
+A_OUT = 1           # aux[A_OUT:A_OUT + N_OUT]: the outputs of the last evaluation
+A_W = A_OUT + N_OUT  # valve root w of the last evaluation (warm start of the cubic) [Pa]
+N_AUX = A_W + 1
 
 
 @njit(cache=True)
@@ -204,10 +206,12 @@ def dp_of_q(q, tau, rho, p):
 
 
 @njit(cache=True)
-def q_of_dp(dp, tau, rho, p):
+def q_of_dp(dp, tau, rho, p, aux):
     """Valve flow at total pressure drop dp (forward map) [m^3/s]."""
     if {closed_valve}:
-        return _valve.q_of_dp(dp, tau, p[P_MU], p[P_LA], p[P_LI], p[P_B], p[P_H])
+        q, w = _valve.q_w_of_dp(dp, tau, p[P_MU], p[P_LA], p[P_LI], p[P_B], p[P_H], aux[A_W])
+        aux[A_W] = w  # warm start of the next evaluation's cubic
+        return q
     # dp = dpa + series(Q(dpa)); F(dpa) is increasing, F(0) = -|dp|, F(|dp|) >= 0.
     s = 1.0 if dp >= 0.0 else -1.0
     e = abs(dp)
@@ -280,7 +284,7 @@ def solve_va(m1, vt1, c, n, p, va):
 
 
 @njit(cache=True)
-def valve_flow(y, dp, tau, rho2, p, dy):
+def valve_flow(y, dp, tau, rho2, p, dy, aux):
     """Valve flow 2 -> 1 and, with fluid inertia, d Q / dt (Karnopp stick at the plug)."""
     if INERTIA:
         ih = inertance(p)
@@ -294,7 +298,7 @@ def valve_flow(y, dp, tau, rho2, p, dy):
                 dy[KQ] = (dp - dpv) / ih
             return q
         dy[KQ] = 0.0  # zero inertance: the algebraic valve law, exactly the baseline
-    return q_of_dp(dp, tau, rho2, p)
+    return q_of_dp(dp, tau, rho2, p, aux)
 
 
 @njit(cache=True)
@@ -314,7 +318,7 @@ def rhs(y, x, xd, cur, p, dy, aux):
         v1 = vt1 - va
         dp = p2 - p1
         rho2 = eos_rho(p2, p)
-        q = valve_flow(y, dp, tau, rho2, p, dy)
+        q = valve_flow(y, dp, tau, rho2, p, dy, aux)
         qt = q + parallel_q(dp, p)
         dy[S_VA] = ((a2i - a1o) * xd - qt) / (1.0 + n * p1 * v1 / (eos_beta(p1, p) * va))
         dp2 = eos_beta(p2, p) * (a2i * xd - qt) / v2
@@ -332,7 +336,7 @@ def rhs(y, x, xd, cur, p, dy, aux):
         aux[A_VA] = va
         p1 = floor(c * va ** (-n), p)
         dp = p2 - p1
-        q = valve_flow(y, dp, tau, rho2, p, dy)
+        q = valve_flow(y, dp, tau, rho2, p, dy, aux)
         qt = q + parallel_q(dp, p)
         mdot = rho2 * qt
         dy[S_M1] = mdot

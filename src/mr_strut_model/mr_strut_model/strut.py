@@ -88,7 +88,7 @@ class StrutModel:
         k = self.kernel
         p = self.p
         y = np.zeros(k.N_STATE)
-        aux = np.zeros(1 + L.N_OUT)
+        aux = np.zeros(k.N_AUX)
         pa0 = ps.pa0_abs_pa()
         y[L.S_TAU] = ps.tau_ss_pa(current_a)
         # effect states first: the gas law may depend on them

@@ -77,33 +77,68 @@ def _positive_root(b: float, c: float, d: float, w_max: float) -> float:
 
 
 @njit(cache=True)
-def q_of_dp(dp: float, tau_y: float, mu: float, la: float, li: float, b: float, h: float) -> float:
-    """Flow Q [m^3/s] through the valve at total pressure drop dp = P2 - P1 [Pa].
+def _positive_root_warm(b: float, c: float, d: float, w_max: float, w0: float) -> float:
+    """As :func:`_positive_root`, but Newton from the guess ``w0`` first (in the kernel: the
+    previous evaluation's root, a relative distance ~1e-4 away, so two or three polynomial
+    steps replace the cube root or arccos of the closed form).  Same stopping rule, hence the
+    same root to round-off; a guess outside (0, w_max] or a step that leaves it, a non-positive
+    slope, or no convergence in four steps falls back to the closed form.
+    """
+    if 0.0 < w0 <= w_max:
+        w = w0
+        for _ in range(4):
+            f = ((w + b) * w + c) * w + d
+            fp = (3.0 * w + 2.0 * b) * w + c
+            if not (fp > 0.0):
+                break
+            w_new = w - f / fp
+            if not (0.0 < w_new <= w_max):
+                break
+            if abs(w_new - w) <= 1e-8 * w_new:
+                return w_new
+            w = w_new
+    return _positive_root(b, c, d, w_max)
 
-    Positive Q flows from chamber 2 to chamber 1 (compression).  Zero while the plug holds
-    (|dp| <= 2 tau_y la / h).
+
+@njit(cache=True)
+def q_w_of_dp(dp: float, tau_y: float, mu: float, la: float, li: float, b: float, h: float,
+              w0: float) -> tuple[float, float]:
+    """:func:`q_of_dp` warm-started from a previous root ``w0`` [Pa]: returns (Q [m^3/s], w [Pa]).
+
+    w = dPa - 2 y0 is the active section's pressure drop above yield (``w0`` if no cubic was
+    solved, so that it can be passed on to the next call).
     """
     s = 1.0 if dp >= 0.0 else -1.0
     e_tot = abs(dp)
     h3 = h * h * h
     ri = 12.0 * mu * li / (b * h3)
     if la <= 0.0:
-        return s * e_tot / ri
+        return s * e_tot / ri, w0
     ca = b * h3 / (12.0 * mu * la)
     y0 = tau_y * la / h
     e = e_tot - 2.0 * y0
     if e <= 0.0:
-        return 0.0
+        return 0.0, w0
     if y0 <= 0.0:
-        return s * e_tot / (1.0 / ca + ri)
+        return s * e_tot / (1.0 / ca + ri), w0
     r = ca * ri
     # e (w + 2y0)^2 = w (w + 2y0)^2 + r w^2 (w + 3 y0)   (cubic in w = dPa - 2 y0)
     a3 = 1.0 + r
     bb = (4.0 * y0 + 3.0 * r * y0 - e) / a3
     cc = (4.0 * y0 * y0 - 4.0 * e * y0) / a3
     dd = -4.0 * e * y0 * y0 / a3
-    w = _positive_root(bb, cc, dd, e)
-    return s * ca * w * w * (w + 3.0 * y0) / ((w + 2.0 * y0) ** 2)
+    w = _positive_root_warm(bb, cc, dd, e, w0)
+    return s * ca * w * w * (w + 3.0 * y0) / ((w + 2.0 * y0) ** 2), w
+
+
+@njit(cache=True)
+def q_of_dp(dp: float, tau_y: float, mu: float, la: float, li: float, b: float, h: float) -> float:
+    """Flow Q [m^3/s] through the valve at total pressure drop dp = P2 - P1 [Pa].
+
+    Positive Q flows from chamber 2 to chamber 1 (compression).  Zero while the plug holds
+    (|dp| <= 2 tau_y la / h).  Closed form (no warm start).
+    """
+    return q_w_of_dp(dp, tau_y, mu, la, li, b, h, 0.0)[0]
 
 
 @njit(cache=True)
