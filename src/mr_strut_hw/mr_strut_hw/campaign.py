@@ -38,7 +38,7 @@ from .backends.sim import SimBackend
 from .errors import HwConfigError
 from .protocols import Protocol, campaign_protocols
 from .safety import SafetyLimits, SafetySupervisor
-from .twin import TruthConfig, load_truth
+from .twin import TruthConfig, load_truth, make_model
 
 FRAMES_TOPIC = "/strut/daq/frames"
 REFERENCE_TRUTH = "truth_reference.yaml"
@@ -68,12 +68,13 @@ def custom_data(protocol: Protocol, truth: TruthConfig, fs_hz: float, frame_samp
 
 def record_test(protocol: Protocol, truth: TruthConfig, out: Path, fs_hz: float = 10_000.0,
                 frame_samples: int = 10, t0_s: float | None = None, block_samples: int = 2000,
-                ideal_sensor: bool = False) -> dict[str, Any]:
+                ideal_sensor: bool = False, model: Any = None) -> dict[str, Any]:
     """Run one protocol on the twin as fast as possible and write its bag at ``out`` (must not exist)."""
     from mr_strut_model.bagio import BagWriter, encode_float64_multiarray
 
     t_start = time.perf_counter()
-    backend = SimBackend(truth, fs_hz, frame_samples, realtime=False, t0_s=t0_s, ideal_sensor=ideal_sensor)
+    backend = SimBackend(truth, fs_hz, frame_samples, realtime=False, t0_s=t0_s, ideal_sensor=ideal_sensor,
+                         model=model)
     sup = SafetySupervisor(SafetyLimits(i_max_a=truth.params.values["i_max_a"]))
     sup.set_enabled(True)
     acq = Acquisition(backend, sup, protocol, current_source="protocol")
@@ -112,11 +113,17 @@ def record_test(protocol: Protocol, truth: TruthConfig, out: Path, fs_hz: float 
             "elapsed_s": elapsed, "faults": faults}
 
 
+_TRUTHS: dict[tuple[str, bool], tuple[TruthConfig, Any]] = {}
+
+
 def _worker(args: tuple[str, str, str, float, int, float | None, bool]) -> dict[str, Any]:
     name, truth_spec, out, fs_hz, frame_samples, t0_s, ideal = args
-    truth = load_truth(truth_spec)
+    if (truth_spec, ideal) not in _TRUTHS:  # one truth + compiled model per process, not per test
+        truth = load_truth(truth_spec)
+        _TRUTHS[(truth_spec, ideal)] = (truth, make_model(truth))
+    truth, model = _TRUTHS[(truth_spec, ideal)]
     protocol = campaign_protocols(fs_hz, [name])[0]
-    return record_test(protocol, truth, Path(out), fs_hz, frame_samples, t0_s, ideal_sensor=ideal)
+    return record_test(protocol, truth, Path(out), fs_hz, frame_samples, t0_s, ideal_sensor=ideal, model=model)
 
 
 def run_fast(tests: list[str], truth_spec: str, out_dir: Path, jobs: int, fs_hz: float, frame_samples: int,

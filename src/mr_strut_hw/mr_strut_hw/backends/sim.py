@@ -6,6 +6,8 @@ import time
 
 import numpy as np
 
+from mr_strut_model.strut import StrutModel
+
 from ..twin import TruthConfig, Twin, load_truth, make_model
 from .base import Backend
 
@@ -15,10 +17,10 @@ class SimBackend(Backend):
 
     def __init__(self, truth: TruthConfig | str = "truth_default.yaml", sample_rate_hz: float = 10_000.0,
                  frame_samples: int = 10, realtime: bool = True, t0_s: float | None = None,
-                 ideal_sensor: bool = False):
+                 ideal_sensor: bool = False, model: StrutModel | None = None):
         super().__init__(sample_rate_hz, frame_samples)
         self.truth = truth if isinstance(truth, TruthConfig) else load_truth(truth, ideal_sensor=ideal_sensor)
-        self.model = make_model(self.truth)
+        self.model = model if model is not None else make_model(self.truth)
         self.realtime = bool(realtime)
         self.t0_fixed = t0_s
         self.twin: Twin | None = None
