@@ -70,7 +70,7 @@ def test_record_10khz_realtime_zero_gaps_and_sigterm(tmp_path):
         hw.wait_for("ready")
         c.wait_services()
         c.wait_matched("/strut/daq/frames", publishers=1, subscribers=2)
-        time.sleep(1.0)  # endpoints matched pairwise, not only present in the graph
+        time.sleep(3.0)  # endpoints matched pairwise, not only present in the graph (slow on a loaded PC)
         assert c.transition("configure")
         t0 = time.monotonic()
 
