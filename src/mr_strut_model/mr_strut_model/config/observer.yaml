@@ -3,7 +3,7 @@
 # found offline on here (e.g. effects: [minor_loss]) and its fitted values under overrides.
 params: identified            # initial | identified | FILE (a parameter YAML, e.g. from mr-strut validate)
 effects: []                   # effect plug-ins switched on (physics.md section 4 names)
-overrides: {}                 # NAME: VALUE, SI, e.g. {minor_loss_k: 2.5}
+overrides: {}                 # NAME: VALUE, SI, e.g. {k_minor: 2.5}
 current_source: measured      # measured (DAQ current_a) | command (the current/command topic)
 sigma_p_fluid_pa: 5.0e+3      # EKF measurement noise std, fluid pressure
 sigma_p_gas_pa: 5.0e+3        # EKF measurement noise std, gas pressure
