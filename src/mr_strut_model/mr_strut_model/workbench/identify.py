@@ -56,6 +56,9 @@ MAX_FIT_STEP_S = 100e-6
 FD_STEP = 2e-3
 JAC_DECIMATION = 2
 HOLD_SMOOTH_S = 0.05
+ROBUST_FACTOR = 2.0
+QUAD_HOLD_SHARE = 0.05
+QUAD_SCALE = 1e12  # Pa / (m^3/s)^2 per unit of the nuisance coefficient
 
 
 @dataclass
@@ -76,11 +79,12 @@ class IdentResult:
 
 # -- simulation ---------------------------------------------------------------------------------
 def run_params(params: ParameterSet, run: TestRun) -> ParameterSet:
-    """The parameter set a run is simulated with: stationary tests are isothermal (m = 1), unless
-    ``params.meta["stationary_isothermal"]`` is False (identification found the holds adiabatic)."""
-    if run.kind == "stationary" and params.meta.get("stationary_isothermal", True) \
-            and params.values.get("m_poly", 1.0) != 1.0:
-        return params.copy(m_poly=1.0)
+    """The parameter set a run is simulated with: stationary tests are isothermal (m = 1, the paper),
+    unless identification found otherwise from the holds: ``params.meta["stationary_m_poly"]``."""
+    if run.kind == "stationary":
+        m_st = float(params.meta.get("stationary_m_poly", 1.0))
+        if params.values.get("m_poly", 1.0) != m_st:
+            return params.copy(m_poly=m_st)
     return params
 
 
@@ -201,6 +205,7 @@ class CampaignEvaluator:
         self.n_sims = 0
         self.sim_seconds = 0.0  # simulated time, for the throughput figure
         self.wall_s = 0.0
+        self.failures: list[str] = []
         r0 = self.runs[0] if self.runs else None
         if r0 is not None:  # compile / load the kernel once before the threads start
             simulate_run(_dummy_params(effects), r0.slice(0, 2), step_s)
@@ -220,9 +225,16 @@ class CampaignEvaluator:
 
     def _one(self, job: tuple[int, ParameterSet]) -> np.ndarray:
         ri, ps = job
-        pred = simulate_run(ps, self.runs[ri], self.step_s)
         ix = self.idx[ri]
-        return np.stack([pred.p_fluid_pa[ix], pred.p_gas_pa[ix], pred.force_n[ix]])
+        try:
+            pred = simulate_run(ps, self.runs[ri], self.step_s)
+        except ArithmeticError as exc:  # a trial point the kernel cannot integrate: reject it
+            self.failures.append(f"{self.runs[ri].name}: {type(exc).__name__}: {exc}")
+            return np.full((3, ix.size), np.nan)
+        out = np.stack([pred.p_fluid_pa[ix], pred.p_gas_pa[ix], pred.force_n[ix]])
+        if not np.all(np.isfinite(out)):
+            self.failures.append(f"{self.runs[ri].name}: non-finite outputs")
+        return out
 
     def evaluate(self, jobs: Sequence[tuple[int, ParameterSet]]) -> list[np.ndarray]:
         """Outputs for each (run index, parameter set) job, in job order (longest runs start first)."""
@@ -278,6 +290,18 @@ def _level(current_a: float) -> float:
     return round(round(abs(current_a) / 0.05) * 0.05, 4)
 
 
+def _ls_stderr(sol: Any) -> np.ndarray:
+    """Standard errors of a scipy least_squares solution: s^2 (J'J)^-1 with s^2 = RSS / dof
+    (nan when there are no spare degrees of freedom)."""
+    j = np.asarray(sol.jac, float)
+    n, k = j.shape
+    if n <= k:
+        return np.full(k, np.nan)
+    s2 = float(sol.fun @ sol.fun) / (n - k)
+    cov = np.linalg.pinv(j.T @ j) * s2
+    return np.sqrt(np.maximum(np.diag(cov), 0.0))
+
+
 def _tau_curve(i: np.ndarray, t1: float, isat: float) -> np.ndarray:
     return t1 * np.tanh(np.abs(i) / isat) / math.tanh(1.0 / isat)
 
@@ -325,16 +349,41 @@ def stage_quasi_steady(runs: Sequence[TestRun], ps: ParameterSet, notes: list[st
 
     meas = np.array([p["dp_pa"] for p in pts])
     scale = np.abs(meas) + 5e4
-    theta0 = np.array([math.log(v["mu_pa_s"])] + [ps.tau_ss_pa(lv) for lv in nonzero])
-    lo = [math.log(1e-3)] + [0.0] * len(nonzero)
-    hi = [math.log(5.0)] + [2e5] * len(nonzero)
+    qq = np.array([p["q_m3_s"] * abs(p["q_m3_s"]) for p in pts])
+    # A velocity-squared nuisance term c Q|Q| (c >= 0) when three or more speeds allow it: the
+    # paper saw quadratic damping at high velocity that the Bingham law cannot follow; without
+    # this term it would inflate mu and distort tau_y.  c is reported, not used by the model.
+    quad = len(speeds) >= 3
+    nq = 1 if quad else 0
+    theta0 = np.array([math.log(v["mu_pa_s"])] + [ps.tau_ss_pa(lv) for lv in nonzero] + [0.0] * nq)
+    lo = [math.log(1e-3)] + [0.0] * len(nonzero) + [0.0] * nq
+    hi = [math.log(5.0)] + [2e5] * len(nonzero) + [np.inf] * nq
     theta0 = np.clip(theta0, lo, hi)
-    sol = least_squares(lambda th: (model_dp(th) - meas) / scale, theta0, bounds=(lo, hi),
-                        x_scale=np.array([1.0] + [1e4] * len(nonzero)))
+
+    def total(th: np.ndarray) -> np.ndarray:
+        out_dp = model_dp(th)
+        return out_dp + th[-1] * QUAD_SCALE * qq if quad else out_dp
+
+    sol = least_squares(lambda th: (total(th) - meas) / scale, theta0, bounds=(lo, hi),
+                        x_scale=np.array([1.0] + [1e4] * len(nonzero) + [1e-2] * nq))
     mu = math.exp(sol.x[0])
     tau_by = {lv: float(sol.x[1 + k]) for k, lv in enumerate(nonzero)}
-    for p, m in zip(pts, model_dp(sol.x)):
-        p["dp_fit_pa"] = float(m)
+    se1 = _ls_stderr(sol)
+    out["stderr"] = {"mu_pa_s": mu * se1[0]}
+    out["tau_y_stderr_by_current"] = {lv: float(se1[1 + k]) for k, lv in enumerate(nonzero)}
+    for p, m, mt in zip(pts, model_dp(sol.x), total(sol.x)):
+        p["dp_fit_pa"] = float(m)  # the Bingham part (the model's quasi-steady dP)
+        p["dp_fit_total_pa"] = float(mt)
+    if quad:
+        c = float(sol.x[-1] * QUAD_SCALE)
+        k_eq = c * 2.0 * (bw * h) ** 2 / v["rho0_kg_m3"]
+        share = float(np.max(c * qq / np.maximum(np.abs(meas), 1.0)))
+        out.update({"quadratic_pa_s2_m6": c, "k_minor_equivalent": k_eq, "quadratic_share_max": share})
+        if share > 0.05:
+            notes.append(f"quasi-steady dP grows faster than linearly with velocity (a c Q|Q| term, K = {k_eq:.2f} "
+                         f"as a minor loss, gives up to {100 * share:.0f} % of dP at the highest speed); the Bingham "
+                         "model cannot follow it, so mu and tau_y come from the Bingham part of that fit "
+                         "(physics.md section 4: minor_loss or herschel_bulkley)")
     out.update({"mu_pa_s": mu, "tau_y_by_current": tau_by, "levels_a": levels})
     ident: list[str] = []
     if len(speeds) >= 2 or any(lv <= 0.02 for lv in levels):
@@ -352,6 +401,8 @@ def stage_quasi_steady(runs: Sequence[TestRun], ps: ParameterSet, notes: list[st
 
         s2 = least_squares(res, [max(v["tau_y_1a_pa"], 1e3), isat0], bounds=([0.0, 0.05], [2e5, 20.0]))
         out["tau_y_1a_pa"], out["i_sat_a"] = float(s2.x[0]), float(s2.x[1])
+        se2 = _ls_stderr(s2)
+        out["stderr"].update({"tau_y_1a_pa": float(se2[0]), "i_sat_a": float(se2[1])})
         ident += ["tau_y_1a_pa", "i_sat_a"]
     elif len(nonzero) == 1:
         c0 = float(cur[0])
@@ -465,7 +516,7 @@ def stage_stationary(runs: Sequence[TestRun], ps: ParameterSet, notes: list[str]
     (held until the gas is at wall temperature), which makes it linear in va0.  With three or
     more holds the curvature of P(x) also gives n; when n differs from 1 by more than three
     standard errors (and 0.03) the holds are not isothermal, va0 comes from the joint fit, and the
-    stationary runs are simulated with m_poly instead of m = 1 (a note says so).
+    stationary runs are simulated with that n instead of m = 1 (a note says so).
     """
     v = ps.values
     pa0 = ps.pa0_abs_pa()
@@ -514,7 +565,7 @@ def stage_stationary(runs: Sequence[TestRun], ps: ParameterSet, notes: list[str]
             out["va0_m3"] = float(sol.x[0] * 1e-6)
             notes.append(f"stationary holds are not isothermal: the hold pressures give a gas exponent "
                          f"n = {n_st:.3f} +- {se_n:.3f} (the paper's model takes 1, gas at wall temperature); "
-                         "va0_m3 from the joint fit, stationary runs simulated with m_poly")
+                         "va0_m3 from the joint fit, stationary runs simulated with that exponent")
     for p in pts:  # the fitted curve's va0, for Fig 11a
         p["va0_fit_m3"] = out["va0_m3"]
     out["identified"] = ["va0_m3"]
@@ -675,7 +726,7 @@ def _depends(name: str, run: TestRun, params: ParameterSet) -> bool:
     if name == "tau_m_s":
         return float(np.ptp(run.current_a)) > 0.05
     if name == "m_poly":
-        return run.kind != "stationary" or not params.meta.get("stationary_isothermal", True)
+        return run.kind != "stationary"  # stationary runs use their own exponent (run_params)
     return True
 
 
@@ -707,12 +758,14 @@ def _hac_meat(scores: np.ndarray) -> tuple[np.ndarray, int]:
 
 def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], progress: bool = True,
            max_nfev: int = 8, rate_hz: float = EVAL_RATE_HZ, workers: int | None = None,
-           notes: list[str] | None = None, broyden: bool = True, exact_stderr: bool | None = None) -> IdentResult:
+           notes: list[str] | None = None, broyden: bool = True, exact_stderr: bool | None = None,
+           test_weights: Mapping[str, float] | None = None) -> IdentResult:
     """One output-error least-squares fit of ``free`` over the whole campaign.
 
     Residuals: (measured - simulated) / std(channel over the campaign) / sqrt(samples of the test),
     at ``rate_hz`` (full rate for step tests), every measured channel.  Geometry (rig parameters)
-    is refused in ``free``.  Returns the fitted set, HAC standard errors and 95 % intervals.
+    is refused in ``free``.  ``test_weights`` ({run name: w}) scales each test's squared residuals
+    (default 1).  Returns the fitted set, HAC standard errors and 95 % intervals.
     """
     t_start = time.perf_counter()
     notes = list(notes or [])
@@ -737,10 +790,15 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
     sigma = {c: float(np.std(np.concatenate(a))) or 1.0 for c, a in allv.items()}
     ci = {c: i for i, c in enumerate(CHANNELS)}
     meas = [np.stack([r.channel(c)[ix] / sigma[c] for c in cs]) for r, ix, cs in zip(runs, idx, chans)]
-    wrun = [1.0 / math.sqrt(ix.size) for ix in idx]
+    tw = dict(test_weights or {})
+    wrun = [math.sqrt(max(float(tw.get(r.name, 1.0)), 0.0)) / math.sqrt(ix.size) for r, ix in zip(runs, idx)]
     tr = _Transform.build(params, free)
     step = fit_step_s(params, runs)
     timing: dict[str, float] = {}
+    if "tau_m_s" in free:  # the yield-stress lag must stay resolvable by the fixed RK4 step
+        j = free.index("tau_m_s")
+        tr.lower[j] = max(tr.lower[j], 2.0 * step)
+        tr.p0[j] = max(tr.p0[j], 2.0 * step)
     # Finite-difference Jacobians on every JAC_DECIMATION-th input sample at that multiple of the
     # step, when it stays within the fastest pole (RK4 is stable to 2.8 tau_c; a Jacobian column
     # needs a few per cent, not the outputs' 1e-4): half the cost of the Jacobian.
@@ -800,7 +858,7 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
             blocks = [np.zeros((m.size, len(free))) for m in meas]
             for (j, i, h), o in zip(cols, outs):
                 d = np.stack([(o[ci[c]] - base[i][ci[c]]) / sigma[c] for c in chans[i]]) * wrun[i] / h
-                blocks[i][:, j] = -d.ravel()
+                blocks[i][:, j] = -np.where(np.isfinite(d), d, 0.0).ravel()  # failed trial: no information
             bar.update(len(free))
             n_jac[0] += 1
             return np.vstack(blocks)
@@ -879,6 +937,9 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
         else:
             stderr[n] = float(tr.scale[j] * se_z[j])
             intervals[n] = (float(p_hat[j] - 1.96 * stderr[n]), float(p_hat[j] + 1.96 * stderr[n]))
+    fails = ev.failures + jev.failures
+    if fails:
+        notes.append(f"refine: {len(fails)} trial simulation(s) failed and were rejected (first: {fails[0]})")
     active = [n for j, n in enumerate(free) if sol.active_mask[j] != 0]
     if active:
         notes.append(f"refine: {', '.join(active)} at a bound; its interval is not reliable")
@@ -890,17 +951,47 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
     stage = {"free": free, "start": {n: params[n] for n in free}, "cost": float(sol.cost), "nfev": n_f[0],
              "n_fd_jacobians": n_jac[0],
              "status": int(sol.status), "message": str(sol.message), "hac_bandwidth": bws,
-             "max_step_s": step, "rate_hz": rate_hz, "correlation": corr, "sigma": sigma}
+             "max_step_s": step, "rate_hz": rate_hz, "correlation": corr, "sigma": sigma,
+             "test_weights": {r.name: float(tw.get(r.name, 1.0)) for r in runs}}
     return IdentResult(ps_hat, stderr, {"refine": stage}, notes, float(sol.cost), free, intervals, n_f[0],
                        time.perf_counter() - t_start, timing)
 
 
 # -- the whole identification ---------------------------------------------------------------------
+def robust_test_weights(runs: Sequence[TestRun], ps: ParameterSet) -> dict[str, float]:
+    """Test weights that cap each test's share of the refinement cost (bounded influence).
+
+    At the staged estimates each test's error e (mean NRMSE over its channels) is compared with
+    the median m over tests; w = min(1, ROBUST_FACTOR m / e)^2, so a test the model cannot follow
+    (an effect the baseline lacks) adds at most (ROBUST_FACTOR m)^2 to the cost.  When the model
+    fits every test alike all weights are 1.
+    """
+    runs = [r for r in runs if r.p_fluid_pa is not None]
+    if len(runs) < 4:
+        return {}
+    preds = simulate_runs(ps, runs, max_step_s=fit_step_s(ps, runs))
+    from .metrics import run_metrics
+
+    err = {}
+    for r in runs:
+        vals = [e for e in run_metrics(r, preds[r.name])["nrmse"].values() if math.isfinite(e)]
+        if vals:
+            err[r.name] = float(np.mean(vals))
+    if not err:
+        return {}
+    med = float(np.median(list(err.values())))
+    return {n: (min(1.0, ROBUST_FACTOR * med / e) ** 2 if e > 0 else 1.0) for n, e in err.items()}
+
+
 def identify(runs: Sequence[TestRun], start: ParameterSet, progress: bool = True, max_nfev: int = 8,
-             refine_fit: bool = True, extra_free: Iterable[str] = (), workers: int | None = None) -> IdentResult:
+             refine_fit: bool = True, extra_free: Iterable[str] = (), workers: int | None = None,
+             robust: bool = True) -> IdentResult:
     """Staged identification (the paper's tests) then one output-error refinement.
 
     ``extra_free`` adds parameters (e.g. enabled effects' fit parameters) to the refinement.
+    ``robust``: weigh tests by :func:`robust_test_weights` in the refinement (default), so that
+    tests showing an effect the model lacks do not pull the baseline parameters off; the
+    diagnosis then sees those tests' residuals undiluted.
     """
     t_start = time.perf_counter()
     notes: list[str] = []
@@ -934,6 +1025,7 @@ def identify(runs: Sequence[TestRun], start: ParameterSet, progress: bool = True
     apply(st)
     if not st.get("isothermal", True):
         ps.meta["stationary_isothermal"] = False
+        ps.meta["stationary_m_poly"] = float(min(max(st["n_stationary"], 1.0), 1.67))
     st = stage_sinusoid(runs, ps, notes, va0_known="va0_m3" in identified)
     stages["sinusoid"] = st
     apply(st)
@@ -949,11 +1041,38 @@ def identify(runs: Sequence[TestRun], start: ParameterSet, progress: bool = True
     stages["kinds"] = sorted(k for k in kinds if k)
     if missing_kinds:
         stages["missing_kinds"] = missing_kinds
-    free = [n for n in BASE_FREE if n in identified] + [n for n in extra_free if n not in BASE_FREE]
+    # When the quasi-steady dP grows faster than the Bingham law can (stage 1's quadratic term), an
+    # output-error fit would trade mu and tau_y against the missing effect: they keep their
+    # quasi-steady (paper-style) values and stage-1 standard errors, and the refinement fits the rest.
+    held: list[str] = []
+    qs = stages["quasi_steady"]
+    if qs.get("quadratic_share_max", 0.0) > QUAD_HOLD_SHARE:
+        held = [n for n in ("mu_pa_s", "tau_y_1a_pa", "i_sat_a") if n in identified]
+        if held:
+            notes.append(f"{', '.join(held)}: kept at the quasi-steady estimates (the Bingham law cannot follow the "
+                         "dP-v curve, an output-error fit would trade them against the missing effect); the "
+                         "refinement fits the other parameters")
+    stages["held"] = held
+    free = [n for n in BASE_FREE if n in identified and n not in held] + \
+        [n for n in extra_free if n not in BASE_FREE]
     if not refine_fit or not free:
         return IdentResult(ps, {n: math.nan for n in free}, stages, notes, math.nan, free, {}, 0,
                            time.perf_counter() - t_start, timing)
-    res = refine(runs, ps, free, progress=progress, max_nfev=max_nfev, workers=workers, notes=notes)
+    t0 = time.perf_counter()
+    weights = robust_test_weights(runs, ps) if robust else {}
+    timing["robust_weights_s"] = time.perf_counter() - t0
+    low = sorted(n for n, w in weights.items() if w < 0.999)
+    if low:
+        notes.append(f"refine: {len(low)} test(s) the baseline cannot follow at the staged estimates (NRMSE over "
+                     f"{ROBUST_FACTOR:g} x the median test) weigh less, so they do not drag the parameters: "
+                     + ", ".join(low))
+    res = refine(runs, ps, free, progress=progress, max_nfev=max_nfev, workers=workers, notes=notes,
+                 test_weights=weights)
+    for n in held:
+        se = qs.get("stderr", {}).get(n, math.nan)
+        res.stderr[n] = float(se)
+        if math.isfinite(se):
+            res.intervals[n] = (float(res.params[n] - 1.96 * se), float(res.params[n] + 1.96 * se))
     res.stages = {**stages, **res.stages}
     res.timing = {**timing, **res.timing}
     res.elapsed_s = time.perf_counter() - t_start

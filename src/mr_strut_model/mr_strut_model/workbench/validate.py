@@ -166,7 +166,8 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
     timing["simulate_s"] = time.perf_counter() - t0
     ladder = [_ladder_step("baseline", params, ev, res, runs, preds)]
     final_res = res
-    base_free = list(res.free) if res else []
+    # the ladder refits every identified parameter with the effects (those the baseline held too)
+    base_free = (list(res.free) + [n for n in res.stages.get("held", []) if n not in res.free]) if res else []
     added: list[str] = []
     for eff in effects:
         if eff in params.effects:
@@ -175,6 +176,9 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
         added.append(eff)
         t0 = time.perf_counter()
         p_k = params.with_effects(list(params.effects) + [eff])
+        k_eq = (res.stages.get("quasi_steady", {}).get("k_minor_equivalent") if res else None)
+        if eff == "minor_loss" and k_eq and "k_minor" in p_k.values:  # seed K with the dP-v quadratic term
+            p_k.set("k_minor", float(min(max(k_eq, 0.0), 10.0)))
         if fit:
             free = base_free + [n for n in effect_fit_parameters(p_k.effects) if n not in base_free]
             r_k = refine(runs, p_k, free, progress=progress, notes=[])
@@ -209,7 +213,8 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
     out = {
         "command": "validate", "paths": [str(p) for p in paths],
         "model": {"start": params_spec, "effects": list(params.effects), "fitted": bool(fit),
-                  "stationary_isothermal": bool(params.meta.get("stationary_isothermal", True))},
+                  "stationary_isothermal": bool(params.meta.get("stationary_isothermal", True)),
+                  "stationary_m_poly": float(params.meta.get("stationary_m_poly", 1.0))},
         "tests": tests, "overall": ev["overall"],
         "parameters": model_parameters(params),
         "rig": {k: v for k, v in params.values.items() if k in RIG_NAMES},
