@@ -18,7 +18,9 @@ Stages (physics.md section 3), each cheap and each from the tests the paper used
    output-error fit of the simulated dP around the step.
 6. One output-error refinement: ``scipy.optimize.least_squares`` on the simulated residuals
    of the whole campaign, each channel scaled by its standard deviation and each test weighted
-   equally, compared at ``EVAL_RATE_HZ`` (full rate for step tests), over the free model
+   equally (bounded influence for tests the model cannot follow), the pressures (the force too
+   when a force-only effect is enabled, see ``fit_channels``), compared at ``EVAL_RATE_HZ``
+   (full rate for step tests), over the free model
    parameters (and any enabled effects' fit parameters).  Standard errors come from the
    sandwich (J'J)^-1 J' Omega J (J'J)^-1 with a Newey-West (Bartlett) estimate of Omega per
    test, its bandwidth the lag at which the scores' autocorrelation dies out: simulation
@@ -711,6 +713,15 @@ class _Transform:
         return np.where(self.log, self.to_p(z), self.scale)
 
 
+def fit_channels(params: ParameterSet) -> tuple[str, ...]:
+    """Channels the refinement fits: the two pressures, and the force only when an enabled effect
+    acts on the force alone (seal friction).  In the model the force is Eq 1 of the pressures, so
+    the measured force adds no information on the fluid parameters, while a force the pressures do
+    not explain (friction the model lacks) would bias them (physics.md section 4, seal_friction)."""
+    force_only = any(set(get_effect(e).channels) <= {"force"} for e in params.effects)
+    return ("p_fluid", "p_gas", "force") if force_only else ("p_fluid", "p_gas")
+
+
 def eval_indices(run: TestRun, rate_hz: float = EVAL_RATE_HZ) -> np.ndarray:
     """Samples the residuals are compared at (full rate for the step tests)."""
     if run.kind in FULL_RATE_KINDS or run.rate_hz <= rate_hz:
@@ -759,13 +770,15 @@ def _hac_meat(scores: np.ndarray) -> tuple[np.ndarray, int]:
 def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], progress: bool = True,
            max_nfev: int = 8, rate_hz: float = EVAL_RATE_HZ, workers: int | None = None,
            notes: list[str] | None = None, broyden: bool = True, exact_stderr: bool | None = None,
-           test_weights: Mapping[str, float] | None = None) -> IdentResult:
+           test_weights: Mapping[str, float] | None = None, channels: Sequence[str] | None = None
+           ) -> IdentResult:
     """One output-error least-squares fit of ``free`` over the whole campaign.
 
     Residuals: (measured - simulated) / std(channel over the campaign) / sqrt(samples of the test),
     at ``rate_hz`` (full rate for step tests), every measured channel.  Geometry (rig parameters)
     is refused in ``free``.  ``test_weights`` ({run name: w}) scales each test's squared residuals
-    (default 1).  Returns the fitted set, HAC standard errors and 95 % intervals.
+    (default 1).  ``channels``: the channels fitted (default :func:`fit_channels`).
+    Returns the fitted set, HAC standard errors and 95 % intervals.
     """
     t_start = time.perf_counter()
     notes = list(notes or [])
@@ -782,7 +795,10 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
     free = list(dict.fromkeys(free))
     runs = [r for r in runs if r.p_fluid_pa is not None]
     idx = [eval_indices(r, rate_hz) for r in runs]
-    chans = [[c for c in CHANNELS if r.channel(c) is not None] for r in runs]
+    use = tuple(channels) if channels is not None else fit_channels(params)
+    chans = [[c for c in CHANNELS if c in use and r.channel(c) is not None] for r in runs]
+    if not any(chans):
+        chans = [[c for c in CHANNELS if r.channel(c) is not None] for r in runs]
     allv: dict[str, list[np.ndarray]] = {}
     for r, cs in zip(runs, chans):
         for c in cs:
