@@ -11,7 +11,7 @@ then in the same process times
 
 and prints the wall times, each as a ratio to the one-campaign baseline, the recovered
 parameters against the truth, and PASS/FAIL against the 20 s target.
-Usage: python bench/bench_identify.py [--workers N] [--json FILE]
+Usage: python bench/bench_identify.py [--workers N] [--json FILE] [--hidden minor_loss:k_minor=2.0]
 """
 
 from __future__ import annotations
@@ -40,10 +40,17 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--workers", type=int, default=None, help="simulation threads (default: cores, <= 4)")
     ap.add_argument("--json", default=None, help="write the figures here")
+    ap.add_argument("--hidden", default="", help="an effect hidden in the truth, e.g. minor_loss:k_minor=2.0")
     a = ap.parse_args()
     if a.workers:
         os.environ["MR_STRUT_WORKERS"] = str(a.workers)
-    truth = load_parameter_set("identified", overrides=MOVED)
+    effects: list[str] = []
+    extra: dict[str, float] = {}
+    if a.hidden:
+        name, _, sets = a.hidden.partition(":")
+        effects = [name]
+        extra = {k: float(v) for k, v in (kv.split("=") for kv in sets.split(",") if kv)}
+    truth = load_parameter_set("identified", effects=effects, overrides={**MOVED, **extra})
     runs = paper_campaign()
     sim_s = sum(r.duration_s for r in runs)
     simulate_runs(truth, runs[:1], workers=1)  # compile / load the kernel outside the timings
@@ -74,10 +81,12 @@ def main() -> int:
         (f"one campaign simulation, {step * 1e6:.0f} us fit step, all threads", base_fit_par),
         ("identify: algebraic stages (dP-v, beta, va0, m)", tm.get("algebraic_stages_s", 0.0)),
         ("identify: current-step stage (tau_m, 1-D output error)", tm.get("current_step_stage_s", 0.0)),
+        ("identify: bounded-influence test weights (1 simulation)", tm.get("robust_weights_s", 0.0)),
         ("identify: refinement least squares", tm.get("least_squares_s", 0.0)),
         ("identify: final Jacobian / standard errors", tm.get("final_jacobian_s", 0.0)),
         ("identify: total", total),
     ]
+    print(f"truth: identified moved 10-20 %, hidden effects: {', '.join(effects) or 'none'}")
     print(f"reference campaign: {len(runs)} tests, {sim_s:.1f} s of rig time at 10 kHz; "
           f"{os.cpu_count()} cores; load {os.getloadavg()[0]:.2f}")
     print(f"{'phase':<62} {'wall s':>8} {'x baseline':>11}")

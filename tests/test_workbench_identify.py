@@ -153,7 +153,7 @@ def test_rig_like_data_noisy_lvdt_and_adiabatic_holds(truth):
     runs = paper_campaign(qs_speeds=(0.1,), qs_currents=(0.0, 1.0))
     runs = [r for r in runs if r.kind in ("stationary", "quasi_steady", "sinusoid", "step_velocity")]
     adiabatic = truth.copy()
-    adiabatic.meta["stationary_isothermal"] = False
+    adiabatic.meta["stationary_m_poly"] = truth["m_poly"]
     preds = simulate_runs(adiabatic, runs)
     rng = np.random.default_rng(9)
     lsb = 0.07 / 2**16
@@ -170,7 +170,25 @@ def test_rig_like_data_noisy_lvdt_and_adiabatic_holds(truth):
     assert rel(res.params["va0_m3"], truth["va0_m3"]) < 0.01
     assert rel(res.params["m_poly"], truth["m_poly"]) < 0.01
     assert res.params.meta.get("stationary_isothermal") is False
+    assert abs(res.params.meta["stationary_m_poly"] - truth["m_poly"]) < 0.02
     fitted = simulate_runs(res.params, runs)
     for r in runs:
         f = metrics.run_metrics(r, fitted[r.name])["fit_percent"]
         assert f["p_gas"] > 99.0 and f["p_fluid"] > 98.5, (r.name, f)
+
+
+@pytest.mark.parametrize("k_minor", [1.0, 2.5])
+def test_quadratic_dp_growth_is_separated_from_mu_and_reported(k_minor):
+    """A hidden minor loss (physics.md section 4): the dP-v fit's velocity-squared nuisance term
+    keeps mu and tau_y(1 A) at the truth (within 3 %), reports the minor-loss equivalent K (within
+    20 %), and the baseline refinement holds them instead of trading them against the effect."""
+    truth = load_parameter_set("identified", effects=["minor_loss"], overrides={**MOVED, "k_minor": k_minor})
+    runs = measured_campaign(truth, kinds=("quasi_steady",), speeds=(0.01, 0.03, 0.1, 0.2, 0.4), seed=int(k_minor))
+    res = identify(runs, load_parameter_set("initial"), progress=False, refine_fit=False)
+    qs = res.stages["quasi_steady"]
+    assert rel(qs["k_minor_equivalent"], k_minor) < 0.2, qs["k_minor_equivalent"]
+    assert rel(res.params["mu_pa_s"], truth["mu_pa_s"]) < 0.03
+    assert rel(res.params["tau_y_1a_pa"], truth["tau_y_1a_pa"]) < 0.03
+    assert any("faster than linearly" in n for n in res.notes)
+    assert set(res.stages["held"]) == {"mu_pa_s", "tau_y_1a_pa", "i_sat_a"}
+    assert math.isfinite(qs["stderr"]["mu_pa_s"]) and qs["stderr"]["mu_pa_s"] > 0
