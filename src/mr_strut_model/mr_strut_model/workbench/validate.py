@@ -14,7 +14,12 @@ Compare the model with a campaign and show where it fails.
    extension, transient vs steady state); residual whiteness and residual-input
    cross-correlation against their 99 % bands (MATLAB ``resid``).
 4. ``--effects a,b``: refit with effect a added, then a and b, and show the error ladder
-   baseline -> +a -> +a+b per channel and per test.
+   baseline -> +a -> +a+b per channel and per test.  Each refit frees every identified parameter
+   plus the effects' fit parameters (``Effect.fitted``), starting from the previous step (a
+   minor loss starts at the K the dP-v fit's quadratic term suggests).
+5. The fit uses the pressure channels (the force too when a force-only effect such as
+   seal_friction is in the model): in the model the force follows from the pressures (Eq 1).
+   fit % is reported for every channel.
 
 JSON (``--json FILE``, written atomically; nothing is written on error).  All values SI.
 
@@ -69,6 +74,7 @@ from .identify import (
     effect_fit_parameters,
     identify,
     refine,
+    robust_test_weights,
     simulate_runs,
 )
 from .loading import load_campaign
@@ -181,7 +187,8 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
             p_k.set("k_minor", float(min(max(k_eq, 0.0), 10.0)))
         if fit:
             free = base_free + [n for n in effect_fit_parameters(p_k.effects) if n not in base_free]
-            r_k = refine(runs, p_k, free, progress=progress, notes=[])
+            w_k = robust_test_weights(runs, p_k)  # bounded influence, as for the baseline fit
+            r_k = refine(runs, p_k, free, progress=progress, notes=[], test_weights=w_k)
             notes.extend(f"+{eff}: {n}" for n in r_k.notes)
             p_k = r_k.params
             final_res = r_k
