@@ -35,10 +35,14 @@ JSON (``--json FILE``, written atomically; nothing is written on error).  All va
   (sandwich with Newey-West, i.e. robust to autocorrelated residuals); ``intervals``:
   {name: [low, high]} 95 %; ``free``: the fitted names.
 * ``stages``: the staged estimates: ``quasi_steady`` (``points`` of Fig 8: run, current_a,
-  velocity_m_s, dp_pa, dp_fit_pa; ``tau_y_by_current``; ``mu_pa_s``), ``step_velocity``
-  (``per_run`` beta_pa), ``stationary`` (``points``: x_m, p_gas_pa; ``va0_m3``), ``sinusoid``
-  (``m_poly``), ``current_step`` (``tau_m_s``), ``staged`` (all base values before the
-  refinement), ``refine`` (cost, nfev, status, HAC bandwidths, correlation matrix).
+  velocity_m_s, q_m3_s, dp_pa, dp_fit_pa (Bingham part), dp_fit_total_pa; ``tau_y_by_current``;
+  ``mu_pa_s``; ``stderr``; with three or more speeds ``quadratic_pa_s2_m6``, ``k_minor_equivalent``
+  and ``quadratic_share_max`` of the velocity-squared term), ``step_velocity`` (``per_run``
+  beta_pa and window_s, ``source``), ``stationary`` (``points``: x_m, p_gas_pa, p_fluid_pa;
+  ``va0_m3``; ``isothermal``; ``n_stationary`` +- ``n_stationary_stderr``), ``sinusoid``
+  (``m_poly``, ``per_run``), ``current_step`` (``tau_m_s``), ``staged`` (all base values before
+  the refinement), ``held`` (parameters kept at their quasi-steady values), ``refine`` (free,
+  start, cost, nfev, status, HAC bandwidths per test, correlation matrix, test_weights, sigma).
 * ``breakdown``: {group: {class: {channel: {"rms": SI, "rel_rms": rms / campaign std, "n"}}}}
   for groups ``velocity_band_m_s`` (|xdot| bands "0-0.005", ...), ``current_a`` (levels),
   ``direction`` (compression, extension, rest), ``regime`` (transient, steady), ``kind``.
