@@ -39,7 +39,7 @@ from types import ModuleType
 from .effects import check_compatible, get_effect
 from .params import ConfigError
 
-KERNEL_VERSION = "12"
+KERNEL_VERSION = "13"
 
 
 def _cache_dir() -> Path:
@@ -449,35 +449,58 @@ def rhs(y, x, xd, cur, p, dy, aux, kc):
     aux[A_OUT + O_MASS] = mass
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _post_step(y_old, y, x, xd, cur, p, tmp, aux, kc):
     """Karnopp stick: valve flow that crosses zero inside the plug region stops there."""
     if INERTIA and inertance(p) > 0.0:
         if y[KQ] == 0.0 or y_old[KQ] * y[KQ] < 0.0:
-            rhs(y, x, xd, cur, p, tmp, aux, kc)
+            rhs_cold(y, x, xd, cur, p, tmp, aux, kc)
             dp = aux[A_OUT + O_P2] - aux[A_OUT + O_P1]
             if abs(dp) <= 2.0 * y[S_TAU] * p[P_LA] / p[P_H]:
                 y[KQ] = 0.0
+
+
+@njit(cache=True)
+def rhs_cold(y, x, xd, cur, p, dy, aux, kc):
+    """rhs as a function call, for the call sites off the hot loop."""
+    rhs(y, x, xd, cur, p, dy, aux, kc)
 
 
 @njit(cache=True, nogil=True)
 def run(p, t, x, xd, cur, n_sub, y, aux, out):
     """Integrate from sample 0 to the last sample; out[i] gets the outputs at sample i.
 
-    y and aux hold the state at t[0] on entry and at t[-1] on return.
+    y and aux hold the state at t[0] on entry and at t[-1] on return.  The evaluation that
+    gives sample i's outputs is also the first RK4 stage of the next step (same state, time
+    and inputs), so a sample costs 4 n_sub evaluations.
     """
     n = t.shape[0]
-    ns = y.shape[0]
-    k1 = np.empty(ns)
-    k2 = np.empty(ns)
-    k3 = np.empty(ns)
-    k4 = np.empty(ns)
+    ns = N_STATE
+    kk = np.empty(3 * ns)  # RK4 stages 1-3
+    dy = np.empty(ns)
     ys = np.empty(ns)
     y_old = np.empty(ns)
+    tmp = np.empty(ns)
     kc = np.empty(N_KC)
     constants(y, p, kc)
     invalidate(aux)
-    rhs(y, x[0], xd[0], cur[0], p, k1, aux, kc)
+    # cubic Hermite weights of x0, v0, x1, v1 for x and (times dt) for xdot, and u itself, at
+    # the stage points u = j / (2 n_sub), j = 0 .. 2 n_sub
+    hw = np.empty((2 * n_sub + 1, 9))
+    for j in range(2 * n_sub + 1):
+        u = (j // 2) / n_sub if j % 2 == 0 else (j // 2 + 0.5) / n_sub
+        u2 = u * u
+        u3 = u2 * u
+        hw[j, 0] = 2 * u3 - 3 * u2 + 1
+        hw[j, 1] = u3 - 2 * u2 + u
+        hw[j, 2] = -2 * u3 + 3 * u2
+        hw[j, 3] = u3 - u2
+        hw[j, 4] = 6 * u2 - 6 * u
+        hw[j, 5] = 3 * u2 - 4 * u + 1
+        hw[j, 6] = -6 * u2 + 6 * u
+        hw[j, 7] = 3 * u2 - 2 * u
+        hw[j, 8] = u
+    rhs_cold(y, x[0], xd[0], cur[0], p, dy, aux, kc)
     for j in range(N_OUT):
         out[0, j] = aux[A_OUT + j]
     for i in range(n - 1):
@@ -489,40 +512,33 @@ def run(p, t, x, xd, cur, n_sub, y, aux, out):
         v1 = xd[i + 1] * dt
         c0 = cur[i]
         c1 = cur[i + 1]
+        xs = x0
+        xds = xd[i]
+        cs = c0
         for s in range(n_sub):
-            for j in range(ns):
-                y_old[j] = y[j]
+            if INERTIA:
+                for j in range(ns):
+                    y_old[j] = y[j]
             for stage in range(4):
                 if stage == 0:
-                    u = s / n_sub
-                elif stage == 3:
-                    u = (s + 1.0) / n_sub
+                    for j in range(ns):
+                        ys[j] = y[j]
+                if stage > 0 or s > 0:  # (s = 0, stage 0: dy is the output evaluation's)
+                    ju = 2 * s + (0 if stage == 0 else (2 if stage == 3 else 1))
+                    xs = hw[ju, 0] * x0 + hw[ju, 1] * v0 + hw[ju, 2] * x1 + hw[ju, 3] * v1
+                    xds = (hw[ju, 4] * x0 + hw[ju, 5] * v0 + hw[ju, 6] * x1 + hw[ju, 7] * v1) / dt
+                    cs = c0 + (c1 - c0) * hw[ju, 8]
+                    rhs(ys, xs, xds, cs, p, dy, aux, kc)
+                if stage < 3:
+                    a = hstep if stage == 2 else 0.5 * hstep
+                    for j in range(ns):
+                        kk[stage * ns + j] = dy[j]
+                        ys[j] = y[j] + a * dy[j]
                 else:
-                    u = (s + 0.5) / n_sub
-                u2 = u * u
-                u3 = u2 * u
-                xs = (2 * u3 - 3 * u2 + 1) * x0 + (u3 - 2 * u2 + u) * v0 + (-2 * u3 + 3 * u2) * x1 + (u3 - u2) * v1
-                xds = ((6 * u2 - 6 * u) * x0 + (3 * u2 - 4 * u + 1) * v0 + (-6 * u2 + 6 * u) * x1
-                       + (3 * u2 - 2 * u) * v1) / dt
-                cs = c0 + (c1 - c0) * u
-                if stage == 0:
-                    rhs(y, xs, xds, cs, p, k1, aux, kc)
                     for j in range(ns):
-                        ys[j] = y[j] + 0.5 * hstep * k1[j]
-                elif stage == 1:
-                    rhs(ys, xs, xds, cs, p, k2, aux, kc)
-                    for j in range(ns):
-                        ys[j] = y[j] + 0.5 * hstep * k2[j]
-                elif stage == 2:
-                    rhs(ys, xs, xds, cs, p, k3, aux, kc)
-                    for j in range(ns):
-                        ys[j] = y[j] + hstep * k3[j]
-                else:
-                    rhs(ys, xs, xds, cs, p, k4, aux, kc)
-                    for j in range(ns):
-                        y[j] = y[j] + hstep / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j])
-                    _post_step(y_old, y, xs, xds, cs, p, ys, aux, kc)
-        rhs(y, x1, xd[i + 1], c1, p, k1, aux, kc)
+                        y[j] = y[j] + hstep / 6.0 * (kk[j] + 2.0 * kk[ns + j] + 2.0 * kk[2 * ns + j] + dy[j])
+                    _post_step(y_old, y, xs, xds, cs, p, tmp, aux, kc)
+        rhs(y, x1, xd[i + 1], c1, p, dy, aux, kc)
         for j in range(N_OUT):
             out[i + 1, j] = aux[A_OUT + j]
 '''
