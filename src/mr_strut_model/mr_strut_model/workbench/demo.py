@@ -69,6 +69,9 @@ def compact_campaign(fs_hz: float = 10_000.0) -> list[TestRun]:
     return runs
 
 
+_compact_full = compact_campaign
+
+
 def truth_parameters(hidden: Sequence[str] = ("minor_loss",), magnitudes: dict | None = None,
                      shift: dict | None = None) -> ParameterSet:
     """`identified` moved by TRUTH_SHIFT, with the hidden effects at their magnitudes."""

@@ -303,11 +303,11 @@ def _heldout_nrmse(y: np.ndarray, yhat: np.ndarray, camp: S.Campaign, held: set[
     return float(np.mean(vals)) if vals else None
 
 
-def _refit_worker(args: tuple) -> S.FitResult:
+def _refit_worker(camp: S.Campaign, args: tuple) -> S.FitResult:
     probe, free, y_probe, jac0, mask, max_nfev = args
-    assert S._WORKER_CAMPAIGN is not None
-    ev = S.Evaluator(S._WORKER_CAMPAIGN, workers=1)
-    return S.lm_fit(ev, probe, free, y0=y_probe, jac0=jac0, mask=mask, max_nfev=max_nfev, max_seconds=REFIT_SECONDS)
+    ev = S.Evaluator(camp, workers=1)
+    f = S.lm_fit(ev, probe, free, y0=y_probe, jac0=jac0, mask=mask, max_nfev=max_nfev, max_seconds=REFIT_SECONDS)
+    return f
 
 
 class Diagnoser:
@@ -420,6 +420,7 @@ class Diagnoser:
             fits = self._refits(ps, free, x, sigs, to_fit)
             self._tick("refits", t0)
             sig_fits: list[tuple[float, str]] = []
+            alt_fits: list[tuple[float, str]] = []
             for e in to_fit:
                 c, f = cands[e], fits[e]
                 c.fit = f
@@ -444,6 +445,8 @@ class Diagnoser:
                 c.significant = bool(c.score.p_value < self.level and c.delta_bic < -BIC_MARGIN and ok_held)
                 if c.significant:
                     sig_fits.append((bic, e))
+                elif c.delta_bic < -BIC_MARGIN and ok_held:
+                    alt_fits.append((bic, e))  # explains the data by the BIC: a rival for ambiguity
             if not sig_fits:
                 break
             sig_fits.sort()
@@ -453,7 +456,7 @@ class Diagnoser:
             assert best_fit is not None
             lt_best = residual_lag((y - best_fit.yhat)[idx], slices)
             group = [best]
-            for _bic, e in sig_fits[1:]:
+            for _bic, e in sorted(sig_fits[1:] + alt_fits):
                 fe = cands[e].fit
                 assert fe is not None
                 n = int(tr.sum())
@@ -507,7 +510,7 @@ class Diagnoser:
             jobs.append((sig.probe, fr, sig.y_probe, jac0, self.train, self.refit_nfev))
         pool = self.ev._get_pool() if len(jobs) > 1 else None
         if pool is not None:
-            res = list(pool.map(_refit_worker, jobs))
+            res = list(pool.map(lambda j: _refit_worker(self.camp, j), jobs))
             self.ev.nsim += sum(f.nfev for f in res)
         else:
             res = [S.lm_fit(self.ev, *j[:2], y0=j[2], jac0=j[3], mask=j[4], max_nfev=j[5], max_seconds=REFIT_SECONDS)

@@ -14,7 +14,7 @@ Everything is evaluated on an :class:`Campaign`: the runs simulated at their ful
 evaluation rate (about 1 kHz: the outputs' bandwidth is set by the 2.5 ms pressure time
 constant, so 1 kHz keeps the information and makes the statistics cheap).
 
-Simulations are independent, so a Jacobian's columns run in a process pool (2 cores here).
+Simulations are independent, so a Jacobian's columns run in a thread pool (2 cores here).
 The refit (:func:`lm_fit`) is Levenberg-Marquardt with Broyden rank-one Jacobian updates
 started from the Jacobian the score test already computed, so a refit costs a handful of
 simulations instead of a full finite-difference Jacobian per iteration.
@@ -23,10 +23,9 @@ simulations instead of a full finite-difference Jacobian per iteration.
 from __future__ import annotations
 
 import math
-import multiprocessing as mp
 import os
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -54,6 +53,7 @@ NOMINAL_STRENGTH = {
     "herschel_bulkley": 1.4,
 }
 PROBE_FRACTION = 0.5
+REFRESH_BELOW = 0.05   # LM: an accepted step that gains less than 5 % refreshes the Jacobian
 
 
 class Progress:
@@ -80,7 +80,11 @@ def stable_step_s(ps: ParameterSet) -> float:
     r_n = 12.0 * v["mu_pa_s"] * v["l_m"] / (v["b_m"] * v["h_m"] ** 3)
     v2_min = max(v["v20_m3"] - v["a2i_m2"] * v["stroke_m"], 0.2 * v["v20_m3"])
     tau_c = v2_min * r_n / v["beta_pa"]
-    return float(min(MAX_STEP_CAP_S, max(5e-6, 0.5 * tau_c)))
+    h = min(MAX_STEP_CAP_S, 0.5 * tau_c, 0.5 * v["tau_m_s"])  # Eq 7 lag is a pole too
+    inertance = v.get("inertance_kg_m4", 0.0) if "fluid_inertia" in ps.effects else 0.0
+    if inertance > 0:  # valve-flow / compressibility oscillation, omega = sqrt(beta / (I_h v2))
+        h = min(h, 0.3 * math.sqrt(inertance * v2_min / v["beta_pa"]))
+    return float(max(5e-6, h))
 
 
 def simulate(ps: ParameterSet, runs: Sequence[TestRun], max_step_s: float | None = None) -> dict:
@@ -171,16 +175,8 @@ class Campaign:
 
 
 # --- parallel evaluation ------------------------------------------------------------------
-_WORKER_CAMPAIGN: Campaign | None = None
-
-
-def _worker_eval(ps: ParameterSet) -> np.ndarray:
-    assert _WORKER_CAMPAIGN is not None
-    return _WORKER_CAMPAIGN.stack(simulate(ps, _WORKER_CAMPAIGN.runs))
-
-
 class Evaluator:
-    """Simulates parameter sets on a campaign, in a forked process pool when it pays."""
+    """Simulates parameter sets on a campaign, in a thread pool (the kernel releases the GIL)."""
 
     def __init__(self, campaign: Campaign, workers: int | None = None):
         self.campaign = campaign
@@ -188,7 +184,7 @@ class Evaluator:
         self.sim_seconds = 0.0
         n_cpu = os.cpu_count() or 1
         self.workers = max(1, min(n_cpu, 2) if workers is None else workers)
-        self._pool: ProcessPoolExecutor | None = None
+        self._pool: ThreadPoolExecutor | None = None
 
     def __enter__(self) -> "Evaluator":
         return self
@@ -201,14 +197,16 @@ class Evaluator:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
 
-    def _get_pool(self) -> ProcessPoolExecutor | None:
-        if self.workers <= 1 or "fork" not in mp.get_all_start_methods():
+    def _get_pool(self) -> ThreadPoolExecutor | None:
+        """Threads: the compiled kernel releases the GIL, so simulations run truly in parallel."""
+        if self.workers <= 1:
             return None
         if self._pool is None:
-            global _WORKER_CAMPAIGN
-            _WORKER_CAMPAIGN = self.campaign
-            self._pool = ProcessPoolExecutor(self.workers, mp_context=mp.get_context("fork"))
+            self._pool = ThreadPoolExecutor(self.workers)
         return self._pool
+
+    def _eval(self, ps: ParameterSet) -> np.ndarray:
+        return self.campaign.stack(simulate(ps, self.campaign.runs))
 
     def output(self, ps: ParameterSet) -> np.ndarray:
         import time
@@ -228,7 +226,7 @@ class Evaluator:
             StrutModel(s)
         pool = self._get_pool()
         t0 = time.perf_counter()
-        res = list(pool.map(_worker_eval, sets)) if pool is not None else [
+        res = list(pool.map(self._eval, sets)) if pool is not None else [
             self.campaign.stack(simulate(s, self.campaign.runs)) for s in sets]
         self.sim_seconds += time.perf_counter() - t0
         self.nsim += len(sets)
@@ -464,6 +462,11 @@ def lm_fit(ev: Evaluator, ps: ParameterSet, free: Sequence[str], y0: np.ndarray 
             if small >= 2:
                 converged = True
                 break
+            if rel < REFRESH_BELOW and not fresh and nfev + len(free) < max_nfev:
+                # Broyden's secant model has gone stale: slow progress; take a fresh Jacobian
+                jac = jacobian(ev, ps, free, yhat, scales=scales)
+                nfev += len(free)
+                fresh = True
         else:
             lam *= 4.0
             if lam > 1e3:

@@ -1,0 +1,189 @@
+"""Issue 4, "What it must show" 1 and 3: diagnose finds hidden effects on sim-twin campaigns.
+
+Every campaign is the compact paper campaign (demo.compact_campaign, ~21 s at 10 kHz) simulated
+by the model kernel with the hidden effect(s) enabled and the baseline parameters moved 10-20 %
+from `identified` (demo.TRUTH_SHIFT), plus seeded white transducer noise; the diagnosis starts
+from `identified`.  Seeds and magnitudes vary between the cases.
+
+The full nine-effect sweep is expensive (about a minute per effect on 2 cores); `make test` runs
+a representative subset and the rest runs with MR_STRUT_FULL_SWEEP=1.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+
+import numpy as np
+import pytest
+
+from mr_strut_model.effects import all_effects, get_effect
+from mr_strut_model.params import load_parameter_set
+from mr_strut_model.workbench import demo
+from mr_strut_model.workbench import diagnose as D
+from mr_strut_model.workbench import sensitivity as S
+
+FULL = os.environ.get("MR_STRUT_FULL_SWEEP") == "1"
+DEFAULT_EFFECTS = ("minor_loss", "sensor_offset")
+
+# (magnitude overrides, noise seed, parameter identifiable on the compact campaign)
+CASES = {
+    "minor_loss": ({"k_minor": 2.0}, 11, True),
+    "herschel_bulkley": ({"n_hb": 1.35}, 12, True),
+    "fluid_inertia": ({"inertance_kg_m4": 1.2e6}, 13, True),
+    "entrained_air": ({"phi_air": 0.02}, 14, True),
+    "gas_heat_transfer": ({"tau_th_s": 1.5}, 15, True),
+    "bypass_leakage": ({"g_leak_m3_s_pa": 4.0e-11}, 16, True),
+    "seal_friction": ({"f_coulomb_n": 250.0}, 17, True),
+    "cavitation": ({"p_vap_pa": 3.0e3}, 18, False),
+    "sensor_offset": ({"offset_fluid_pa": 40.0e3}, 19, True),
+}
+
+_CAMPAIGN: list = []
+
+
+def campaign():
+    if not _CAMPAIGN:
+        _CAMPAIGN.extend(demo.compact_campaign())
+    return _CAMPAIGN
+
+
+def measured(hidden, magnitudes=None, seed=0, runs=None):
+    truth = demo.truth_parameters(hidden, magnitudes=magnitudes)
+    return truth, demo.synthesize(truth, runs or campaign(), seed=seed)
+
+
+def candidate(res, name):
+    return next(c for c in res["candidates"] if c["effect"] == name)
+
+
+# -- statistics units (cheap) -------------------------------------------------------------------------
+def test_hac_fast_equals_direct():
+    rng = np.random.default_rng(3)
+    u = rng.normal(size=(900, 2))
+    sl = [slice(0, 400), slice(400, 900)]
+    assert np.allclose(D.hac_cov(u, sl, 7), D.hac_cov_fast(u, sl, 7), rtol=1e-9, atol=1e-9)
+
+
+def test_score_test_size_with_autocorrelated_residuals():
+    """Under the null, with AR(1) residuals (phi = 0.95), the HAC score test keeps its level.
+
+    A naive (white) variance rejects far too often here; this is why the diagnosis uses HAC.
+    """
+    rng = np.random.default_rng(4)
+    n, reps = 3000, 200
+    rej_hac = rej_naive = 0
+    t = np.arange(n)
+    x = np.column_stack([np.ones(n), np.sin(t / 150.0)])
+    z = np.cos(t / 90.0)[:, None]
+    sl = [slice(0, n)]
+    for _ in range(reps):
+        e = np.empty(n)
+        e[0] = rng.normal()
+        w = rng.normal(size=n)
+        for i in range(1, n):
+            e[i] = 0.95 * e[i - 1] + w[i]
+        lag, _tau = D.residual_lag(e, sl)
+        rej_hac += D.score_test(e, x, z, sl, lag, False).p_value < 0.05
+        rej_naive += D.score_test(e, x, z, sl, 0, False).p_value < 0.05
+    assert rej_hac / reps < 0.15
+    assert rej_naive / reps > 0.4
+
+
+# -- hidden effects -------------------------------------------------------------------------------------------
+def test_null_campaign_via_cli_gives_empty_missing(tmp_path):
+    """Nothing hidden: the verdict is 'none'; the JSON has exactly DESIGN.md's keys."""
+    from mr_strut_model.cli import main
+
+    _truth, runs = measured([], seed=21)
+    d = tmp_path / "null"
+    demo._write_csv_campaign(runs, d)
+    out = tmp_path / "diag.json"
+    assert main(["diagnose", str(d), "--json", str(out), "--quiet"]) == 0
+    res = json.loads(out.read_text())
+    assert res["verdict"]["missing"] == []
+    assert set(res["verdict"]) == {"missing", "ambiguous"}
+    assert {c["effect"] for c in res["candidates"]} == set(all_effects())
+    for c in res["candidates"]:
+        assert {"effect", "significant", "nrmse_before", "nrmse_after", "parameters", "p_value",
+                "delta_bic", "heldout_nrmse_before", "heldout_nrmse_after", "score_stat"} <= set(c)
+        assert set(c["nrmse_before"]) == {"p_fluid", "p_gas", "force"}
+        assert c["significant"] is False
+
+
+def test_bad_path_exit_2(tmp_path, capsys):
+    from mr_strut_model.cli import main
+
+    assert main(["diagnose", str(tmp_path / "nothing_here"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "nothing_here" in err[0]
+
+
+def _check_hidden(effect, res, truth, identifiable):
+    eff = get_effect(effect)
+    assert res["verdict"]["missing"], f"{effect}: nothing found"
+    assert res["verdict"]["missing"][0] == effect, res["verdict"]
+    c = candidate(res, effect)
+    assert c["significant"]
+    # the channel it affects most: NRMSE at least halved there
+    ch = max(eff.channels, key=lambda k: (c["nrmse_before"][k] or 0) / max(c["nrmse_after"][k] or 1e-12, 1e-12))
+    assert c["nrmse_after"][ch] <= 0.5 * c["nrmse_before"][ch], (ch, c)
+    if identifiable:
+        got, want = c["parameters"][eff.strength], truth.values[eff.strength]
+        if effect == "herschel_bulkley":  # the index: relative to its neutral value n = 1
+            got, want = got - 1.0, want - 1.0
+        assert abs(got - want) <= 0.2 * abs(want), (eff.strength, got, want)
+
+
+@pytest.mark.parametrize("effect", sorted(CASES))
+def test_hidden_effect_found_first(effect):
+    if not FULL and effect not in DEFAULT_EFFECTS:
+        pytest.skip("full nine-effect sweep: set MR_STRUT_FULL_SWEEP=1")
+    mags, seed, identifiable = CASES[effect]
+    truth, runs = measured([effect], {effect: mags}, seed=seed)
+    res = D.diagnose(runs, load_parameter_set("identified"))
+    _check_hidden(effect, res, truth, identifiable)
+
+
+def test_two_hidden_effects_both_found():
+    hidden = ["minor_loss", "seal_friction"]
+    truth, runs = measured(hidden, {"minor_loss": {"k_minor": 2.5}, "seal_friction": {"f_coulomb_n": 200.0}},
+                           seed=31)
+    res = D.diagnose(runs, load_parameter_set("identified"))
+    assert set(res["verdict"]["missing"][:2]) == set(hidden), res["verdict"]
+    assert math.isclose(res["final_parameters"]["k_minor"], 2.5, rel_tol=0.2)
+
+
+def test_ambiguity_reported_and_resolved_by_the_suggested_experiment():
+    """Only 0 A strokes: minor loss and shear thickening look alike; several currents separate them."""
+    full = campaign()
+    zero_amp = [r for r in full if r.kind == "quasi_steady" and float(np.max(r.current_a)) == 0.0]
+    others = [r for r in full if r.kind != "quasi_steady"]
+    hidden = {"minor_loss": {"k_minor": 2.5}}
+    _truth, runs = measured(["minor_loss"], hidden, seed=41, runs=zero_amp + [r for r in others
+                                                                             if r.kind == "half_sine"])
+    res = D.diagnose(runs, load_parameter_set("identified"), effects=["minor_loss", "herschel_bulkley"])
+    groups = [set(g["effects"]) for g in res["verdict"]["ambiguous"]]
+    assert {"minor_loss", "herschel_bulkley"} in groups, res["verdict"]
+    text = next(g["separating_test"] for g in res["verdict"]["ambiguous"]
+                if set(g["effects"]) == {"minor_loss", "herschel_bulkley"})
+    assert "currents" in text
+    # the suggested experiment: strokes at several currents at the same velocities
+    more = [r for r in full if r.kind == "quasi_steady"]
+    _truth, runs2 = measured(["minor_loss"], hidden, seed=41, runs=more + [r for r in others if r.kind == "half_sine"])
+    res2 = D.diagnose(runs2, load_parameter_set("identified"), effects=["minor_loss", "herschel_bulkley"])
+    assert res2["verdict"]["missing"][0] == "minor_loss"
+    assert not any({"minor_loss", "herschel_bulkley"} <= set(g["effects"]) for g in res2["verdict"]["ambiguous"])
+
+
+def test_probe_and_scale_conventions():
+    """Sentinel 'off' values (cavitation, heat transfer) are probed at a plausible magnitude."""
+    for name in all_effects():
+        eff = get_effect(name)
+        pv = S.probe_value(name)
+        assert pv != eff.neutral
+        decl = {p.name: p for p in eff.parameters}[eff.strength]
+        assert decl.lower <= pv <= decl.upper
+    assert S.probe_value("cavitation") == pytest.approx(2e3)
+    assert S.one_sided("minor_loss") and not S.one_sided("sensor_offset")
