@@ -23,13 +23,13 @@ rosbag2_bagfile_information:
       [-25000.0, 25000.0]}, "p_fluid_pa": {"bits": 16, "noise_std": 2000.0, "range":
       [0.0, 21000000.0]}, "p_gas_pa": {"bits": 16, "noise_std": 1000.0, "range": [0.0,
       21000000.0]}}, "seed": 2007}, "truth": {"effects": ["minor_loss", "fluid_inertia",
-      "gas_heat_transfer", "seal_friction"], "form": "mass", "max_step_s": 0.0001,
+      "gas_heat_transfer", "seal_friction"], "form": "mass", "max_step_s": 2.5e-05,
       "parameters": {"c_visc_n_s_m": {"provenance": "assumed", "value": 200.0}, "f_coulomb_n":
       {"provenance": "assumed", "value": 100.0}, "inertance_kg_m4": {"provenance":
       "derived", "value": 1030000.0}, "k_minor": {"provenance": "paper", "value":
       2.5}, "tau_th_s": {"provenance": "assumed", "value": 0.7}}, "params": "identified"}},
       "effects": ["minor_loss", "fluid_inertia", "gas_heat_transfer", "seal_friction"],
-      "form": "mass", "max_step_s": 0.0001, "source": "/work/main/src/mr_strut_hw/config/truth_reference.yaml",
+      "form": "mass", "max_step_s": 2.5e-05, "source": "/work/main/src/mr_strut_hw/config/truth_reference.yaml",
       "values": {"a1o_m2": 0.0008, "a2i_m2": 0.0011, "b_m": 0.06415, "beta_pa": 300000000.0,
       "c_visc_n_s_m": 200.0, "f_coulomb_n": 100.0, "h_m": 0.0006, "i_max_a": 2.39,
       "i_sat_a": 1.55, "inertance_kg_m4": 1030000.0, "k_minor": 2.5, "l_m": 0.014,

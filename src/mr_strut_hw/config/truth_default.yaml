@@ -5,7 +5,7 @@ truth:
   effects: []                 # physical effects switched on in the truth (physics.md section 4)
   parameters: {}              # overrides / effect parameters, e.g. {k_minor: {value: 2.5, provenance: paper}}
   form: mass                  # mass-conserving continuity
-  max_step_s: 1.0e-4          # RK4 step: stable at beta = 0.3 GPa (tau_c ~ 0.25-0.5 ms); error < 1/4 LSB
+  max_step_s: 2.5e-5          # RK4 step: the model default (stable at 1.7 GPa, and for fluid inertia at the plug)
 sensor:
   seed: 1
   channels:                   # noise_std in the channel's unit; 16-bit ADC over the transducer range

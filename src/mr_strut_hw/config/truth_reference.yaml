@@ -11,7 +11,8 @@ truth:
     f_coulomb_n:     {value: 100.0,  provenance: assumed}  # seal Coulomb friction
     c_visc_n_s_m:    {value: 200.0,  provenance: assumed}  # seal viscous friction
   form: mass
-  max_step_s: 1.0e-4          # RK4 step: stable at beta = 0.3 GPa; 300 Hz inertia transients resolved
+  max_step_s: 2.5e-5          # RK4 step: the model default; 100 us mis-integrates the valve flow next to the
+                              # plug when fluid inertia is on (steady dP 16 % below the yield pressure)
 sensor:
   seed: 2007
   channels:
