@@ -83,7 +83,8 @@ def check_pressure_units(path: Path, cols: dict[str, np.ndarray]) -> None:
         if c in cols:
             peak = float(np.max(np.abs(cols[c])))
             if peak < MIN_PLAUSIBLE_PEAK_PA:
-                unit = "MPa" if peak < 30 else "bar"
+                # 0-21 MPa reads 0-21 in MPa and 0-210 in bar: below 21 either is possible
+                unit = "MPa or bar" if peak <= 21.0 else "bar"
                 raise DataError(f"{path}: column {c} peaks at {peak:g}: looks like {unit}, expected gauge Pa")
 
 
