@@ -11,6 +11,10 @@ numba-IR level (``inline="always"``): as separate functions, each call of theirs
 and pays reference counting.  The gas volume's Newton iteration starts at the last evaluation's
 root and evaluates the gas law and the density from Taylor series about exactly evaluated
 base points (``gas_g``, ``inv_rho``), so pow and exp run once in tens of evaluations.
+The generated functions use numba's ``error_model="numpy"``: a float division does not test
+its divisor for zero (which would raise ZeroDivisionError); the results are otherwise
+bit-identical.  The one zero divisor valid input could bring, a repeated sample time, is
+rejected by ``StrutModel.simulate`` / ``Simulator.step`` before the kernel runs.
 
 Integration: classical RK4 at a fixed internal step (default <= 25 us, the stability limit
 for beta = 1.7 GPa, physics.md section 1), inputs between output samples reconstructed by
@@ -39,7 +43,7 @@ from types import ModuleType
 from .effects import check_compatible, get_effect
 from .params import ConfigError
 
-KERNEL_VERSION = "13"
+KERNEL_VERSION = "14"
 
 
 def _cache_dir() -> Path:
@@ -175,37 +179,37 @@ KC_T = 3
 N_KC = KC_T + 6
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def eos_p(rho, p):
     return {one("eos_p", "_fluid.p_of_rho(rho, p)", "rho, p")}
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def eos_rho(pa, p):
     return {one("eos_rho", "_fluid.rho_of_p(pa, p)", "pa, p")}
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def eos_beta(pa, p):
     return {one("eos_beta", "_fluid.beta_of_p(pa, p)", "pa, p")}
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def floor(pa, p):
 {floor_lines}    return pa
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def gas_n(p):
     return {one("gas_exponent", "p[P_M]", "p")}
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def gas_c(y, p):
     return {one("gas_constant", "p[P_PA0] * p[P_VA0] ** p[P_M]", gas_c_args)}
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def bingham_active_q(dpa, tau, p):
     """Eq 6 for the active section alone, explicit: Q = c_a w^2 (w + 3 y0) / (w + 2 y0)^2, w = |dpa| - 2 y0.
 
@@ -223,29 +227,29 @@ def bingham_active_q(dpa, tau, p):
     return math.copysign(ca * w * w * (w + 3.0 * y0) / ((w + 2.0 * y0) ** 2), dpa)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def active_q(dpa, tau, p):
     return {one("active_q", "bingham_active_q(dpa, tau, p)", "dpa, tau, p")}
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def active_dpa(q, tau, p):
     return {one("active_dpa", "_valve.dpa_of_q(q, tau, p[P_MU], p[P_LA], p[P_B], p[P_H])", "q, tau, p")}
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def series_dp(q, rho, p):
     ri = 12.0 * p[P_MU] * p[P_LI] / (p[P_B] * p[P_H] ** 3)
     return ri * q + {summed("series_dp", "q, rho, p")}
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def dp_of_q(q, tau, rho, p):
     """Total valve pressure drop that drives flow q (inverse map) [Pa]."""
     return active_dpa(q, tau, p) + series_dp(q, rho, p)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def q_of_dp(dp, tau, rho, p, aux):
     """Valve flow at total pressure drop dp (forward map) [m^3/s]."""
     if {closed_valve}:
@@ -284,27 +288,27 @@ def q_of_dp(dp, tau, rho, p, aux):
     return active_q(s * 0.5 * (lo + hi), tau, p)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def parallel_q(dp, p):
     return {summed("parallel_q", "dp, p")}
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def extra_force(x, xd, p):
     return {summed("force", "x, xd, p")}
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def offsets(p):
     return ({summed("offset_fluid", "p")}, {summed("offset_gas", "p")})
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def inertance(p):
     return {one("inertance", "0.0", "p")}
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def constants(y, p, kc):
     """Fill the run-time constants kc[N_KC] (see KC_*)."""
     kc[KC_C] = gas_c(y, p) if {gas_c_const} else 0.0
@@ -317,14 +321,14 @@ def constants(y, p, kc):
         kc[KC_T + j] = a
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def invalidate(aux):
     """Forget the Taylor base points (the parameter vector may have changed since aux was last used)."""
     aux[A_VB] = 0.0
     aux[A_IRB] = 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def gas_g(va, aux, kc):
     """va^-n (gas law, Eq 2: P1 = C va^-n).
 
@@ -346,13 +350,13 @@ def gas_g(va, aux, kc):
     return g
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def inv_rho(p1, p, aux, kc):
     """1 / rho(p1) [m^3/kg] (baseline: the exponential's Taylor series about a base pressure)."""
 {inv_rho_body}
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def solve_va(m1, vt1, c, n, p, aux, kc):
     """Gas volume such that gas + chamber-1 fluid fill chamber 1: va + m1 / rho(P1(va)) = vt1.
 
@@ -380,7 +384,7 @@ def solve_va(m1, vt1, c, n, p, aux, kc):
     return va, c * va ** (-n)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def valve_flow(y, dp, tau, rho2, p, dy, aux):
     """Valve flow 2 -> 1 and, with fluid inertia, d Q / dt (Karnopp stick at the plug)."""
     if INERTIA:
@@ -398,7 +402,7 @@ def valve_flow(y, dp, tau, rho2, p, dy, aux):
     return q_of_dp(dp, tau, rho2, p, aux)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def rhs(y, x, xd, cur, p, dy, aux, kc):
     """dy/dt of the strut; writes the algebraic outputs to aux[A_OUT:]; kc from constants()."""
     a2i = p[P_A2I]
@@ -449,7 +453,7 @@ def rhs(y, x, xd, cur, p, dy, aux, kc):
     aux[A_OUT + O_MASS] = mass
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy", inline="always")
 def _post_step(y_old, y, x, xd, cur, p, tmp, aux, kc):
     """Karnopp stick: valve flow that crosses zero inside the plug region stops there."""
     if INERTIA and inertance(p) > 0.0:
@@ -460,13 +464,13 @@ def _post_step(y_old, y, x, xd, cur, p, tmp, aux, kc):
                 y[KQ] = 0.0
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def rhs_cold(y, x, xd, cur, p, dy, aux, kc):
     """rhs as a function call, for the call sites off the hot loop."""
     rhs(y, x, xd, cur, p, dy, aux, kc)
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, error_model="numpy", nogil=True)
 def run(p, t, x, xd, cur, n_sub, y, aux, out):
     """Integrate from sample 0 to the last sample; out[i] gets the outputs at sample i.
 

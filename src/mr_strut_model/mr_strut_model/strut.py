@@ -40,6 +40,12 @@ class Prediction:
         return {"p_fluid": self.p_fluid_pa, "p_gas": self.p_gas_pa, "force": self.force_n}[name]
 
 
+def _check_increasing(t: np.ndarray, where: str) -> None:
+    """Sample times must increase strictly (the kernel divides by each interval)."""
+    if t.size > 1 and not bool(np.all(np.diff(t) > 0.0)):
+        raise ConfigError(f"{where}: sample times must be strictly increasing")
+
+
 def parameter_vector(ps: ParameterSet) -> np.ndarray:
     """Flat float64 vector in the kernel's layout (layout.py), effects appended in order."""
     v = ps.values
@@ -140,6 +146,7 @@ class StrutModel:
         current = np.ascontiguousarray(current, dtype=float)
         if not (t.shape == x.shape == xdot.shape == current.shape) or t.ndim != 1:
             raise ConfigError("simulate: t, x, xdot and current must be 1-D arrays of one length")
+        _check_increasing(t, "simulate")
         y, aux = state if state is not None else self.initial_state(float(x[0]), float(current[0]))
         out = np.empty((t.size, L.N_OUT))
         self.kernel.run(self.p, t, x, xdot, current, self.n_sub(t), y, aux, out)
@@ -199,6 +206,7 @@ class Simulator:
         xx = np.concatenate([[x0], np.asarray(x, float)])
         vv = np.concatenate([[v0], np.asarray(xdot, float)])
         cc = np.concatenate([[c0], np.asarray(current, float)])
+        _check_increasing(tt, "Simulator.step")
         out = np.empty((tt.size, L.N_OUT))
         self.model.kernel.run(self.model.p, tt, xx, vv, cc, self.model.n_sub(tt), self.y, self.aux, out)
         self.last = (tt[-1], xx[-1], vv[-1], cc[-1])
