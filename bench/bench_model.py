@@ -3,8 +3,9 @@
 Simulates every test of ``paper_campaign()`` (about 43 s of rig time, 10 kHz output, RK4 at
 25 us internal steps) with the numba kernel on one core, then the same tests with the
 independent SciPy implementation (``solve_ivp`` LSODA, rtol 1e-6), and prints: kernel speed
-in multiples of real time, the wall-time ratio LSODA / kernel, the agreement (NRMSE per channel)
-and the peak memory (ru_maxrss).  Usage: python bench/bench_model.py [--lsoda-tests N]
+in multiples of real time, the wall-time ratio LSODA / kernel, the agreement (NRMSE per channel),
+the CPU cost per right-hand-side evaluation (CPU time: robust on a shared machine) and the
+peak memory (ru_maxrss).  Usage: python bench/bench_model.py [--lsoda-tests N]
 """
 
 from __future__ import annotations
@@ -40,11 +41,19 @@ def main() -> int:
     model.simulate(r0.time_s[:50], r0.displacement_m[:50], r0.velocity_m_s[:50], r0.current_a[:50])  # compile
     rig_s = sum(r.duration_s for r in runs)
     t0 = time.perf_counter()
+    c0 = time.process_time()
     preds = [model.simulate(r.time_s, r.displacement_m, r.velocity_m_s, r.current_a) for r in runs]
+    kernel_cpu_s = time.process_time() - c0
     kernel_s = time.perf_counter() - t0
+    n_sub = model.n_sub(r0.time_s)
+    # right-hand-side evaluations: 4 RK4 stages per internal step (the output evaluation of a
+    # sample is the first stage of the next step) and one at the start of each run
+    n_rhs = sum(4 * model.n_sub(r.time_s) * (r.time_s.size - 1) + 1 for r in runs)
     print(f"campaign: {len(runs)} tests, {rig_s:.1f} s of rig time at 10 kHz, internal step "
-          f"{1e6 * 1e-4 / model.n_sub(r0.time_s):.0f} us")
-    print(f"kernel (numba RK4): {kernel_s:.2f} s wall = {rig_s / kernel_s:.0f} x real time (target >= 500 x)")
+          f"{1e6 * 1e-4 / n_sub:.0f} us, {4 * n_sub} RHS evaluations per sample ({n_rhs / 1e6:.2f} M)")
+    print(f"kernel (numba RK4): {kernel_s:.2f} s wall = {rig_s / kernel_s:.0f} x real time (target >= 500 x); "
+          f"CPU {kernel_cpu_s:.2f} s = {rig_s / kernel_cpu_s:.0f} x real time, {1e9 * kernel_cpu_s / n_rhs:.0f} ns "
+          f"per RHS evaluation")
     subset = runs[: a.lsoda_tests] if a.lsoda_tests else runs
     sub_rig = sum(r.duration_s for r in subset)
     sub_kernel = sum(kernel_s * r.duration_s / rig_s for r in subset)
