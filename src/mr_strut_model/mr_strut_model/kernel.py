@@ -43,7 +43,7 @@ from types import ModuleType
 from .effects import check_compatible, get_effect
 from .params import ConfigError
 
-KERNEL_VERSION = "14"
+KERNEL_VERSION = "15"
 
 
 def _cache_dir() -> Path:
@@ -126,6 +126,7 @@ def generate_source(effects: tuple[str, ...], form: str) -> str:
     # gas-volume Newton iteration can use; an effect's equation of state is called as it is
     base_eos = not any(h in hooks for h in ("eos_p", "eos_rho", "eos_beta"))
     gas_c_const = "gas_constant" not in hooks
+    fast_va = base_eos and gas_c_const
     if base_eos:
         inv_rho_body = """    irb = aux[A_IRB]
     z = (aux[A_PB] - p1) * kc[KC_IBETA]
@@ -169,7 +170,12 @@ A_GB = A_W + 3
 # base point of the density's Taylor series (baseline equation of state): P_b, 1 / rho(P_b)
 A_PB = A_W + 4
 A_IRB = A_W + 5
-N_AUX = A_W + 6
+# solve_va's P1 and 1 / rho at the last root aux[A_VA] (A_P1L = 0: none), evaluations since they
+# were last computed from the Taylor bases
+A_P1L = A_W + 6
+A_RL = A_W + 7
+A_NCH = A_W + 8
+N_AUX = A_W + 9
 # run-time constants (computed once per run): gas constant C (of P va^n = C, unless an effect
 # makes it a state), exponent n, 1 / beta, and the binomial series of (1 + d)^-n to d^6
 KC_C = 0
@@ -326,6 +332,7 @@ def invalidate(aux):
     """Forget the Taylor base points (the parameter vector may have changed since aux was last used)."""
     aux[A_VB] = 0.0
     aux[A_IRB] = 0.0
+    aux[A_P1L] = 0.0
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -357,12 +364,12 @@ def inv_rho(p1, p, aux, kc):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def solve_va(m1, vt1, c, n, p, aux, kc):
+def solve_va_newton(m1, vt1, c, n, p, aux, kc, va):
     """Gas volume such that gas + chamber-1 fluid fill chamber 1: va + m1 / rho(P1(va)) = vt1.
 
-    Newton from the last evaluation's va (aux[A_VA]); returns (va, P1(va)).
+    Newton from va; returns (va, P1(va)).
     """
-    va = aux[A_VA]
+    aux[A_P1L] = 0.0  # (solve_va's values at the last root: not kept by this path)
     for _ in range(60):
         p1 = c * gas_g(va, aux, kc)
         v1 = m1 * inv_rho(p1, p, aux, kc)
@@ -382,6 +389,68 @@ def solve_va(m1, vt1, c, n, p, aux, kc):
         va = va_new
     aux[A_VA] = va
     return va, c * va ** (-n)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def solve_va(m1, vt1, c, n, p, aux, kc):
+    """solve_va_newton from the last evaluation's root aux[A_VA]; returns (va, P1(va)).
+
+    Baseline gas law and equation of state: P1 and 1/rho at the last root are kept (aux[A_P1L],
+    aux[A_RL]; recomputed from the Taylor bases every 32nd evaluation, which bounds their
+    round-off drift), so the first Newton step costs no series evaluation.  With x = va/va0 - 1
+    the residual is a power series, f = f0 + va0 x + v1 (exp(k (1 - (1 + x)^-n)) - 1) with
+    k = P1/beta, v1 = m1/rho; taken to x^4 (truncation ~ k x^5 v1, below 1e-19 va for |x| <= 1e-4),
+    the certifying second Newton step is polynomial.  Same stopping rule as solve_va_newton (a
+    relative step <= 1e-8); any other case goes to solve_va_newton.
+    """
+    va = aux[A_VA]
+    if not {fast_va}:
+        return solve_va_newton(m1, vt1, c, n, p, aux, kc, va)
+    cnt = aux[A_NCH]
+    if aux[A_P1L] > 0.0 and cnt < 32.0:
+        p1 = aux[A_P1L]
+        r = aux[A_RL]
+        cnt += 1.0
+    else:
+        p1 = c * gas_g(va, aux, kc)
+        r = inv_rho(p1, p, aux, kc)
+        cnt = 0.0
+    v1 = m1 * r
+    f = va + v1 - vt1
+    kap = p1 * kc[KC_IBETA]
+    # exp(w) = 1 + e1 x + e2 x^2 + ..., w = -kap ((1 + x)^-n - 1) = b1 x + b2 x^2 + ...
+    b1 = -kap * kc[KC_T]
+    fpv = va + v1 * b1  # va * df/dva
+    s = -f / fpv
+    if abs(s) <= 1e-8 * (1.0 + s):
+        x = s
+    elif abs(s) <= 1e-4:
+        b2 = -kap * kc[KC_T + 1]
+        b3 = -kap * kc[KC_T + 2]
+        b4 = -kap * kc[KC_T + 3]
+        e2 = b2 + 0.5 * b1 * b1
+        e3 = b3 + b1 * b2 + b1 * b1 * b1 * (1.0 / 6.0)
+        e4 = b4 + b1 * b3 + 0.5 * b2 * b2 + 0.5 * b1 * b1 * b2 + b1 * b1 * b1 * b1 * (1.0 / 24.0)
+        # f(x = s) = v1 s^2 (e2 + e3 s + e4 s^2): the first step cancels f0 + f'(0) s
+        fs = v1 * s * s * (e2 + s * (e3 + s * e4))
+        fps = va + v1 * (b1 + s * (2.0 * e2 + s * (3.0 * e3 + s * 4.0 * e4)))
+        ds = -fs / fps
+        x = s + ds
+        if not (abs(ds) <= 1e-8 * (1.0 + x)):
+            return solve_va_newton(m1, vt1, c, n, p, aux, kc, va + va * x)
+    else:
+        return solve_va_newton(m1, vt1, c, n, p, aux, kc, va + va * s)
+    va_new = va + va * x
+    # P1 and 1/rho at the root: (1 + x)^-n to x^4, exp(w) to w^4 (|w| <= 4e-4: truncation < 1e-19)
+    tm1 = x * (kc[KC_T] + x * (kc[KC_T + 1] + x * (kc[KC_T + 2] + x * kc[KC_T + 3])))
+    p1n = p1 + p1 * tm1
+    w = -kap * tm1
+    rn = r + r * (w * (1.0 + w * (0.5 + w * (1.0 / 6.0 + w * (1.0 / 24.0)))))
+    aux[A_VA] = va_new
+    aux[A_P1L] = p1n
+    aux[A_RL] = rn
+    aux[A_NCH] = cnt
+    return va_new, p1n
 
 
 @njit(cache=True, error_model="numpy", inline="always")

@@ -1,0 +1,83 @@
+"""The kernel's speed paths are exact: warm-started valve cubic, gas-volume Newton on series
+about cached points, output evaluation reused as the next RK4 stage (bench/bench_model.py)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from mr_strut_model import valve
+from mr_strut_model.params import ConfigError, load_parameter_set
+from mr_strut_model.strut import Simulator, StrutModel
+
+PS = load_parameter_set("identified")
+V = PS.values
+FS = 10_000.0
+
+
+def _sinusoid(duration_s: float = 0.6, amp_m: float = 0.02, f_hz: float = 2.0, cur_a: float = 1.0):
+    t = np.arange(0.0, duration_s, 1 / FS)
+    w = 2 * math.pi * f_hz
+    x = 0.03 - amp_m * np.cos(w * t)
+    xd = amp_m * w * np.sin(w * t)
+    return t, x, xd, np.full_like(t, cur_a)
+
+
+def test_warm_started_valve_equals_closed_form():
+    """Any warm start (good, poor, zero, out of range) gives the closed form's flow to 1e-12."""
+    args = (V["mu_pa_s"], V["la_m"], V["li_m"], V["b_m"], V["h_m"])
+    for tau in (5e3, 43e3, 65e3):
+        dpy = valve.yield_dp(tau, V["la_m"], V["h_m"])
+        for dp in dpy * np.array([1.000001, 1.01, 1.5, 3.0, 20.0]):
+            for sign in (1.0, -1.0):
+                q_ref = valve.q_of_dp(sign * dp, tau, *args)
+                _, w_true = valve.q_w_of_dp(sign * dp, tau, *args, 0.0)
+                for w0 in (0.0, w_true * (1 + 1e-6), w_true * 1.3, w_true * 0.2, -1.0, 1e12):
+                    q, w = valve.q_w_of_dp(sign * dp, tau, *args, w0)
+                    assert q == pytest.approx(q_ref, rel=1e-12, abs=0.0), (tau, dp, w0)
+                    assert w == pytest.approx(w_true, rel=1e-12)
+
+
+def test_gas_law_and_chamber_volumes_hold_to_round_off():
+    """Every sample: P1 va^n = C (Eq 2) and rho(P1) v1 + rho(P2) v2 = total mass, to 1e-12,
+    though P1 and 1/rho come from series about cached points (pow/exp in < 1 % of evaluations)."""
+    t, x, xd, cur = _sinusoid()
+    pr = StrutModel(PS).simulate(t, x, xd, cur)
+    patm, beta, rho0, n = V["p_atm_pa"], V["beta_pa"], V["rho0_kg_m3"], V["m_poly"]
+    p1 = pr.p_gas_pa + patm
+    p2 = pr.p_fluid_pa + patm
+    c = PS.pa0_abs_pa() * V["va0_m3"] ** n
+    np.testing.assert_allclose(p1 * pr.va_m3 ** n, c, rtol=1e-12, atol=0)
+    v1 = V["v10_m3"] + V["va0_m3"] + (V["a2i_m2"] - V["a1o_m2"]) * x - pr.va_m3
+    v2 = V["v20_m3"] - V["a2i_m2"] * x
+    mass = rho0 * np.exp((p1 - patm) / beta) * v1 + rho0 * np.exp((p2 - patm) / beta) * v2
+    np.testing.assert_allclose(mass, pr.mass_kg, rtol=1e-12, atol=0)
+    assert np.ptp(pr.p_gas_pa) > 1e5 and np.max(np.abs(pr.q_m3_s)) > 1e-5  # the test moves the strut
+
+
+def test_chunked_simulator_equals_one_simulate_call():
+    """State and the kernel's caches carried over: chunks of 1..997 samples give the long run."""
+    t, x, xd, cur = _sinusoid(0.4)
+    model = StrutModel(PS)
+    whole = model.simulate(t, x, xd, cur)
+    sim = Simulator(model, float(x[0]), float(cur[0]), float(t[0]), float(xd[0]))
+    parts, i = [], 1
+    for n in (1, 2, 997, 50, 1000, 7):
+        j = min(i + n, t.size)
+        parts.append(sim.step(t[i:j], x[i:j], xd[i:j], cur[i:j]))
+        i = j
+    parts.append(sim.step(t[i:], x[i:], xd[i:], cur[i:]))
+    for name in ("p_fluid_pa", "p_gas_pa", "force_n"):
+        got = np.concatenate([getattr(p, name) for p in parts])
+        ref = getattr(whole, name)[1:]
+        assert np.max(np.abs(got - ref)) <= 1e-9 * np.max(np.abs(ref)), name
+
+
+def test_repeated_sample_time_is_a_config_error():
+    t, x, xd, cur = _sinusoid(0.01)
+    t[5] = t[4]
+    with pytest.raises(ConfigError, match="strictly increasing"):
+        StrutModel(PS).simulate(t, x, xd, cur)
+    sim = Simulator(StrutModel(PS), float(x[0]), float(cur[0]), float(t[0]), float(xd[0]))
+    with pytest.raises(ConfigError, match="strictly increasing"):
+        sim.step(t[:3], x[:3], xd[:3], cur[:3])  # t[0] is the simulator's last time already
