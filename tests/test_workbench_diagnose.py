@@ -156,25 +156,26 @@ def test_two_hidden_effects_both_found():
 
 
 def test_ambiguity_reported_and_resolved_by_the_suggested_experiment():
-    """Only 0 A strokes: minor loss and shear thickening look alike; several currents separate them."""
-    full = campaign()
-    zero_amp = [r for r in full if r.kind == "quasi_steady" and float(np.max(r.current_a)) == 0.0]
-    others = [r for r in full if r.kind != "quasi_steady"]
-    hidden = {"minor_loss": {"k_minor": 2.5}}
-    _truth, runs = measured(["minor_loss"], hidden, seed=41, runs=zero_amp + [r for r in others
-                                                                             if r.kind == "half_sine"])
-    res = D.diagnose(runs, load_parameter_set("identified"), effects=["minor_loss", "herschel_bulkley"])
+    """One 0 A stroke at one velocity (noisy transducers, 20 kPa): a minor loss and shear thickening
+    both explain the extra pressure drop, so the verdict names them as an ambiguous group with the
+    separating experiment; adding that experiment (strokes at several currents at the same
+    velocities) resolves it in favour of the hidden minor loss."""
+    full = {r.name: r for r in campaign()}
+    base = [full["stationary"], full["quasi_steady_v0.2_i0"]]
+    truth = demo.truth_parameters(["minor_loss"], {"minor_loss": {"k_minor": 2.5}})
+    pair = ["minor_loss", "herschel_bulkley"]
+    runs = demo.synthesize(truth, base, seed=41, noise_p_pa=20e3, noise_f_n=50.0)
+    res = D.diagnose(runs, load_parameter_set("identified"), effects=pair)
     groups = [set(g["effects"]) for g in res["verdict"]["ambiguous"]]
-    assert {"minor_loss", "herschel_bulkley"} in groups, res["verdict"]
-    text = next(g["separating_test"] for g in res["verdict"]["ambiguous"]
-                if set(g["effects"]) == {"minor_loss", "herschel_bulkley"})
-    assert "currents" in text
-    # the suggested experiment: strokes at several currents at the same velocities
-    more = [r for r in full if r.kind == "quasi_steady"]
-    _truth, runs2 = measured(["minor_loss"], hidden, seed=41, runs=more + [r for r in others if r.kind == "half_sine"])
-    res2 = D.diagnose(runs2, load_parameter_set("identified"), effects=["minor_loss", "herschel_bulkley"])
-    assert res2["verdict"]["missing"][0] == "minor_loss"
-    assert not any({"minor_loss", "herschel_bulkley"} <= set(g["effects"]) for g in res2["verdict"]["ambiguous"])
+    assert set(pair) in groups, res["verdict"]
+    text = next(g["separating_test"] for g in res["verdict"]["ambiguous"] if set(g["effects"]) == set(pair))
+    assert "several currents" in text and "same velocities" in text
+    extra = [full[f"quasi_steady_v{v:g}_i{i:g}"] for i in (0.0, 1.0, 2.0) for v in (0.1, 0.2, 0.4)
+             if f"quasi_steady_v{v:g}_i{i:g}" != "quasi_steady_v0.2_i0"]
+    runs2 = demo.synthesize(truth, base + extra, seed=41, noise_p_pa=20e3, noise_f_n=50.0)
+    res2 = D.diagnose(runs2, load_parameter_set("identified"), effects=pair)
+    assert res2["verdict"]["missing"][:1] == ["minor_loss"], res2["verdict"]
+    assert not any(set(pair) <= set(g["effects"]) for g in res2["verdict"]["ambiguous"]), res2["verdict"]
 
 
 def test_probe_and_scale_conventions():

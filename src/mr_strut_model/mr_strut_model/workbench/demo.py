@@ -118,7 +118,12 @@ DEMO_TESTS = tuple(
 
 
 def write_truth_yaml(truth: ParameterSet, path: Path, seed: int) -> None:
-    """A truth config for mr_strut_hw's twin: `identified` + the moved values + hidden effects."""
+    """A truth config for mr_strut_hw's twin: `identified` + the moved values + hidden effects.
+
+    The pressure transducers read down to -0.2 MPa gauge here: a 0-21 MPa gauge range clips the
+    sub-atmospheric chamber-2 pressure of fast extensions, which the workbench would (rightly)
+    see as a model error of its own and which is not the effect this demo hides.
+    """
     import yaml
 
     base = load_parameter_set("identified")
@@ -127,8 +132,8 @@ def write_truth_yaml(truth: ParameterSet, path: Path, seed: int) -> None:
     data = {"truth": {"params": "identified", "effects": list(truth.effects), "parameters": params,
                       "form": "mass", "max_step_s": 5.0e-5},
             "sensor": {"seed": int(seed), "channels": {
-                "p_fluid_pa": {"noise_std": 2000.0, "range": [0.0, 21.0e6], "bits": 16},
-                "p_gas_pa": {"noise_std": 1000.0, "range": [0.0, 21.0e6], "bits": 16},
+                "p_fluid_pa": {"noise_std": 2000.0, "range": [-0.2e6, 21.0e6], "bits": 16},
+                "p_gas_pa": {"noise_std": 1000.0, "range": [-0.2e6, 21.0e6], "bits": 16},
                 "displacement_m": {"noise_std": 5.0e-6, "range": [-0.005, 0.065], "bits": 16},
                 "force_n": {"noise_std": 10.0, "range": [-25000.0, 25000.0], "bits": 16},
                 "current_a": {"noise_std": 0.002, "range": [-3.0, 3.0], "bits": 16}}}}
