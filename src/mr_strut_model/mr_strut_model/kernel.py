@@ -43,7 +43,7 @@ from types import ModuleType
 from .effects import check_compatible, get_effect
 from .params import ConfigError
 
-KERNEL_VERSION = "15"
+KERNEL_VERSION = "16"
 
 
 def _cache_dir() -> Path:
@@ -273,7 +273,9 @@ def q_of_dp(dp, tau, rho, p, aux):
         return active_q(s * e, tau, p)
     side = 0
     for _ in range(200):
-        mid = (lo * fhi - hi * flo) / (fhi - flo)
+        den = fhi - flo
+        # regula falsi; bisection when the secant is degenerate or leaves the bracket
+        mid = (lo * fhi - hi * flo) / den if den > 0.0 else 0.5 * (lo + hi)
         if not (lo < mid < hi):
             mid = 0.5 * (lo + hi)
         fm = mid + s * series_dp(active_q(s * mid, tau, p), rho, p) - e
