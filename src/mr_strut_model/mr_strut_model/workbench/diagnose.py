@@ -14,7 +14,9 @@ added so far):
 2. **Refit** with the effect's parameters plus the free baseline parameters on the training
    tests (``sensitivity.lm_fit``), judged by the BIC with an effective sample size
    n_eff = n / tau_int (tau_int: integrated autocorrelation time of the residual), and by the
-   error on tests held out of the fit.
+   error on tests held out of the fit (every third test of each kind with three or more): where
+   the held-out tests carry the effect's signature, their squared error must fall by more than
+   two HAC standard errors (an improvement beyond the noise); otherwise it must not rise.
 3. **Greedy**: the significant effect with the lowest BIC is added, and the loop repeats
    until no effect is significant.  Effects whose refits the BIC cannot tell apart (|BIC
    difference| < 10, "very strong" on the Kass-Raftery scale) are reported as an ambiguous
@@ -44,7 +46,8 @@ from . import sensitivity as S
 
 ALPHA = 1e-3                 # family-wise level of the score tests (Bonferroni over the effects)
 BIC_MARGIN = 10.0            # "very strong" evidence (Kass & Raftery 1995)
-HELDOUT_Z = 2.0              # held-out error may not rise by more than 2 standard errors
+HELDOUT_Z = 2.0              # held-out squared error must fall by > 2 HAC standard errors
+HELD_SHARE = 0.05            # ... when the held-out tests carry > 5 % of the signature's energy
 SCREEN_P = 0.01              # score tests below this (uncorrected) get a nonlinear refit
 REFIT_SECONDS = 40.0         # wall-clock cap of one candidate refit (a diverging refit is not evidence)
 MAX_LAG_EVAL = 2000          # longest HAC bandwidth, evaluation samples (2 s at 1 kHz)
@@ -441,7 +444,13 @@ class Diagnoser:
                 if self.held:
                     hz = _heldout_z(y, yhat, f.yhat, camp, self.hmask, lag_tau[0])
                     c.heldout_z = hz
-                    ok_held = hz > -HELDOUT_Z  # not significantly worse out of sample
+                    col = sigs[e].columns[:, 0]
+                    share = float(np.sum(col[self.hmask] ** 2) / max(np.sum(col ** 2), 1e-300))
+                    if share > HELD_SHARE:
+                        # the held-out tests carry the signature: they must improve beyond noise
+                        ok_held = hz > HELDOUT_Z
+                    else:
+                        ok_held = hz > -HELDOUT_Z  # no signature held out: must not get worse
                 c.significant = bool(c.score.p_value < self.level and c.delta_bic < -BIC_MARGIN and ok_held)
                 if c.significant:
                     sig_fits.append((bic, e))

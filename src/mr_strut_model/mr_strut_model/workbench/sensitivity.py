@@ -141,6 +141,23 @@ def clean_displacement(run: TestRun) -> TestRun:
     return new
 
 
+def clipped(y: np.ndarray, run_length: int = 5) -> np.ndarray:
+    """Samples where a transducer sat at the end of its range: runs of >= run_length samples equal
+    to the signal's minimum or maximum (a noisy signal never repeats a value; a clipped one does).
+    They carry no information about the model and are left out of every fit and statistic."""
+    y = np.asarray(y, float)
+    out = np.zeros(y.size, bool)
+    for v in (float(np.min(y)), float(np.max(y))) if y.size else ():
+        at = y == v
+        if at.sum() < run_length:
+            continue
+        edges = np.diff(np.concatenate([[0], at.astype(np.int8), [0]]))
+        for a, b in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]):
+            if b - a >= run_length:
+                out[a:b] = True
+    return out
+
+
 @dataclass
 class Campaign:
     """Runs with measured outputs, the evaluation decimation and per-channel weights."""
@@ -152,6 +169,8 @@ class Campaign:
     y: np.ndarray = field(repr=False)
     # index bookkeeping of the stacked vector: (run name, channel) -> slice
     index: dict[tuple[str, str], slice] = field(default_factory=dict, repr=False)
+    # samples that count (False: the transducer was at the end of its range, see clipped())
+    valid: np.ndarray | None = field(default=None, repr=False)
 
     @classmethod
     def build(cls, runs: Sequence[TestRun], eval_rate_hz: float = EVAL_RATE_HZ) -> "Campaign":
@@ -166,14 +185,17 @@ class Campaign:
             sigma[c] = float(max(sig, 1e-4 * spread, 1e-12))
         index: dict[tuple[str, str], slice] = {}
         parts: list[np.ndarray] = []
+        valid: list[np.ndarray] = []
         k = 0
         for r in runs:
             for c in channels:
-                seg = r.channel(c)[::stride[r.name]] / sigma[c]
-                index[(r.name, c)] = slice(k, k + seg.size)
-                parts.append(seg)
-                k += seg.size
-        return cls(list(runs), channels, stride, sigma, np.concatenate(parts), index)
+                raw = r.channel(c)[::stride[r.name]]
+                ok = ~clipped(raw)
+                index[(r.name, c)] = slice(k, k + raw.size)
+                parts.append(np.where(ok, raw / sigma[c], 0.0))
+                valid.append(ok)
+                k += raw.size
+        return cls(list(runs), channels, stride, sigma, np.concatenate(parts), index, np.concatenate(valid))
 
     @property
     def n(self) -> int:
@@ -186,6 +208,8 @@ class Campaign:
             p = preds[r.name]
             for c in self.channels:
                 out[self.index[(r.name, c)]] = p.channel(c)[::self.stride[r.name]] / self.sigma[c]
+        if self.valid is not None:
+            out[~self.valid] = 0.0
         return out
 
     def run_slices(self) -> list[slice]:
