@@ -48,7 +48,7 @@ ALPHA = 1e-3                 # family-wise level of the score tests (Bonferroni 
 BIC_MARGIN = 10.0            # "very strong" evidence (Kass & Raftery 1995)
 HELDOUT_Z = 2.0              # held-out squared error must fall by > 2 HAC standard errors
 HELD_SHARE = 0.05            # ... when the held-out tests carry > 5 % of the signature's energy
-SCREEN_P = 0.01              # score tests below this (uncorrected) get a nonlinear refit
+SCREEN_P = 1.0               # refit every effect (simulations are cheap); set < 1 to screen by score
 REFIT_SECONDS = 40.0         # wall-clock cap of one candidate refit (a diverging refit is not evidence)
 MAX_LAG_EVAL = 2000          # longest HAC bandwidth, evaluation samples (2 s at 1 kHz)
 
@@ -317,7 +317,7 @@ class Diagnoser:
     """The greedy diagnosis on one campaign (see module docstring)."""
 
     def __init__(self, runs: Sequence[TestRun], start: ParameterSet, progress: Callable[[str], None] | None = None,
-                 alpha: float = ALPHA, max_effects: int = 3, max_refits: int = 3, refit_nfev: int = 14,
+                 alpha: float = ALPHA, max_effects: int = 3, max_refits: int = 9, refit_nfev: int = 16,
                  base_nfev: int = 40, workers: int | None = None, effects: Sequence[str] | None = None,
                  heldout: bool = True):
         self.camp = S.Campaign.build(runs)
@@ -514,7 +514,11 @@ class Diagnoser:
         jobs = []
         for e in names:
             sig = sigs[e]
-            jac0 = np.hstack([x, sig.columns])
+            cols = sig.columns
+            if S._sentinel(e):  # the off->probe column is no derivative: difference at the probe instead
+                cols = cols.copy()
+                cols[:, 0] = S.jacobian(self.ev, sig.probe, [get_effect(e).strength], sig.y_probe, rel_step=0.05)[:, 0]
+            jac0 = np.hstack([x, cols])
             fr = tuple(free) + tuple(p for p in sig.names if p not in free)
             jobs.append((sig.probe, fr, sig.y_probe, jac0, self.train, self.refit_nfev))
         pool = self.ev._get_pool() if len(jobs) > 1 else None

@@ -400,8 +400,8 @@ def effect_signatures(ev: Evaluator, ps: ParameterSet, effect_names: Sequence[st
         probes[name] = probe
         sets.append(probe)
         delta_u = (pv - eff.neutral) / param_scale(probe, eff.strength)
-        if _sentinel(name):  # 'off' is far away: the column is the change to the probe, per scale
-            delta_u = math.copysign(1.0, pv - eff.neutral)
+        if _sentinel(name):  # 'off' is far away: the column is the change from off to the probe ("more effect")
+            delta_u = 1.0
         plan.append((name, eff.strength, delta_u))
         for extra in eff.fitted:
             if extra == eff.strength:
