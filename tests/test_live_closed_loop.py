@@ -22,7 +22,9 @@ def _run(tmp_path, offset: int, lag_comp: bool) -> dict[str, np.ndarray]:
     # control quality is measured here (the timeout itself in test_live_safety): a loaded 2-core
     # machine may let the observer fall behind for a moment, which must not end the run in safe mode
     ref = {"kind": "sine", "offset_pa": 0.9e6, "amplitude_pa": 0.3e6, "frequency_hz": 20.0, "start_s": 0.0}
-    cfg.update(mode="dp_tracking", stale_timeout_s=0.2, dp_reference=ref)
+    # 20 samples per frame (500 control periods per second): three Python nodes and the twin share
+    # two cores here; at 1 kHz of messages the observer falls behind whenever the machine is busy
+    cfg.update(mode="dp_tracking", stale_timeout_s=0.2, dp_reference=ref, lag_horizon_s=2e-3)
     cfg_path = tmp_path / f"ctl_{offset}.yaml"
     cfg_path.write_text(yaml.safe_dump(cfg))
     tag = "on" if lag_comp else "off"
@@ -36,12 +38,12 @@ def _run(tmp_path, offset: int, lag_comp: bool) -> dict[str, np.ndarray]:
         obs.wait_for("observer ready")
         ctl.wait_for("controller ready")
         params = hw_params(tmp_path / f"hw_{tag}.yaml", protocol="quasi_steady_v0.03_i0.5", autostart="",
-                           exit_when_done=True)
+                           exit_when_done=True, frame_samples=20)
         hw = NodeProc([str(ROOT / ".venv/bin/python"), "-m", "mr_strut_hw.hw_node", "--ros-args",
                        "--params-file", str(params)], env, tmp_path / f"hw_{tag}.log")
         hw.wait_for("ready")
         wait_graph(rec, ["mr_strut_hw", "mr_strut_observer", "mr_strut_controller"],
-                   {"/strut/daq/frames": 3, "/strut/current/command": 1})
+                   {"/strut/daq/frames": 3, "/strut/current/command": 1, "/strut/model/state": 1})
         lifecycle(rec, "/strut/mr_strut_hw", ["configure", "activate"])
         hw.p.wait(60)
         assert hw.p.returncode == 0, hw.text()[-2000:]

@@ -83,11 +83,20 @@ def test_staleness_fallbacks_and_bad_input(tmp_path):
 
         from mr_strut_model.observer_node import block_msg
         pub = rec.node.create_publisher(Float64MultiArray, "daq/frames", 10)
+        t_match = time.monotonic() + 10.0  # a new publisher: let the controller and observer match it first
+        while pub.get_subscription_count() < 2 and time.monotonic() < t_match:
+            time.sleep(0.05)
+        time.sleep(0.3)
         bad = np.zeros((len(frames.DAQ_CHANNELS), 10))
         labels = tuple(lab.replace("p_gas_pa", "p_gas_psi") for lab in frames.DAQ_CHANNELS)
-        pub.publish(block_msg(labels, bad))
         nan = np.full((len(frames.DAQ_CHANNELS), 10), np.nan)
-        pub.publish(block_msg(frames.DAQ_CHANNELS, nan))
+        # the controller keeps only the newest frame (depth 1): the twin's next frame may replace a
+        # single bad one before it is taken, so send each kind a few times
+        for _ in range(20):
+            pub.publish(block_msg(labels, bad))
+            time.sleep(0.01)
+            pub.publish(block_msg(frames.DAQ_CHANNELS, nan))
+            time.sleep(0.01)
         time.sleep(0.5)
         assert _current_after(rec, time.time(), PASSIVE_A) < 1.0
 
