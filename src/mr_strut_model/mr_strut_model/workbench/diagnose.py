@@ -442,7 +442,10 @@ class Diagnoser:
                 c.heldout_after = _heldout_nrmse(y, f.yhat, camp, self.held)
                 ok_held = True
                 if self.held:
-                    hz = _heldout_z(y, yhat, f.yhat, camp, self.hmask, lag_tau[0])
+                    # bandwidth from the refit's held-out residual: what is left is what correlates
+                    hidx = np.nonzero(self.hmask)[0]
+                    h_lag = residual_lag((y - f.yhat)[hidx], _mask_slices(camp, self.hmask))[0]
+                    hz = _heldout_z(y, yhat, f.yhat, camp, self.hmask, h_lag)
                     c.heldout_z = hz
                     col = sigs[e].columns[:, 0]
                     share = float(np.sum(col[self.hmask] ** 2) / max(np.sum(col ** 2), 1e-300))
