@@ -1,20 +1,16 @@
 """`mr-strut demo`, the main job: twin campaign with a hidden effect -> diagnose -> refit -> report.
 
-The default test runs the whole chain on a reduced set of the paper's tests (bags from
-mr_strut_hw when it is installed); MR_STRUT_FULL_SWEEP=1 runs the demo exactly as `make run` does.
+The test runs the whole chain exactly as `make run` does (bags from mr_strut_hw when installed).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
-import os
 
 import pytest
 
 from mr_strut_model.workbench import demo
-
-REDUCED = tuple(t for t in demo.DEMO_TESTS if t != "stationary" and "_i2" not in t)
 
 
 def _run(tmp_path, capsys, hidden="minor_loss"):
@@ -24,10 +20,8 @@ def _run(tmp_path, capsys, hidden="minor_loss"):
     return rc, out, text
 
 
-def test_demo_chain_on_reduced_campaign(tmp_path, capsys, monkeypatch):
-    monkeypatch.setattr(demo, "DEMO_TESTS", REDUCED)
-    monkeypatch.setattr(demo, "compact_campaign",
-                        lambda fs_hz=10_000.0: [r for r in demo.__dict__["_compact_full"]() if r.name in REDUCED])
+def test_demo_chain(tmp_path, capsys):
+    """The main job as `make run` runs it (about 2.5 min on 2 cores)."""
     rc, out, text = _run(tmp_path, capsys)
     assert rc == 0
     assert "error ladder:" in text and "+ minor_loss" in text and "[match]" in text
@@ -46,9 +40,3 @@ def test_truth_yaml_round_trips_through_the_hw_loader(tmp_path):
     assert cfg.params.effects == ("minor_loss",)
     for k in ("mu_pa_s", "beta_pa", "k_minor", "va0_m3"):
         assert cfg.params.values[k] == pytest.approx(truth.values[k], rel=1e-12)
-
-
-@pytest.mark.skipif(os.environ.get("MR_STRUT_FULL_SWEEP") != "1", reason="full demo: MR_STRUT_FULL_SWEEP=1")
-def test_full_demo(tmp_path, capsys):
-    rc, out, text = _run(tmp_path, capsys)
-    assert rc == 0 and "[match]" in text
