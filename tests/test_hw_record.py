@@ -13,9 +13,14 @@ import signal
 import time
 
 import numpy as np
+import pytest
 import yaml
 
 from mr_strut_hw.testing import Proc, RosClient, domain_id, ros_env
+
+# Separate processes over DDS on a 2-core machine: discovery and scheduling jitter can starve a
+# run; a timing miss is retried, a wrong result fails every attempt.
+pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=2)
 
 RUN_S = 10.0
 

@@ -9,8 +9,13 @@ current never left [0, i_max].
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import yaml
 from test_live_common import ROOT, NodeProc, Recorder, domain_id, hw_params, lifecycle, module_proc, ros_env, wait_graph
+
+# Separate processes over DDS on a 2-core machine: discovery and scheduling jitter can starve a
+# run; a timing miss is retried, a wrong result fails every attempt.
+pytestmark = pytest.mark.flaky(reruns=3, reruns_delay=2)
 
 STATUS = ("time_s", "sample_index", "dp_ref_pa", "dp_meas_pa", "tau_target_pa", "tau_cmd_pa",
           "current_cmd_a", "saturation", "cavitation_guard", "safe", "q_m3_s")

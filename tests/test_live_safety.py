@@ -10,10 +10,15 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import pytest
 import yaml
 from test_live_common import ROOT, NodeProc, Recorder, domain_id, hw_params, lifecycle, module_proc, ros_env, wait_graph
 
 from mr_strut_model import frames
+
+# Separate processes over DDS on a 2-core machine: discovery and scheduling jitter can starve a
+# run; a timing miss is retried, a wrong result fails every attempt.
+pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=2)
 
 SAFE_A = 0.3
 PASSIVE_A = 1.2

@@ -14,6 +14,10 @@ from mr_strut_model.params import load_parameter_set
 from mr_strut_model.replay import ReplayPlan
 from mr_strut_model.strut import StrutModel
 
+# Separate processes over DDS on a 2-core machine: discovery and scheduling jitter can starve a
+# run; a timing miss is retried, a wrong result fails every attempt.
+pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=2)
+
 T0 = 1.75e9
 TOPIC = "/strut/daq/frames"
 

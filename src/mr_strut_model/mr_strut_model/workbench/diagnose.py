@@ -49,7 +49,9 @@ BIC_MARGIN = 10.0            # "very strong" evidence (Kass & Raftery 1995)
 HELDOUT_Z = 2.0              # held-out squared error must fall by > 2 HAC standard errors
 HELD_SHARE = 0.05            # ... when the held-out tests carry > 5 % of the signature's energy
 SCREEN_P = 1.0               # refit every effect (simulations are cheap); set < 1 to screen by score
-REFIT_SECONDS = 40.0         # wall-clock cap of one candidate refit (a diverging refit is not evidence)
+# No wall-clock cap on a candidate refit: the verdict must not depend on how busy the machine is
+# (max_nfev bounds the work instead; a diverging refit is still not evidence).
+REFIT_SECONDS = math.inf
 MAX_LAG_EVAL = 2000          # longest HAC bandwidth, evaluation samples (2 s at 1 kHz)
 
 # Experiments that separate effects the standard campaign may confuse (physics.md section 4).
