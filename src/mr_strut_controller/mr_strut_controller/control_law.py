@@ -39,7 +39,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-import yaml
+from mr_strut_model.params import read_yaml_mapping
 
 from .lag import LagCompensator
 from .valve_inverse import ValveInverse
@@ -172,15 +172,7 @@ class ControllerConfig:
     @classmethod
     def from_yaml(cls, path: str | Path) -> ControllerConfig:
         p = Path(path)
-        try:
-            data = yaml.safe_load(p.read_text())
-        except FileNotFoundError:
-            raise ControllerConfigError(f"{p}: file not found") from None
-        except yaml.YAMLError as exc:
-            raise ControllerConfigError(f"{p}: not valid YAML ({str(exc).splitlines()[0]})") from None
-        if not isinstance(data, Mapping):
-            raise ControllerConfigError(f"{p}: expected a mapping at top level")
-        return cls.from_mapping(data, str(p))
+        return cls.from_mapping(read_yaml_mapping(p, ControllerConfigError), str(p))
 
 
 def _num(v: Any, key: str, where: str) -> float:

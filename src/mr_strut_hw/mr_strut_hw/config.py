@@ -12,7 +12,7 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-import yaml
+from mr_strut_model.params import read_yaml_mapping
 
 from .errors import HwConfigError
 
@@ -48,15 +48,7 @@ def find_config(name_or_path: str | Path) -> Path:
 
 
 def read_yaml(path: Path) -> Mapping[str, Any]:
-    try:
-        data = yaml.safe_load(Path(path).read_text())
-    except FileNotFoundError:
-        raise HwConfigError(f"{path}: file not found") from None
-    except yaml.YAMLError as exc:
-        raise HwConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
-    if not isinstance(data, Mapping):
-        raise HwConfigError(f"{path}: expected a mapping at top level")
-    return data
+    return read_yaml_mapping(path, HwConfigError)
 
 
 def section(data: Mapping[str, Any], key: str, where: str, required: bool = True) -> Mapping[str, Any]:

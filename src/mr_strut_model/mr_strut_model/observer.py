@@ -35,12 +35,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from numba import njit
 
 from . import frames
 from . import valve as _valve
-from .params import ConfigError, ParameterSet, load_parameter_set
+from .params import ConfigError, ParameterSet, load_parameter_set, read_yaml_mapping
 from .strut import Simulator, StrutModel
 
 CONFIG_DIR = Path(__file__).resolve().parent / "config"
@@ -71,15 +70,7 @@ class ObserverConfig:
     @classmethod
     def from_yaml(cls, path: str | Path) -> ObserverConfig:
         p = Path(path)
-        try:
-            data = yaml.safe_load(p.read_text()) or {}
-        except FileNotFoundError:
-            raise ConfigError(f"{p}: file not found") from None
-        except yaml.YAMLError as exc:
-            raise ConfigError(f"{p}: not valid YAML ({str(exc).splitlines()[0]})") from None
-        if not isinstance(data, dict):
-            raise ConfigError(f"{p}: expected a mapping at top level")
-        return cls.from_mapping(data, str(p))
+        return cls.from_mapping(dict(read_yaml_mapping(p, ConfigError, empty_ok=True)), str(p))
 
     @classmethod
     def from_mapping(cls, data: dict[str, Any], where: str = "observer config") -> ObserverConfig:

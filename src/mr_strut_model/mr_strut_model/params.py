@@ -149,16 +149,24 @@ def all_declarations(effects: tuple[str, ...] = ()) -> dict[str, Parameter]:
     return decls
 
 
-def _read_yaml(path: Path) -> Mapping[str, Any]:
+def read_yaml_mapping(path: str | Path, error: type[Exception] = ConfigError,
+                      empty_ok: bool = False) -> Mapping[str, Any]:
+    """A YAML file whose top level is a mapping; any problem raises ``error`` with one line naming
+    the file.  ``empty_ok``: an empty file reads as an empty mapping."""
+    path = Path(path)
     try:
         data = yaml.safe_load(path.read_text())
     except FileNotFoundError:
-        raise ConfigError(f"{path}: file not found") from None
+        raise error(f"{path}: file not found") from None
     except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+        raise error(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
+    if data is None and empty_ok:
+        return {}
     if not isinstance(data, Mapping):
-        raise ConfigError(f"{path}: expected a mapping at top level")
+        raise error(f"{path}: expected a mapping at top level")
     return data
+
+
 
 
 def _entries(data: Mapping[str, Any], path: Path) -> dict[str, tuple[Any, str | None]]:
@@ -188,8 +196,8 @@ def load_parameter_set(spec: str | Path = "identified", effects: tuple[str, ...]
 
     rig_path = CONFIG_DIR / "rig.yaml"
     path = CONFIG_DIR / f"{spec}.yaml" if str(spec) in ("initial", "identified") else Path(spec)
-    rig = _entries(_read_yaml(rig_path), rig_path)
-    data = _read_yaml(path)
+    rig = _entries(read_yaml_mapping(rig_path), rig_path)
+    data = read_yaml_mapping(path)
     model = _entries(data, path)
     file_effects = data.get("effects") or []
     if not isinstance(file_effects, list):
