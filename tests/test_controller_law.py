@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.optimize import brentq
+
 from mr_strut_controller.control_law import (
     ControllerConfig,
     ControllerConfigError,
@@ -18,7 +20,6 @@ from mr_strut_controller.lag import LagCompensator, frequency_response
 from mr_strut_controller.loop_sim import constant_velocity_profile, run_loop
 from mr_strut_controller.valve_inverse import ValveInverse
 from mr_strut_model.params import load_parameter_set
-from scipy.optimize import brentq
 
 CONFIG = Path(__file__).resolve().parents[1] / "src/mr_strut_controller/config/controller.yaml"
 
@@ -43,7 +44,8 @@ def test_valve_inverse_matches_forward_map(valve):
             assert flag == 0
             assert valve.dp_of_q_pa(q, tau) == pytest.approx(dp, rel=1e-9)
             # independent check: bracketed root of the forward map in tau
-            ref = brentq(lambda tt, q=q, dp=dp: valve.dp_of_q_pa(q, tt) - dp, 0.0, valve.tau_max_pa, xtol=1e-12, rtol=1e-14)
+            ref = brentq(lambda tt, q=q, dp=dp: valve.dp_of_q_pa(q, tt) - dp, 0.0, valve.tau_max_pa,
+                         xtol=1e-12, rtol=1e-14)
             assert tau == pytest.approx(ref, rel=1e-7, abs=1e-6)
 
 

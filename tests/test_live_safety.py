@@ -22,21 +22,56 @@ pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=2)
 
 SAFE_A = 0.3
 PASSIVE_A = 1.2
-STALE_S = 0.05
+# Three Python nodes and this test on two cores: the observer's state reaches the controller
+# with a p99 delay of 30-70 ms (scheduling, not work), so a 50 ms timeout trips now and then while
+# the observer is alive.  0.15 s keeps "alive" and "dead" apart; the mechanism is the same.
+STALE_S = 0.15
 WATCHDOG_S = 0.1
 
 
-def _current_after(rec: Recorder, t_from: float, value: float, tol: float = 2e-3, wait_s: float = 5.0) -> float:
-    """Wall-clock delay from t_from until the DAQ's current_cmd_a shows value."""
+def _trace(rec: Recorder) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(sample time [s], current_cmd_a [A], receipt wall time [s]) of every twin sample recorded so
+    far (our own injected bad frames excluded: their times are not finite or not recent)."""
+    it, ic = frames.DAQ_CHANNELS.index("time_s"), frames.DAQ_CHANNELS.index("current_cmd_a")
+    with rec.lock:
+        pairs = list(zip(rec.stamps["daq/frames"], rec.data["daq/frames"], strict=True))
+    if not pairs:
+        return np.zeros(0), np.zeros(0), np.zeros(0)
+    t = np.concatenate([b[it] for _, b in pairs])
+    i = np.concatenate([b[ic] for _, b in pairs])
+    rx = np.concatenate([np.full(b.shape[1], r) for r, b in pairs])
+    ok = np.isfinite(t) & (t > 1e9)
+    return t[ok], i[ok], rx[ok]
+
+
+def _settled_after(rec: Recorder, t_from: float, value: float, tol: float = 2e-3, wait_s: float = 15.0,
+                   hold_s: float = 0.3) -> float:
+    """Wall-clock delay from t_from until current_cmd_a reached value and stayed there for hold_s.
+
+    Found on the samples' own time stamps (the twin's sampling schedule), then corrected by how
+    late the twin produced those samples: the least receipt delay of the frames around them (the
+    in-test recorder only ever adds delay).  So neither a recorder backlog nor a twin running
+    behind the clock on a loaded machine hides or invents latency."""
     t_end = time.monotonic() + wait_s
     while time.monotonic() < t_end:
-        with rec.lock:
-            pairs = list(zip(rec.stamps["daq/frames"], rec.data["daq/frames"], strict=True))
-        for stamp, blk in pairs:
-            if stamp >= t_from and abs(blk[frames.DAQ_CHANNELS.index("current_cmd_a"), -1] - value) < tol:
-                return stamp - t_from
-        time.sleep(0.02)
-    raise AssertionError(f"current_cmd_a never reached {value} A within {wait_s} s")
+        t, i, rx = _trace(rec)
+        sel = t >= t_from - 1.0
+        t, i, rx = t[sel], i[sel], rx[sel]
+        if t.size and t[-1] - t_from > hold_s:
+            off = np.flatnonzero((np.abs(i - value) >= tol) | (t < t_from))
+            start = 0 if off.size == 0 else off[-1] + 1  # after the last sample not at value (or too early)
+            if start < t.size and t[-1] - t[start] >= hold_s:
+                near = np.abs(t - t[start]) < 0.1
+                behind_s = max(0.0, float(np.min(rx[near] - t[near])))
+                return float(t[start] + behind_s - t_from)
+        time.sleep(0.05)
+    raise AssertionError(f"current_cmd_a never settled at {value} A within {wait_s} s")
+
+
+def _fraction_at(rec: Recorder, t0: float, t1: float, value: float, tol: float = 2e-3) -> float:
+    t, i, _ = _trace(rec)
+    sel = (t >= t0) & (t < t1)
+    return float(np.mean(np.abs(i[sel] - value) < tol)) if np.any(sel) else 0.0
 
 
 def _set_param(rec: Recorder, node: str, name: str, value: str):
@@ -68,7 +103,7 @@ def test_staleness_fallbacks_and_bad_input(tmp_path):
     ctl = module_proc("mr_strut_controller.controller_node", ["-p", f"config_file:={cfg_path}"], env,
                       tmp_path / "ctl.log")
     hw = NodeProc([str(ROOT / ".venv/bin/python"), "-m", "mr_strut_hw.hw_node", "--ros-args", "--params-file",
-                   str(hw_params(tmp_path / "hw.yaml", protocol="hold", hold_x_m=0.02, autostart="",
+                   str(hw_params(tmp_path / "hw.yaml", protocol="hold", hold_x_m=0.02, autostart="", frame_samples=20,
                                  watchdog_timeout_s=WATCHDOG_S))], env, tmp_path / "hw.log")
     try:
         for p, needle in ((obs, "observer ready"), (ctl, "controller ready"), (hw, "ready")):
@@ -76,12 +111,12 @@ def test_staleness_fallbacks_and_bad_input(tmp_path):
         wait_graph(rec, ["mr_strut_hw", "mr_strut_observer", "mr_strut_controller"],
                    {"/strut/daq/frames": 3, "/strut/current/command": 1})
         lifecycle(rec, "/strut/mr_strut_hw", ["configure", "activate"])
-        _current_after(rec, time.time(), PASSIVE_A, wait_s=15.0)
+        _settled_after(rec, time.time(), PASSIVE_A)
 
         # unknown mode: rejected, mode unchanged, current unchanged
         res = _set_param(rec, "/strut/mr_strut_controller", "mode", "turbo")
         assert not res.successful and "unknown mode 'turbo'" in res.reason
-        assert _current_after(rec, time.time(), PASSIVE_A) < 1.0
+        assert _settled_after(rec, time.time(), PASSIVE_A) < 1.0
 
         # bad frames straight to the controller (wrong labels, NaN): rejected, command stays in limits
         from std_msgs.msg import Float64MultiArray
@@ -103,20 +138,25 @@ def test_staleness_fallbacks_and_bad_input(tmp_path):
             pub.publish(block_msg(frames.DAQ_CHANNELS, nan))
             time.sleep(0.01)
         time.sleep(0.5)
-        assert _current_after(rec, time.time(), PASSIVE_A) < 1.0
+        assert _settled_after(rec, time.time(), PASSIVE_A) < 1.0
 
-        # observer dies: safe current within the stale timeout (+ transport and the loaded machine)
+        # observer dies: safe current within the stale timeout (+ transport and the loaded machine).
+        # Before the kill the loop is in passive mode (not already at the safe current).
+        time.sleep(0.5)
         t_kill = time.time()
+        passive = _fraction_at(rec, t_kill - 0.5, t_kill, PASSIVE_A)
         obs.kill()
-        dt_safe = _current_after(rec, t_kill, SAFE_A)
-        print(f"observer killed -> safe {SAFE_A} A after {dt_safe * 1e3:.0f} ms (timeout {STALE_S * 1e3:.0f} ms)")
+        dt_safe = _settled_after(rec, t_kill, SAFE_A)
+        print(f"observer killed -> safe {SAFE_A} A after {dt_safe * 1e3:.0f} ms (timeout {STALE_S * 1e3:.0f} ms); "
+              f"{passive:.0%} of the samples in the 0.5 s before at {PASSIVE_A} A")
+        assert passive > 0.9
         assert dt_safe < STALE_S + 0.25
         st = rec.frames("controller/status")
         assert np.any(st[9] == 1.0)
         # controller dies: the hw watchdog drives 0 A
         t_kill = time.time()
         ctl.kill()
-        dt_zero = _current_after(rec, t_kill, 0.0)
+        dt_zero = _settled_after(rec, t_kill, 0.0)
         print(f"controller killed -> 0 A after {dt_zero * 1e3:.0f} ms (watchdog {WATCHDOG_S * 1e3:.0f} ms)")
         assert dt_zero < WATCHDOG_S + 0.25
         daq = rec.frames("daq/frames")

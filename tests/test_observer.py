@@ -52,6 +52,26 @@ def test_prediction_is_the_offline_simulation(case):
         assert np.allclose(model[5], data[6] - model[2])      # residual = measured - model
 
 
+def test_backlog_processed_as_one_batch_equals_frame_by_frame(case):
+    """A node that fell behind runs its queued frames in one call: same prediction and state,
+    bad frames inside the batch still dropped on their own."""
+    ps, run, _, data = case
+    model1, state1 = _feed(Observer(ps), data)
+    obs = Observer(ps)
+    msgs = [frames.pack(frames.DAQ_CHANNELS, data[:, k:k + 10]) for k in range(0, run.n, 10)]
+    bad_labels = tuple(lab.replace("p_gas_pa", "p_gas_psi") for lab in frames.DAQ_CHANNELS)
+    msgs.insert(3, frames.pack(bad_labels, data[:, :10]))
+    msgs.insert(5, frames.pack(frames.DAQ_CHANNELS, data[:, 10:20]))           # a repeat: out of order
+    outs = [obs.process_messages(msgs[k:k + 37]) for k in range(0, len(msgs), 37)]
+    model = np.hstack([o.model for o in outs])
+    state = np.hstack([o.state for o in outs])
+    assert obs.counts["bad_frames"] == 2 and obs.counts["out_of_order"] == 1
+    assert obs.counts["frames"] == -(-run.n // 10)
+    assert np.array_equal(model[1], model1[1])
+    assert np.max(np.abs(model - model1)) <= 1e-9 * np.max(np.abs(model1))
+    assert np.max(np.abs(state - state1)) <= 1e-6 * np.max(np.abs(state1))
+
+
 def test_ekf_estimates_unmeasured_states(case):
     ps, run, truth, data = case
     _, state = _feed(Observer(ps), data)

@@ -1,4 +1,4 @@
-"""ament_python package mr_strut_model: MR strut model, effects, identification, diagnosis, bag I/O and the mr-strut workbench."""
+"""ament_python package mr_strut_model: the MR strut model, effects, identification, diagnosis, bag I/O, mr-strut."""
 
 from glob import glob
 

@@ -279,6 +279,7 @@ class Observer:
         self.P = np.zeros((3, 3))
         self.last: tuple[float, float, float, float] | None = None
         self.last_index: float | None = None
+        self.t_checked: float | None = None  # newest time stamp accepted [s]
         self.command_a: float | None = None
         self.counts = {"frames": 0, "samples": 0, "bad_frames": 0, "nan_samples": 0, "out_of_order": 0,
                        "lost_samples": 0}
@@ -297,7 +298,7 @@ class Observer:
         """Compile the kernels now (first call of an effect combination takes seconds)."""
         t = np.array([0.0, 1e-4])
         z = np.zeros(2)
-        self.model.simulate(t, z, z, z)
+        self.model.warm_up()
         z0 = np.array([self.ps.pa0_abs_pa(), self.ps.pa0_abs_pa(), 0.0])
         out = np.empty((1, 4))
         _ekf_run(z0, np.eye(3), self.e, self.qn, self.rn, 0.0, 0.0, 0.0, 0.0, t[1:], z[1:], z[1:], z[1:],
@@ -311,14 +312,33 @@ class Observer:
     def process_message(self, dims: list[tuple[str, int, int]], data: np.ndarray,
                         where: str = "daq/frames") -> ObserverOutput | None:
         """Unpack and process one message; bad frames are counted and give None."""
-        try:
-            block = frames.unpack(dims, data, INPUTS + tuple(MEASURED.values()), where)
-        except frames.FrameError as exc:
-            self.reject(str(exc))
+        return self.process_messages([(dims, data)], where)
+
+    def process_messages(self, messages: list[tuple[list[tuple[str, int, int]], np.ndarray]],
+                         where: str = "daq/frames") -> ObserverOutput | None:
+        """Process a backlog of messages in one model/EKF run (a node that fell behind catches up
+        at the cost of one call, not one per frame).  Each frame is checked on its own; the good
+        ones are run back to back, so the result equals processing them one by one."""
+        clean = []
+        for dims, data in messages:
+            try:
+                block = frames.unpack(dims, data, INPUTS + tuple(MEASURED.values()), where)
+            except frames.FrameError as exc:
+                self.reject(str(exc))
+                continue
+            c = self._check(block, where)
+            if c is not None:
+                clean.append(c)
+        if not clean:
             return None
-        return self.process(block, where)
+        return self._run(*(np.concatenate(parts, axis=-1) for parts in zip(*clean, strict=True)))
 
     def process(self, block: frames.Block, where: str = "daq/frames") -> ObserverOutput | None:
+        c = self._check(block, where)
+        return None if c is None else self._run(*c)
+
+    def _check(self, block: frames.Block, where: str) -> tuple[np.ndarray, ...] | None:
+        """A frame's finite samples (t, idx, x, xdot, I, measured (3, n)), or None if it is rejected."""
         t = block["time_s"]
         idx = block["sample_index"]
         x, xd = block["displacement_m"], block["velocity_m_s"]
@@ -335,20 +355,25 @@ class Observer:
             return None
         sel = np.flatnonzero(good)
         t, idx, x, xd, cur = t[sel], idx[sel], x[sel], xd[sel], cur[sel]
-        if np.any(np.diff(t) <= 0.0) or (self.last is not None and t[0] <= self.last[0]):
+        if np.any(np.diff(t) <= 0.0) or (self.t_checked is not None and t[0] <= self.t_checked):
             self.counts["out_of_order"] += 1
             self.reject(f"{where}: time stamps do not increase (frame at t = {t[0]:.6f} s dropped)")
             return None
         if self.last_index is not None and idx[0] > self.last_index + 1:
             self.counts["lost_samples"] += int(idx[0] - self.last_index - 1)
         self.last_index = float(idx[-1])
+        self.t_checked = float(t[-1])
+        self.counts["frames"] += 1
         y = block.data[[block.labels.index(lab) for lab in MEASURED.values()]][:, sel]
+        return t, idx, x, xd, cur, y
+
+    def _run(self, t: np.ndarray, idx: np.ndarray, x: np.ndarray, xd: np.ndarray, cur: np.ndarray,
+             y: np.ndarray) -> ObserverOutput:
         pred = self._predict(t, x, xd, cur)
         state = self._estimate(t, x, xd, cur, y)
         model = np.vstack([pred.p_fluid_pa, pred.p_gas_pa, pred.force_n])
         resid = y - model
         self.fit.add(float(t[-1]), y, resid)
-        self.counts["frames"] += 1
         self.counts["samples"] += int(t.size)
         mdata = np.vstack([t, idx, model, resid])
         sdata = np.vstack([t, idx, state[:, 0], state[:, 1], state[:, 2], state[:, 3], x, xd,

@@ -2,7 +2,8 @@
 
 Subscribes ``daq/frames`` (std_msgs/Float64MultiArray, frames.DAQ_CHANNELS) and
 ``current/command`` (std_msgs/Float64); publishes ``model/frames`` (frames.MODEL_CHANNELS:
-prediction and residual aligned sample for sample with the DAQ frame), ``model/state``
+prediction and residual aligned sample for sample with the DAQ frames; one message per
+batch of frames processed together when the node had fallen behind), ``model/state``
 (frames.STATE_CHANNELS: the EKF's tau_y, Q, P1, P2 per sample) and ``/diagnostics`` at 1 Hz
 with the live fit % per channel.  All logic is in :mod:`mr_strut_model.observer`; this file is
 the ROS shell.  Parameters: ``config_file`` (observer YAML, default the installed
@@ -127,25 +128,54 @@ class ObserverNode(Node):
         self.create_subscription(Float64MultiArray, "daq/frames", self._on_frame, FRAMES_QOS)
         self.create_subscription(Float64, "current/command", self._on_command, 10)
         self.create_timer(1.0, self._diagnostics)
-        self._logged_errors = 0
+        # The callback only queues; a worker runs the model on everything queued since its last
+        # run.  On a loaded machine the observer then catches up in one call instead of falling
+        # further behind frame by frame (and the controller would see a stale state).
+        self._pending: list[Float64MultiArray] = []
+        self._cv = threading.Condition()
+        self._lock = threading.Lock()  # the Observer: worker vs diagnostics
+        self._closing = False
+        self._worker = threading.Thread(target=self._work, name="observer_worker", daemon=True)
+        self._worker.start()
         self.get_logger().info("observer ready")
 
     def _on_command(self, msg: Float64) -> None:
         self.obs.set_command(float(msg.data))
 
     def _on_frame(self, msg: Float64MultiArray) -> None:
-        before = self.obs.counts["bad_frames"]
-        out = self.obs.process_message(msg_dims(msg), msg_data(msg), "daq/frames")
-        if self.obs.counts["bad_frames"] != before:
-            self.get_logger().warn(self.obs.last_error, throttle_duration_sec=1.0)
-        if out is None:
-            return
-        self.model_pub.publish(block_msg(frames.MODEL_CHANNELS, out.model))
-        self.state_pub.publish(block_msg(frames.STATE_CHANNELS, out.state))
+        with self._cv:
+            self._pending.append(msg)
+            self._cv.notify()
+
+    def _work(self) -> None:
+        while True:
+            with self._cv:
+                while not self._pending and not self._closing:
+                    self._cv.wait(0.1)
+                if self._closing:
+                    return
+                batch, self._pending = self._pending, []
+            with self._lock:
+                before = self.obs.counts["bad_frames"]
+                out = self.obs.process_messages([(msg_dims(m), msg_data(m)) for m in batch], "daq/frames")
+                if self.obs.counts["bad_frames"] != before:
+                    self.get_logger().warn(self.obs.last_error, throttle_duration_sec=1.0)
+            if out is None:
+                continue
+            self.model_pub.publish(block_msg(frames.MODEL_CHANNELS, out.model))
+            self.state_pub.publish(block_msg(frames.STATE_CHANNELS, out.state))
+
+    def close(self) -> None:
+        """Stop the worker before the node goes (run_node calls this on shutdown)."""
+        with self._cv:
+            self._closing = True
+            self._cv.notify()
+        self._worker.join(5.0)
 
     def _diagnostics(self) -> None:
-        fit = self.obs.fit.fit_percent()
-        c = self.obs.counts
+        with self._lock:
+            fit = self.obs.fit.fit_percent()
+            c = dict(self.obs.counts)
         values: dict[str, Any] = {f"fit_{ch}_pct": f"{v:.2f}" for ch, v in fit.items()}
         values.update({k: v for k, v in c.items()})
         values.update({"params": self.cfg.params, "effects": ",".join(self.cfg.effects) or "none",

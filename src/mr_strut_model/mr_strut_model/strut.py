@@ -137,6 +137,13 @@ class StrutModel:
         dt = float(np.max(np.diff(t)))
         return max(1, math.ceil(dt / self.max_step_s - 1e-9))
 
+    def warm_up(self) -> None:
+        """Compile (or load from the cache) this effect set's kernel now, not on the first real call:
+        a real-time user (the twin, the observer) must not start a second behind the clock."""
+        t = np.array([0.0, 1e-4])
+        z = np.zeros(2)
+        self.simulate(t, z, z, z)
+
     def simulate(self, t: np.ndarray, x: np.ndarray, xdot: np.ndarray, current: np.ndarray,
                  state: tuple[np.ndarray, np.ndarray] | None = None) -> Prediction:
         """Predict the outputs at the sample times t [s] for x [m], xdot [m/s], current [A]."""

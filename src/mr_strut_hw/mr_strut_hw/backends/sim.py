@@ -29,6 +29,7 @@ class SimBackend(Backend):
         self.max_latency_s = 0.0
 
     def open(self) -> None:
+        self.model.warm_up()  # before the clock starts: the first block must not be born late
         t0 = time.time() if self.t0_fixed is None else float(self.t0_fixed)
         self._mono0 = time.monotonic()
         self.twin = Twin(self.truth, self.sample_rate_hz, t0, self.model)

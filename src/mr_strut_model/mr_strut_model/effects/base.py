@@ -35,8 +35,9 @@ Every hook must reduce exactly to the baseline when the effect's strength parame
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Callable, Mapping
+from typing import Any
 
 from ..params import Parameter
 
