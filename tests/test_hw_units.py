@@ -302,3 +302,11 @@ def test_campaign_fast_path_bags(tmp_path):
             assert np.allclose(fr["x_demand_m"][:proto.n], proto.x_demand_m)
     r2 = _run(["mr_strut_hw.campaign", "--out", str(out), "--tests", tests])
     assert r2.returncode == 2 and "refusing to overwrite" in r2.stderr
+    # a test's bag does not depend on which tests the process recorded before it (the sensor noise
+    # restarts per test): the same tests in the other order give byte-identical recordings
+    out2 = tmp_path / "bags2"
+    rev = ",".join(reversed(tests.split(",")))
+    r3 = _run(["mr_strut_hw.campaign", "--out", str(out2), "--tests", rev, "--jobs", "1", "--t0", "1.7e9"])
+    assert r3.returncode == 0, r3.stderr
+    for name in tests.split(","):
+        assert (out / name / f"{name}.mcap").read_bytes() == (out2 / name / f"{name}.mcap").read_bytes()

@@ -75,6 +75,7 @@ def record_test(protocol: Protocol, truth: TruthConfig, out: Path, fs_hz: float 
     t_start = time.perf_counter()
     backend = SimBackend(truth, fs_hz, frame_samples, realtime=False, t0_s=t0_s, ideal_sensor=ideal_sensor,
                          model=model)
+    truth.sensor.restart(protocol.name)  # this test's noise: a function of (seed, test name) only
     sup = SafetySupervisor(SafetyLimits(i_max_a=truth.params.values["i_max_a"]))
     sup.set_enabled(True)
     acq = Acquisition(backend, sup, protocol, current_source="protocol")

@@ -9,6 +9,7 @@ gives the same noise sample for sample, however the samples are chunked.
 
 from __future__ import annotations
 
+import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -55,8 +56,15 @@ class SensorModel:
     def __init__(self, channels: Mapping[str, ChannelSensor], seed: int | None = 0):
         self.channels = dict(channels)
         self.seed = seed
-        # one stream per channel: the noise does not depend on how the samples are chunked
-        seqs = np.random.SeedSequence(seed).spawn(len(SENSED_CHANNELS))
+        self.restart()
+
+    def restart(self, stream: str = "") -> None:
+        """Start the noise afresh for one recording: the noise then depends on (seed, stream) only,
+        not on which recordings this model served before (a campaign run in parallel processes
+        gives the same bags whatever test each process happens to take).  One generator per
+        channel: the noise does not depend on how the samples are chunked either."""
+        entropy = None if self.seed is None else [int(self.seed), zlib.crc32(stream.encode("utf-8"))]
+        seqs = np.random.SeedSequence(entropy).spawn(len(SENSED_CHANNELS))
         self._rng = {name: np.random.default_rng(sq) for name, sq in zip(SENSED_CHANNELS, seqs)}
 
     @property
