@@ -125,6 +125,19 @@ def bench_campaign() -> None:
     r1, t1 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
     base_wall, base_cpu = t1 - t0, (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime)
     names = [p.name for p in protos]
+    # in this process (kernel loaded): the batched bag writer against one write per frame
+    from mr_strut_hw.campaign import record_test
+
+    inproc = {}
+    for batch in (False, True):
+        tmp = Path(tempfile.mkdtemp())
+        r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+        for p in protos:
+            record_test(p, truth, tmp / p.name, t0_s=1.7e9, model=model, batch_writes=batch)
+        r1, t1 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
+        inproc[batch] = (t1 - t0, (r1.ru_utime + r1.ru_stime) - (r0.ru_utime + r0.ru_stime))
+        shutil.rmtree(tmp, ignore_errors=True)
+        protos = campaign_protocols()  # a protocol is consumed by a run
     out = {}
     for jobs in (1, 2):
         tmp = Path(tempfile.mkdtemp())
@@ -140,6 +153,10 @@ def bench_campaign() -> None:
           f"{rig_s:.2f} s of rig time:")
     print(f"  baseline bare model.simulate    {rig_s / base_wall:6.1f}x real time (wall), "
           f"{rig_s / max(base_cpu, 1e-9):6.1f}x per CPU second")
+    for batch, (wall, cpu) in inproc.items():
+        label = "batched writes (default)" if batch else "one write per frame    "
+        print(f"  in-process, {label} {rig_s / wall:6.1f}x real time (wall), {rig_s / max(cpu, 1e-9):6.1f}x per CPU s")
+    print(f"  batched / per-frame writer speed-up: {inproc[False][1] / max(inproc[True][1], 1e-9):.2f}x (CPU)")
     for jobs, (wall, cpu) in out.items():
         print(f"  fast path, {jobs} process(es)        {rig_s / wall:6.1f}x real time (wall), "
               f"{rig_s / max(cpu, 1e-9):6.1f}x per CPU second (incl. process start-up)")

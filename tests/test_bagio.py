@@ -720,6 +720,46 @@ def test_truncated_mcap_reads_complete_chunks(tmp_path: Path) -> None:
     assert counts[-1] == 6000  # only the summary/footer lost: every chunk survives
 
 
+def test_write_many_is_byte_identical_to_write(tmp_path: Path) -> None:
+    """The batched writer gives the very bytes of one write per message, across several 1 MiB
+    chunks, with a second topic interleaved and uneven batches; the flushed count follows."""
+    rng = np.random.default_rng(5)
+    msgs = []
+    for k in range(3000):  # ~3.3 MB
+        dims, flat = frames.pack(frames.DAQ_CHANNELS, _daq_block(k, rng))
+        msgs.append((T0_NS + k * 1_000_000, encode_float64_multiarray(dims, flat)))
+    cmd = T["std_msgs/msg/Float64"](data=1.5)
+    bags = {}
+    for mode in ("one", "many"):
+        target = tmp_path / mode / "bag"  # one name: the name is in the MCAP's metadata record
+        with BagWriter(target, {"k": "v"}, flush_interval_s=1e9) as w:
+            w.add_topic("/strut/daq/frames", FLOAT64_MULTIARRAY)
+            w.add_topic("/strut/current/command", "std_msgs/msg/Float64")
+            k = 0
+            for size in (1, 7, 700, 1500, 792):
+                batch = msgs[k:k + size]
+                if mode == "one":
+                    for ts, data in batch:
+                        w.write("/strut/daq/frames", ts, data)
+                else:
+                    w.write_many("/strut/daq/frames", [ts for ts, _ in batch], [d for _, d in batch])
+                w.write("/strut/current/command", batch[-1][0], cmd)
+                k += size
+            assert w.message_count == 3005
+            assert 0 < w.flushed_message_count < 3005
+            flushed = w.flushed_message_count
+        bags[mode] = ((target / "bag.mcap").read_bytes(), flushed)
+    assert bags["one"] == bags["many"]
+    fr = read_bag(tmp_path / "many" / "bag").frames("/strut/daq/frames")
+    np.testing.assert_array_equal(fr["sample_index"], np.arange(3000 * N_SAMPLES))
+    with BagWriter(tmp_path / "bad", {}) as w:
+        w.add_topic("/strut/daq/frames", FLOAT64_MULTIARRAY)
+        with pytest.raises(BagError, match="not CDR"):
+            w.write_many("/strut/daq/frames", [1], [b"xx"])
+        with pytest.raises(BagError, match="2 timestamps for 1 payloads"):
+            w.write_many("/strut/daq/frames", [1, 2], [msgs[0][1]])
+
+
 # --------------------------------------------------------------------------------------------
 # fast decoders against rosbags' deserializer
 # --------------------------------------------------------------------------------------------

@@ -68,8 +68,11 @@ def custom_data(protocol: Protocol, truth: TruthConfig, fs_hz: float, frame_samp
 
 def record_test(protocol: Protocol, truth: TruthConfig, out: Path, fs_hz: float = 10_000.0,
                 frame_samples: int = 10, t0_s: float | None = None, block_samples: int = 2000,
-                ideal_sensor: bool = False, model: Any = None) -> dict[str, Any]:
-    """Run one protocol on the twin as fast as possible and write its bag at ``out`` (must not exist)."""
+                ideal_sensor: bool = False, model: Any = None, batch_writes: bool = True) -> dict[str, Any]:
+    """Run one protocol on the twin as fast as possible and write its bag at ``out`` (must not exist).
+
+    ``batch_writes``: hand each block's frames to the bag writer at once (the default; the same
+    bytes as one write per frame, which ``False`` does: the benchmark's reference)."""
     from mr_strut_model.bagio import BagWriter, encode_float64_multiarray
 
     t_start = time.perf_counter()
@@ -97,10 +100,17 @@ def record_test(protocol: Protocol, truth: TruthConfig, out: Path, fs_hz: float 
             n = min(block_samples, n_total - done)
             block, new = acq.step(n)
             faults += [f.message for f in new]
-            for k in range(0, n, frame_samples):
-                frame = block[:, k:k + frame_samples]
-                stamp_ns = int(round(frame[CH["time_s"], -1] * 1e9))
-                writer.write(FRAMES_TOPIC, stamp_ns, prefix + np.ascontiguousarray(frame, dtype="<f8").tobytes())
+            # frames as (frame, channel, sample): each frame's channel-major bytes are contiguous
+            nf = n // frame_samples
+            per_frame = np.ascontiguousarray(block.reshape(len(DAQ_CHANNELS), nf, frame_samples).transpose(1, 0, 2),
+                                             dtype="<f8")
+            stamps = [int(round(t * 1e9)) for t in block[CH["time_s"], frame_samples - 1::frame_samples].tolist()]
+            payloads = [prefix + f.tobytes() for f in per_frame]
+            if batch_writes:
+                writer.write_many(FRAMES_TOPIC, stamps, payloads)
+            else:
+                for stamp_ns, payload in zip(stamps, payloads, strict=True):
+                    writer.write(FRAMES_TOPIC, stamp_ns, payload)
             done += n
         acq.close()
         cnt = sup.counters

@@ -1558,8 +1558,72 @@ class _ChunkFlushingMcapWriter(McapWriter):
         return False
 
 
+    def write_many(self, connection: Any, timestamps: Sequence[int], payloads: Sequence[bytes]) -> None:
+        """Write many messages of one channel: the same bytes as one :meth:`write` per message
+        (same records, same 1 MiB chunk boundaries, same message index), without the ~40 us of
+        per-message overhead (a BytesIO and five small writes per record).
+
+        MCAP message record: opcode 0x05, uint64 length, then channel id (uint16), sequence
+        (uint32, 0 as rosbags writes it), log time and publish time (uint64 ns), the data."""
+        cid = connection.id
+        limit = 2 ** 20  # rosbags closes a chunk once it is larger than this after a write
+        head = _MCAP_MESSAGE_HEAD
+        k, n = 0, len(timestamps)
+        while k < n:
+            chunk = self.chunk
+            bio = chunk.bio
+            index = chunk.msgs[cid]
+            pos = bio.tell()
+            parts: list[bytes] = []
+            k0 = k
+            while k < n:
+                ts = timestamps[k]
+                data = payloads[k]
+                index.append((ts, pos))
+                parts.append(head.pack(0x05, 22 + len(data), cid, 0, ts, ts))
+                parts.append(data)
+                pos += 31 + len(data)
+                k += 1
+                if pos > limit:
+                    break
+            bio.write(b"".join(parts))
+            seg = timestamps[k0:k]
+            lo, hi = min(seg), max(seg)
+            self.message_start_time = min(lo, self.message_start_time)
+            self.message_end_time = max(hi, self.message_end_time)
+            chunk.message_start_time = min(lo, chunk.message_start_time)
+            chunk.message_end_time = max(hi, chunk.message_end_time)
+            self.channel_stats[cid] += k - k0
+            if pos > limit:
+                self.close_chunk()
+
+    def pending_messages(self) -> int:
+        """Messages in the open chunk (not yet handed to the OS)."""
+        return sum(len(v) for v in self.chunk.msgs.values())
+
+
+_MCAP_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
+
+
 class _RosbagsWriter(Writer):
     STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: _ChunkFlushingMcapWriter}
+
+    def write_many(self, connection: Any, timestamps: Sequence[int], payloads: Sequence[bytes]) -> None:
+        """rosbags' ``Writer.write`` for many messages of one connection (storage compression only)."""
+        if not self.storage:
+            raise WriterError("Bag was not opened.")
+        if connection not in self.connections:
+            raise WriterError(f"Tried to write to unknown connection {connection!r}.")
+        if not timestamps:
+            return
+        if self.compression_mode == CompressionMode.MESSAGE or not isinstance(self.storage, _ChunkFlushingMcapWriter):
+            for ts, data in zip(timestamps, payloads, strict=True):
+                self.write(connection, ts, data)
+            return
+        self.storage.write_many(connection, timestamps, payloads)
+        self.counts[connection.id] += len(timestamps)
+        self.min_timestamp = min(min(timestamps), self.min_timestamp)
+        self.max_timestamp = max(max(timestamps), self.max_timestamp)
 
 
 def _fsync_path(path: Path, directory: bool = False) -> None:
@@ -1750,6 +1814,41 @@ class BagWriter:
                 elif self._writer.storage is not None and not self._writer.storage.chunk.msgs:
                     # rosbags closed a full (1 MiB) chunk during this write
                     self.flushed_message_count = self.message_count
+        finally:
+            self._busy.discard(ident)
+        self._run_pending()
+
+    def write_many(self, topic: str, timestamps_ns: Sequence[int], payloads: Sequence[bytes]) -> None:
+        """Write many CDR messages of one topic at once (a campaign writes its frames this way):
+        the bag is byte for byte what one :meth:`write` per message gives, at a fraction of the
+        cost.  ``timestamps_ns`` [ns since epoch] and ``payloads`` (CDR bytes) pair up."""
+        ts = [int(t) for t in timestamps_ns]
+        data = [bytes(p) for p in payloads]
+        if len(ts) != len(data):
+            raise BagError(f"{self.path}: {topic}: {len(ts)} timestamps for {len(data)} payloads")
+        for p in data:
+            if len(p) < 4 or p[0] != 0 or p[1] not in (0, 1):
+                raise BagError(f"{self.path}: {topic}: payload is not CDR (bad encapsulation header)")
+        if ts and (min(ts) < 0 or max(ts) > _MAX_INT64):
+            raise BagError(f"{self.path}: {topic}: timestamp_ns must be an int in [0, 2^63)")
+        ident = threading.get_ident()
+        self._busy.add(ident)
+        try:
+            with self._lock:
+                self._ensure_open()
+                conn = self._conns.get(topic)
+                if conn is None:
+                    raise BagError(f"{self.path}: topic {topic} was not added (add_topic first)")
+                try:
+                    self._writer.write_many(conn, ts, data)
+                except (OSError, WriterError) as exc:
+                    raise BagError(f"{self.path}: write failed: {_one_line(exc)}") from None
+                self.message_count += len(ts)
+                storage = self._writer.storage
+                if time.monotonic() - self._last_flush >= self._flush_interval_s:
+                    self._flush_locked()
+                elif isinstance(storage, _ChunkFlushingMcapWriter):
+                    self.flushed_message_count = self.message_count - storage.pending_messages()
         finally:
             self._busy.discard(ident)
         self._run_pending()

@@ -552,11 +552,21 @@ def _mask_slices(camp: S.Campaign, mask: np.ndarray) -> list[slice]:
 
 def _heldout_z(y: np.ndarray, before: np.ndarray, after: np.ndarray, camp: S.Campaign, hmask: np.ndarray,
                lag: int) -> float:
-    """Improvement of the held-out squared error in HAC standard errors (positive = better)."""
+    """Improvement of the held-out squared error in HAC standard errors (positive = better).
+
+    Diebold-Mariano on the loss differential d = e_before^2 - e_after^2, summed over the held-out
+    segments (test x channel, independent of one another); the variance of the sum is the sum of
+    each segment's Newey-West variance about its own mean.  Demeaning with one mean over all
+    segments instead would count the differences between segments -- a fast stroke improves by
+    far more than a slow one -- as a long-correlated noise and hide a clear improvement."""
     idx = np.nonzero(hmask)[0]
     d = ((y - before) ** 2 - (y - after) ** 2)[idx]
     sl = _mask_slices(camp, hmask)
-    v = hac_cov_fast((d - d.mean())[:, None], sl, lag)[0, 0]
+    dc = d.copy()
+    for s in sl:
+        if s.stop > s.start:
+            dc[s] -= dc[s].mean()
+    v = hac_cov_fast(dc[:, None], sl, lag)[0, 0]
     return float(d.sum() / math.sqrt(v)) if v > 0 else 0.0
 
 
