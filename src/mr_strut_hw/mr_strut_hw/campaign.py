@@ -18,12 +18,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import multiprocessing
 import os
 import subprocess
 import sys
 import time
 from collections.abc import Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
 
@@ -139,7 +140,11 @@ def _worker(args: tuple[str, str, str, float, int, float | None, bool]) -> dict[
 
 def run_fast(tests: list[str], truth_spec: str, out_dir: Path, jobs: int, fs_hz: float, frame_samples: int,
              t0_s: float | None, ideal: bool, quiet: bool = False) -> list[dict[str, Any]]:
-    load_truth(truth_spec)  # fail early, one line, before any bag is started
+    truth = load_truth(truth_spec)  # fail early, one line, before any bag is started
+    if (truth_spec, ideal) not in _TRUTHS:
+        model = make_model(truth)
+        model.warm_up()
+        _TRUTHS[(truth_spec, ideal)] = (truth, model)
     todo = [(n, truth_spec, str(out_dir / n), fs_hz, frame_samples, t0_s, ideal) for n in tests]
     results: list[dict[str, Any]] = []
     if jobs <= 1:
@@ -148,12 +153,20 @@ def run_fast(tests: list[str], truth_spec: str, out_dir: Path, jobs: int, fs_hz:
             if not quiet:
                 _progress(results[-1])
         return results
-    with ProcessPoolExecutor(max_workers=jobs) as pool:
-        for res in pool.map(_worker, todo):
-            results.append(res)
+    # Forked workers inherit the loaded truth and compiled kernel (a spawned one spends ~1 s on
+    # imports and the kernel cache, as long as the whole campaign takes); longest tests first so
+    # the processes finish together.  Results are reported in the order asked for.
+    ctx = multiprocessing.get_context("fork") if "fork" in multiprocessing.get_all_start_methods() else None
+    length = {p.name: p.n for p in campaign_protocols(fs_hz, list(tests))}
+    order = sorted(range(len(todo)), key=lambda k: -length[todo[k][0]])
+    done: dict[int, dict[str, Any]] = {}
+    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+        futures = {pool.submit(_worker, todo[k]): k for k in order}
+        for fut in as_completed(futures):
+            done[futures[fut]] = fut.result()
             if not quiet:
-                _progress(res)
-    return results
+                _progress(done[futures[fut]])
+    return [done[k] for k in range(len(todo))]
 
 
 def _progress(res: dict[str, Any]) -> None:

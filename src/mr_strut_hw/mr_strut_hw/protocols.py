@@ -9,6 +9,7 @@ the final position at rest and the planned current falls to 0 A.  ROS-free.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -87,9 +88,15 @@ def hold(x_m: float = 0.0, current_a: float = 0.0, fs_hz: float = FS_HZ) -> Prot
                     "hold", {"test_kind": "hold", "excitation": f"hold at {x_m * 1e3:g} mm"}, loop=True)
 
 
+@functools.lru_cache(maxsize=4)
+def _planned(fs_hz: float) -> tuple[TestRun, ...]:
+    # built once per rate: a campaign asks for its tests one at a time (from_run copies the arrays)
+    return tuple(paper_campaign(fs_hz=fs_hz))
+
+
 def campaign_protocols(fs_hz: float = FS_HZ, names: list[str] | None = None) -> list[Protocol]:
     """The paper's campaign (physics.md section 3) as protocols; ``names`` selects a subset, in order."""
-    runs = paper_campaign(fs_hz=fs_hz)
+    runs = _planned(float(fs_hz))
     if names is None:
         return [from_run(r, fs_hz) for r in runs]
     by = {r.name: r for r in runs}

@@ -1605,8 +1605,35 @@ class _ChunkFlushingMcapWriter(McapWriter):
 _MCAP_MESSAGE_HEAD = struct.Struct("<BQHIQQ")
 
 
+class _LibyamlSafeDump:
+    """Stands in for ruamel's ``YAML(typ="safe")`` while rosbags' ``Writer.close`` writes the
+    metadata: the same mapping, emitted by PyYAML's libyaml emitter.  ruamel's pure-Python
+    emitter took ~35 ms a bag for our custom_data (rig and truth configs as JSON text) -- half
+    of what a campaign test costs beside its simulation."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        self.default_flow_style = False
+
+    def dump(self, data: Any, stream: Any) -> None:
+        stream.write(yaml.dump(data, Dumper=_YAML_DUMPER, default_flow_style=False, sort_keys=False,
+                               allow_unicode=True, width=1 << 30))
+
+
+_YAML_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
+
 class _RosbagsWriter(Writer):
     STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: _ChunkFlushingMcapWriter}
+
+    def close(self) -> None:
+        import rosbags.rosbag2.writer as rosbags_writer
+
+        saved = rosbags_writer.YAML
+        rosbags_writer.YAML = _LibyamlSafeDump  # type: ignore[misc,assignment]
+        try:
+            super().close()
+        finally:
+            rosbags_writer.YAML = saved
 
     def write_many(self, connection: Any, timestamps: Sequence[int], payloads: Sequence[bytes]) -> None:
         """rosbags' ``Writer.write`` for many messages of one connection (storage compression only)."""
