@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import json
 import signal
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -117,3 +119,29 @@ def test_record_10khz_realtime_zero_gaps_and_sigterm(tmp_path):
         assert np.array_equal(_rosbags_frames(bag), idx)
         assert np.array_equal(_mcap_frames(bag), idx)
     assert "bag closed" in rec_b.text()
+
+
+def test_campaign_over_dds_records_a_test(tmp_path):
+    """`campaign --ros`: recorder_node and hw_node as processes, the node activated through its
+    lifecycle services once the recorder is matched; the bag holds the whole test, no gaps, the
+    schedule from the activation on, and the test description."""
+    from mr_strut_hw.protocols import by_name
+    from mr_strut_model.bagio import read_bag
+
+    name = "current_step_v0.1_i0.5_to2"
+    env = ros_env(domain_id(9))
+    out = tmp_path / "ros"
+    r = subprocess.run([sys.executable, "-m", "mr_strut_hw.campaign", "--ros", "--out", str(out), "--tests", name],
+                       env=env, capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stderr[-2000:]
+    proto = by_name(name)
+    with read_bag(out / name) as b:
+        fr = b.frames("/strut/daq/frames")
+        cd = b.custom_data
+    idx, cur = fr["sample_index"], fr["current_cmd_a"]
+    assert idx[0] == 0 and np.all(np.diff(idx) == 1)
+    k = int(np.argmax(cur > 0))  # activation: the planned 0.5 A from the first sample
+    assert idx.size - k >= proto.n
+    np.testing.assert_array_equal(fr["x_demand_m"][k:k + proto.n], proto.x_demand_m)
+    np.testing.assert_array_equal(cur[k:k + proto.n], proto.current_a)
+    assert cd["test_name"] == name and "--ros" in cd["generator"] and json.loads(cd["currents_a"]) == [0.5, 2.0]

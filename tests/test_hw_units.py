@@ -84,6 +84,23 @@ def test_faults_latch_until_reset(ch, value, kind):
     assert np.all(s.output(0.0, 5) == 1.0)
 
 
+def test_protocol_test_starts_when_the_node_is_activated():
+    """current_source = protocol: while inactive the actuator holds the test's start at rest at
+    0 A and the schedule waits; activated, the test runs from its first sample."""
+    be = SimBackend(load_truth("truth_ideal"), realtime=False, t0_s=0.0)
+    sup = SafetySupervisor(SafetyLimits())
+    proto = by_name("current_step_v0.1_i0.5_to2")
+    acq = Acquisition(be, sup, proto, current_source="protocol")
+    acq.open()
+    idle = np.concatenate([acq.step()[0] for _ in range(5)], axis=1)
+    assert proto.position == 0
+    assert np.all(idle[CH["x_demand_m"]] == proto.x_demand_m[0]) and np.all(idle[CH["current_cmd_a"]] == 0.0)
+    sup.set_enabled(True)
+    run = np.concatenate([acq.step()[0] for _ in range(20)], axis=1)
+    np.testing.assert_array_equal(run[CH["x_demand_m"]], proto.x_demand_m[:200])
+    np.testing.assert_array_equal(run[CH["current_cmd_a"]], proto.current_a[:200])
+
+
 def test_acquisition_fault_zero_current_from_next_block():
     truth = load_truth("truth_ideal")
     be = SimBackend(truth, realtime=False, t0_s=0.0)

@@ -62,7 +62,12 @@ class Acquisition:
         """Exchange one block of n samples (default: the backend's frame); returns (block, new faults)."""
         n = self.backend.frame_samples if n is None else int(n)
         now = self.clock()
-        x, v, i_plan = self.protocol.take(n)
+        if self.current_source == "protocol" and self.protocol.position == 0 and not self.supervisor.enabled:
+            # a test that schedules its own current starts when the node is activated; until then
+            # (inactive: acquiring, coil at 0 A) the actuator holds the test's start at rest
+            x, v, i_plan = self.protocol.rest(n)
+        else:
+            x, v, i_plan = self.protocol.take(n)
         faults: list[Fault] = []
         if self.supervisor.faulted:
             self.protocol.hold_here()

@@ -20,6 +20,7 @@ import argparse
 import json
 import multiprocessing
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -177,34 +178,57 @@ def _progress(res: dict[str, Any]) -> None:
 
 def run_ros(tests: list[str], truth_spec: str, out_dir: Path, fs_hz: float, frame_samples: int,
             quiet: bool = False) -> list[dict[str, Any]]:
-    """The same campaign over DDS: hw_node (real time, current from the protocol) + recorder_node."""
+    """The same campaign over DDS: per test a recorder_node and a hw_node (real time, current from
+    the protocol), on the domain in ROS_DOMAIN_ID.  The hw node starts unconfigured; once the
+    recorder's subscription is matched this process configures and activates it through the
+    lifecycle services (no sleep-and-hope), and the node exits when its protocol is done."""
+    from .testing import RosClient
+
     truth = load_truth(truth_spec)
     py = sys.executable
+    env = dict(os.environ)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    client = RosClient(int(env.get("ROS_DOMAIN_ID", "0")), frames=False)
     results = []
-    for name in tests:
-        protocol = campaign_protocols(fs_hz, [name])[0]
-        bag = out_dir / name
-        data = custom_data(protocol, truth, fs_hz, frame_samples, "mr_strut_hw.campaign --ros (hw_node + recorder)")
-        t_start = time.perf_counter()
-        rec = subprocess.Popen([py, "-m", "mr_strut_hw.recorder_node", "--ros-args", "-p", f"bag_path:={bag}",
-                                "-p", "custom_data_json:='" + json.dumps(data).replace("'", "''") + "'",
-                                "-p", "topics:=['/strut/daq/frames', '/diagnostics']"])
-        time.sleep(3.0)  # recorder up and discovered before the twin starts
-        hw = subprocess.Popen([py, "-m", "mr_strut_hw.hw_node", "--ros-args", "-p", f"protocol:={name}",
-                               "-p", f"truth_config:={truth.source}", "-p", "current_source:=protocol",
-                               "-p", "autostart:=active", "-p", "exit_when_done:=true",
-                               "-p", f"sample_rate_hz:={fs_hz:.1f}", "-p", f"frame_samples:={frame_samples}"])
-        rc_hw = hw.wait(timeout=protocol.duration_s + 120)
-        time.sleep(0.5)
-        rec.send_signal(2)
-        rc_rec = rec.wait(timeout=60)
-        if rc_hw or rc_rec:
-            raise DataError(f"{bag}: hw_node exit {rc_hw}, recorder exit {rc_rec}")
-        res = {"test": name, "bag": str(bag), "samples": protocol.n, "duration_s": protocol.duration_s,
-               "elapsed_s": time.perf_counter() - t_start, "faults": []}
-        results.append(res)
-        if not quiet:
-            _progress(res)
+    try:
+        for name in tests:
+            protocol = campaign_protocols(fs_hz, [name])[0]
+            bag = out_dir / name
+            data = custom_data(protocol, truth, fs_hz, frame_samples, "mr_strut_hw.campaign --ros (hw_node + recorder)")
+            t_start = time.perf_counter()
+            rec = subprocess.Popen([py, "-m", "mr_strut_hw.recorder_node", "--ros-args", "-p", f"bag_path:={bag}",
+                                    "-p", "custom_data_json:='" + json.dumps(data).replace("'", "''") + "'",
+                                    "-p", "topics:=['/strut/daq/frames', '/diagnostics']"], env=env)
+            hw = subprocess.Popen([py, "-m", "mr_strut_hw.hw_node", "--ros-args", "-p", f"protocol:={name}",
+                                   "-p", f"truth_config:={truth.source}", "-p", "current_source:=protocol",
+                                   "-p", "exit_when_done:=true", "-p", f"sample_rate_hz:={fs_hz:.1f}",
+                                   "-p", f"frame_samples:={frame_samples}"], env=env)
+            try:
+                client.wait_services(60.0)
+                client.wait_matched("/strut/daq/frames", publishers=1, subscribers=1, timeout_s=60.0)
+                time.sleep(0.3)  # both ends of the match settled
+                if not (client.transition("configure") and client.transition("activate")):
+                    raise DataError(f"{bag}: hw_node refused configure/activate")
+                rc_hw = hw.wait(timeout=protocol.duration_s + 120)
+                time.sleep(0.5)  # the last frames reach the recorder
+                rec.send_signal(signal.SIGINT)
+                rc_rec = rec.wait(timeout=60)
+            except AssertionError as exc:  # a wait of the client timed out
+                raise DataError(f"{bag}: {exc}") from None
+            finally:
+                for p in (hw, rec):
+                    if p.poll() is None:
+                        p.kill()
+                        p.wait(10)
+            if rc_hw or rc_rec:
+                raise DataError(f"{bag}: hw_node exit {rc_hw}, recorder exit {rc_rec}")
+            res = {"test": name, "bag": str(bag), "samples": protocol.n, "duration_s": protocol.duration_s,
+                   "elapsed_s": time.perf_counter() - t_start, "faults": []}
+            results.append(res)
+            if not quiet:
+                _progress(res)
+    finally:
+        client.close()
     return results
 
 

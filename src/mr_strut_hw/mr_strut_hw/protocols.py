@@ -64,6 +64,11 @@ class Protocol:
         self.position += n
         return x, v, i
 
+    def rest(self, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """n samples holding the schedule's present position at rest, 0 A; the schedule does not advance."""
+        k = min(self.position, self.n - 1)
+        return np.full(n, self.x_demand_m[k]), np.zeros(n), np.zeros(n)
+
     def hold_here(self) -> None:
         """Stop the schedule where it is (after a fault): hold the last demanded position at rest."""
         k = min(max(self.position - 1, 0), self.n - 1)
