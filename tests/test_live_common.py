@@ -7,8 +7,6 @@ ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST, so tests never see each other.
 from __future__ import annotations
 
 import os
-import signal
-import subprocess
 import sys
 import threading
 import time
@@ -16,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+
+from mr_strut_hw.testing import Proc
 
 ROOT = Path(__file__).resolve().parents[1]
 PY = sys.executable
@@ -37,49 +37,12 @@ def domain_id(offset: int) -> int:
     return 100 + (os.getpid() + 7 * offset) % 130
 
 
-class NodeProc:
-    """A node started as its own process; output goes to a log file."""
-
-    def __init__(self, args: list[str], env: dict[str, str], log: Path):
-        self.log = log
-        self.fh = open(log, "w")  # noqa: SIM115 - closed in stop()
-        self.p = subprocess.Popen(args, env=env, stdout=self.fh, stderr=subprocess.STDOUT, cwd=ROOT)
-
-    def text(self) -> str:
-        if not self.fh.closed:
-            self.fh.flush()
-        return self.log.read_text()
-
-    def wait_for(self, needle: str, timeout_s: float = 60.0) -> None:
-        t_end = time.monotonic() + timeout_s
-        while time.monotonic() < t_end:
-            if needle in self.text():
-                return
-            if self.p.poll() is not None:
-                raise AssertionError(f"{self.log.name} exited ({self.p.returncode}) before '{needle}':\n"
-                                     f"{self.text()[-2000:]}")
-            time.sleep(0.05)
-        raise AssertionError(f"{self.log.name}: no '{needle}' within {timeout_s} s:\n{self.text()[-2000:]}")
-
-    def stop(self, sig: int = signal.SIGINT, timeout_s: float = 15.0) -> int:
-        if self.p.poll() is None:
-            self.p.send_signal(sig)
-            try:
-                self.p.wait(timeout_s)
-            except subprocess.TimeoutExpired:
-                self.p.kill()
-                self.p.wait(5)
-        self.fh.close()
-        return self.p.returncode
-
-    def kill(self) -> None:
-        if self.p.poll() is None:
-            self.p.kill()
-            self.p.wait(5)
+# one process helper for every DDS test (mr_strut_hw.testing.Proc), under the name these tests use
+NodeProc = Proc
 
 
-def module_proc(module: str, ros_args: list[str], env: dict[str, str], log: Path) -> NodeProc:
-    return NodeProc([PY, "-m", module, "--ros-args", *ros_args], env, log)
+def module_proc(module: str, ros_args: list[str], env: dict[str, str], log: Path) -> Proc:
+    return Proc.module(module, ros_args, env, log)
 
 
 def hw_params(path: Path, **values: object) -> Path:

@@ -67,6 +67,12 @@ class Proc:
             time.sleep(0.05)
         raise AssertionError(f"{self.log.name}: no '{needle}' within {timeout_s} s:\n{self.text()[-3000:]}")
 
+    def kill(self) -> None:
+        """SIGKILL (a crashed node: no shutdown code runs); the log stays open for text()."""
+        if self.p.poll() is None:
+            self.p.kill()
+            self.p.wait(5)
+
     def stop(self, sig: int = signal.SIGINT, timeout_s: float = 30.0) -> int:
         if self.fh.closed:
             return int(self.p.returncode)
