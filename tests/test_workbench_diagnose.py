@@ -191,3 +191,31 @@ def test_probe_and_scale_conventions():
         assert decl.lower <= pv <= decl.upper
     assert S.probe_value("cavitation") == pytest.approx(2e3)
     assert S.one_sided("minor_loss") and not S.one_sided("sensor_offset")
+
+
+def test_model_failure_inside_a_fit_is_a_rejected_step_not_a_crash(monkeypatch):
+    """A kernel division by zero at an extreme parameter combination (seen in a refit) makes that
+    evaluation all-NaN: the Jacobian drops the column, the LM step is rejected, the fit returns."""
+    from mr_strut_model.excitation import constant_velocity
+
+    ps = load_parameter_set("identified")
+    truth = demo.truth_parameters([])
+    runs = demo.synthesize(truth, [constant_velocity(0.1, 1.0, stroke_m=0.02)], seed=3)
+    camp = S.Campaign.build(runs)
+    real = S.simulate
+
+    def fragile(p, rr, **kw):
+        if p.values["mu_pa_s"] > 1.001 * ps.values["mu_pa_s"]:
+            raise ZeroDivisionError("division by zero")
+        return real(p, rr, **kw)
+
+    monkeypatch.setattr(S, "simulate", fragile)
+    with S.Evaluator(camp, workers=1) as ev:
+        bad = ps.copy()
+        bad.values["mu_pa_s"] *= 1.1
+        assert np.all(np.isnan(ev.output(bad)))
+        y0 = ev.output(ps)
+        jac = S.jacobian(ev, ps, ["mu_pa_s", "beta_pa"], y0)
+        assert np.all(jac[:, 0] == 0.0) and np.any(jac[:, 1] != 0.0)
+        fit = S.lm_fit(ev, ps, ["mu_pa_s", "beta_pa"], max_nfev=8)
+    assert np.isfinite(fit.ssr) and fit.params.values["mu_pa_s"] <= 1.001 * ps.values["mu_pa_s"]

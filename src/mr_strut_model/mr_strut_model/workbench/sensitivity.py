@@ -266,13 +266,19 @@ class Evaluator:
         return self._pool
 
     def _eval(self, ps: ParameterSet) -> np.ndarray:
-        return self.campaign.stack(simulate(ps, self.campaign.runs))
+        """Weighted outputs at ps; all NaN where the model itself fails there (a division by zero
+        in the kernel at an extreme parameter combination a fit wanders into): the fit then
+        rejects that step or drops that Jacobian column instead of the whole diagnosis crashing."""
+        try:
+            return self.campaign.stack(simulate(ps, self.campaign.runs))
+        except (ZeroDivisionError, FloatingPointError, OverflowError):
+            return np.full(self.campaign.y.size, np.nan)
 
     def output(self, ps: ParameterSet) -> np.ndarray:
         import time
 
         t0 = time.perf_counter()
-        out = self.campaign.stack(simulate(ps, self.campaign.runs))
+        out = self._eval(ps)
         self.sim_seconds += time.perf_counter() - t0
         self.nsim += 1
         return out
@@ -286,8 +292,7 @@ class Evaluator:
             StrutModel(s)
         pool = self._get_pool()
         t0 = time.perf_counter()
-        res = list(pool.map(self._eval, sets)) if pool is not None else [
-            self.campaign.stack(simulate(s, self.campaign.runs)) for s in sets]
+        res = list(pool.map(self._eval, sets)) if pool is not None else [self._eval(s) for s in sets]
         self.sim_seconds += time.perf_counter() - t0
         self.nsim += len(sets)
         return res
@@ -366,7 +371,11 @@ def jacobian(ev: Evaluator, ps: ParameterSet, names: Sequence[str], y0: np.ndarr
         sets.append(shifted(ps, n, h))
         steps.append(h / sc)
     outs = ev.outputs(sets)
-    return np.column_stack([(o - y0) / s for o, s in zip(outs, steps)]) if names else np.zeros((y0.size, 0))
+    if not names:
+        return np.zeros((y0.size, 0))
+    jac = np.column_stack([(o - y0) / s for o, s in zip(outs, steps)])
+    jac[:, ~np.all(np.isfinite(jac), axis=0)] = 0.0  # the model failed at that step: no slope there
+    return jac
 
 
 @dataclass
@@ -505,13 +514,14 @@ def lm_fit(ev: Evaluator, ps: ParameterSet, free: Sequence[str], y0: np.ndarray 
             trial.values[n] = float(val)
         yt = ev.output(trial)
         nfev += 1
-        # Broyden update with the observed change (informative whether or not accepted)
-        dy = yt - yhat
-        jac += np.outer(dy - jac @ step, step) / float(step @ step)
-        fresh = False
+        if np.all(np.isfinite(yt)):
+            # Broyden update with the observed change (informative whether or not accepted)
+            dy = yt - yhat
+            jac += np.outer(dy - jac @ step, step) / float(step @ step)
+            fresh = False
         rt = (y - yt)[m]
         ssr_t = float(rt @ rt)
-        if ssr_t < ssr:
+        if ssr_t < ssr:  # False for a failed simulation (NaN): the step is rejected
             rel = (ssr - ssr_t) / max(ssr, 1e-300)
             ps, yhat, u, r, ssr = trial, yt, u_new, rt, ssr_t
             history.append(ssr)
