@@ -20,26 +20,23 @@ from __future__ import annotations
 import array
 import json
 import math
-import signal
 import sys
 import threading
 import time
 from collections.abc import Sequence
 from typing import Any
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
 
 from mr_strut_model.frames import DAQ_CHANNELS, pack
 from mr_strut_model.io_csv import DataError
+from mr_strut_model.observer_node import run_node as _run_node
 
 from .acquisition import CH, CURRENT_SOURCES, Acquisition
 from .backends import BACKENDS, make_backend
@@ -424,46 +421,10 @@ def load_defaults(spec: str, table: dict[str, tuple[Any, str, Any]]) -> dict[str
     return out
 
 
-def run_node(node_cls: type, prog: str, argv: Sequence[str] | None = None,
-             setup: Any = None) -> int:
-    """Shared main of the package's nodes: SIGINT/SIGTERM -> clean shutdown, bad config -> exit 2."""
-    args = list(sys.argv if argv is None else argv)
-    stop = threading.Event()
-
-    def _handler(signum: int, frame: Any) -> None:
-        stop.set()
-
-    try:
-        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    except Exception as exc:  # rcl refuses the arguments (e.g. a -p value that is not YAML)
-        print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
-        return 2
-    signal.signal(signal.SIGINT, _handler)
-    signal.signal(signal.SIGTERM, _handler)
-    try:
-        node = node_cls()
-    except (HwConfigError, BackendError, DataError) as exc:  # DataError: e.g. BagError (bag path exists)
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        rclpy.shutdown()
-        return 2
-    except (rclpy.exceptions.InvalidParameterTypeException, rclpy.exceptions.InvalidParameterValueException) as exc:
-        print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
-        rclpy.shutdown()
-        return 2
-    ex = SingleThreadedExecutor()
-    ex.add_node(node)
-    done = getattr(node, "exit_requested", threading.Event())
-    try:
-        while not stop.is_set() and not done.is_set() and rclpy.ok():
-            ex.spin_once(timeout_sec=0.05)
-    finally:
-        node.finish()
-        ex.remove_node(node)
-        node.destroy_node()
-        ex.shutdown()
-        if rclpy.ok():
-            rclpy.shutdown()
-    return 0
+def run_node(node_cls: type, prog: str, argv: Sequence[str] | None = None) -> int:
+    """The shared node main (:func:`mr_strut_model.observer_node.run_node`) with this package's
+    configuration errors (exit 2, one line)."""
+    return _run_node(node_cls, prog, argv, (HwConfigError, BackendError, DataError))
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -72,10 +72,19 @@ def diagnostic(node: Node, name: str, level: int, message: str, values: dict[str
 
 def run_node(factory: Callable[[], Node], prog: str, argv: Sequence[str] | None = None,
              errors: tuple[type[BaseException], ...] = (ConfigError,)) -> int:
-    """Shared main: SIGINT/SIGTERM -> clean shutdown (exit 0); bad configuration -> one line, exit 2."""
+    """The main of every node of the three packages: SIGINT/SIGTERM -> clean shutdown (exit 0 or
+    the node's ``exit_code``); bad arguments or configuration (``errors``) -> one line, exit 2.
+
+    The loop ends early when the node says it is done (``done`` true, or its ``exit_requested``
+    event set); on the way out the node's ``close()`` (or ``finish()``) runs before it is destroyed:
+    that is where the hw node drives 0 A and the recorder finalises its bag."""
     args = list(sys.argv if argv is None else argv)
     stop = threading.Event()
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except Exception as exc:  # rcl refuses the arguments (e.g. a -p value that is not YAML)
+        print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
+        return 2
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     try:
@@ -88,15 +97,20 @@ def run_node(factory: Callable[[], Node], prog: str, argv: Sequence[str] | None 
         print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         rclpy.shutdown()
         return 2
+    exit_event = getattr(node, "exit_requested", None)
+
+    def done() -> bool:
+        return bool(getattr(node, "done", False)) or (exit_event is not None and exit_event.is_set())
+
     ex = SingleThreadedExecutor()
     ex.add_node(node)
     code = 0
     try:
-        while not stop.is_set() and rclpy.ok() and not getattr(node, "done", False):
+        while not stop.is_set() and rclpy.ok() and not done():
             ex.spin_once(timeout_sec=0.05)
         code = int(getattr(node, "exit_code", 0))
     finally:
-        closer = getattr(node, "close", None)
+        closer = getattr(node, "close", None) or getattr(node, "finish", None)
         if closer is not None:
             closer()
         ex.remove_node(node)
