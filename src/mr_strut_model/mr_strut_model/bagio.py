@@ -1810,54 +1810,44 @@ class BagWriter:
         """Write one message: CDR bytes (e.g. from :func:`encode_float64_multiarray` or
         rclpy's ``serialize_message``) or a rosbags message object of the topic's type.
         ``timestamp_ns`` is the receive time [ns since epoch]."""
-        ident = threading.get_ident()
-        self._busy.add(ident)
-        try:
-            with self._lock:
-                self._ensure_open()
-                conn = self._conns.get(topic)
-                if conn is None:
-                    raise BagError(f"{self.path}: topic {topic} was not added (add_topic first)")
-                if isinstance(msg, (bytes, bytearray, memoryview)):
-                    data = bytes(msg)
-                    if len(data) < 4 or data[0] != 0 or data[1] not in (0, 1):
-                        raise BagError(f"{self.path}: {topic}: payload is not CDR (bad encapsulation header)")
-                else:
-                    msgtype = getattr(msg, "__msgtype__", None)
-                    if msgtype != conn.msgtype:
-                        raise BagError(f"{self.path}: {topic} takes {conn.msgtype}, got "
-                                       f"{msgtype or type(msg).__name__}")
-                    data = bytes(self._typestore.serialize_cdr(msg, conn.msgtype))
-                if not isinstance(timestamp_ns, (int, np.integer)) or not 0 <= timestamp_ns <= _MAX_INT64:
-                    raise BagError(f"{self.path}: {topic}: timestamp_ns must be an int in [0, 2^63), "
-                                   f"got {timestamp_ns!r}")
-                try:
-                    self._writer.write(conn, int(timestamp_ns), data)
-                except (OSError, WriterError) as exc:
-                    raise BagError(f"{self.path}: write failed: {_one_line(exc)}") from None
-                self.message_count += 1
-                if time.monotonic() - self._last_flush >= self._flush_interval_s:
-                    self._flush_locked()
-                elif self._writer.storage is not None and not self._writer.storage.chunk.msgs:
-                    # rosbags closed a full (1 MiB) chunk during this write
-                    self.flushed_message_count = self.message_count
-        finally:
-            self._busy.discard(ident)
-        self._run_pending()
+        def checked_stamps() -> list[int]:
+            if not isinstance(timestamp_ns, (int, np.integer)) or not 0 <= timestamp_ns <= _MAX_INT64:
+                raise BagError(f"{self.path}: {topic}: timestamp_ns must be an int in [0, 2^63), "
+                               f"got {timestamp_ns!r}")
+            return [int(timestamp_ns)]
+
+        self._write_locked_batch(topic, checked_stamps, [msg])
 
     def write_many(self, topic: str, timestamps_ns: Sequence[int], payloads: Sequence[bytes]) -> None:
         """Write many CDR messages of one topic at once (a campaign writes its frames this way):
         the bag is byte for byte what one :meth:`write` per message gives, at a fraction of the
         cost.  ``timestamps_ns`` [ns since epoch] and ``payloads`` (CDR bytes) pair up."""
         ts = [int(t) for t in timestamps_ns]
-        data = [bytes(p) for p in payloads]
-        if len(ts) != len(data):
-            raise BagError(f"{self.path}: {topic}: {len(ts)} timestamps for {len(data)} payloads")
-        for p in data:
-            if len(p) < 4 or p[0] != 0 or p[1] not in (0, 1):
+        if len(ts) != len(payloads):
+            raise BagError(f"{self.path}: {topic}: {len(ts)} timestamps for {len(payloads)} payloads")
+
+        def checked_stamps() -> list[int]:
+            if ts and (min(ts) < 0 or max(ts) > _MAX_INT64):
+                raise BagError(f"{self.path}: {topic}: timestamp_ns must be an int in [0, 2^63)")
+            return ts
+
+        self._write_locked_batch(topic, checked_stamps, payloads)
+
+    def _cdr(self, topic: str, conn: Any, msg: bytes | bytearray | memoryview | Any) -> bytes:
+        """A message's CDR bytes: checked as given, or serialised from a rosbags message object."""
+        if isinstance(msg, (bytes, bytearray, memoryview)):
+            data = bytes(msg)
+            if len(data) < 4 or data[0] != 0 or data[1] not in (0, 1):
                 raise BagError(f"{self.path}: {topic}: payload is not CDR (bad encapsulation header)")
-        if ts and (min(ts) < 0 or max(ts) > _MAX_INT64):
-            raise BagError(f"{self.path}: {topic}: timestamp_ns must be an int in [0, 2^63)")
+            return data
+        msgtype = getattr(msg, "__msgtype__", None)
+        if msgtype != conn.msgtype:
+            raise BagError(f"{self.path}: {topic} takes {conn.msgtype}, got {msgtype or type(msg).__name__}")
+        return bytes(self._typestore.serialize_cdr(msg, conn.msgtype))
+
+    def _write_locked_batch(self, topic: str, stamps: Callable[[], list[int]], msgs: Sequence[Any]) -> None:
+        """The one write path: under the lock, the topic's connection, the payloads, the time
+        stamps (checked in that order), then rosbags, the count and the flush bookkeeping."""
         ident = threading.get_ident()
         self._busy.add(ident)
         try:
@@ -1866,6 +1856,8 @@ class BagWriter:
                 conn = self._conns.get(topic)
                 if conn is None:
                     raise BagError(f"{self.path}: topic {topic} was not added (add_topic first)")
+                data = [self._cdr(topic, conn, m) for m in msgs]
+                ts = stamps()
                 try:
                     self._writer.write_many(conn, ts, data)
                 except (OSError, WriterError) as exc:
@@ -1875,6 +1867,7 @@ class BagWriter:
                 if time.monotonic() - self._last_flush >= self._flush_interval_s:
                     self._flush_locked()
                 elif isinstance(storage, _ChunkFlushingMcapWriter):
+                    # rosbags closes a chunk once it passes 1 MiB: what is not pending is with the OS
                     self.flushed_message_count = self.message_count - storage.pending_messages()
         finally:
             self._busy.discard(ident)
