@@ -117,8 +117,7 @@ def bench_campaign() -> None:
     model = make_model(truth)
     protos = campaign_protocols()
     rig_s = sum(p.duration_s for p in protos)
-    model.simulate(protos[1].x_demand_m[:10] * 0 + np.arange(10) / 1e4, protos[1].x_demand_m[:10],
-                   protos[1].v_demand_m_s[:10], protos[1].current_a[:10])  # kernel loaded
+    model.warm_up()  # kernel loaded before the clock starts
     r0, t0 = resource.getrusage(resource.RUSAGE_SELF), time.perf_counter()
     for p in protos:
         model.simulate(np.arange(p.n) / 1e4, p.x_demand_m, p.v_demand_m_s, p.current_a)

@@ -129,23 +129,26 @@ def record_test(protocol: Protocol, truth: TruthConfig, out: Path, fs_hz: float 
 _TRUTHS: dict[tuple[str, bool], tuple[TruthConfig, Any]] = {}
 
 
+def _loaded(truth_spec: str, ideal: bool) -> tuple[TruthConfig, Any]:
+    """The truth and its compiled (warmed-up) model: once per process, not per test."""
+    if (truth_spec, ideal) not in _TRUTHS:
+        truth = load_truth(truth_spec)
+        model = make_model(truth)
+        model.warm_up()
+        _TRUTHS[(truth_spec, ideal)] = (truth, model)
+    return _TRUTHS[(truth_spec, ideal)]
+
+
 def _worker(args: tuple[str, str, str, float, int, float | None, bool]) -> dict[str, Any]:
     name, truth_spec, out, fs_hz, frame_samples, t0_s, ideal = args
-    if (truth_spec, ideal) not in _TRUTHS:  # one truth + compiled model per process, not per test
-        truth = load_truth(truth_spec)
-        _TRUTHS[(truth_spec, ideal)] = (truth, make_model(truth))
-    truth, model = _TRUTHS[(truth_spec, ideal)]
+    truth, model = _loaded(truth_spec, ideal)
     protocol = campaign_protocols(fs_hz, [name])[0]
     return record_test(protocol, truth, Path(out), fs_hz, frame_samples, t0_s, ideal_sensor=ideal, model=model)
 
 
 def run_fast(tests: list[str], truth_spec: str, out_dir: Path, jobs: int, fs_hz: float, frame_samples: int,
              t0_s: float | None, ideal: bool, quiet: bool = False) -> list[dict[str, Any]]:
-    truth = load_truth(truth_spec)  # fail early, one line, before any bag is started
-    if (truth_spec, ideal) not in _TRUTHS:
-        model = make_model(truth)
-        model.warm_up()
-        _TRUTHS[(truth_spec, ideal)] = (truth, model)
+    _loaded(truth_spec, ideal)  # fail early (one line) before any bag; forked workers inherit it
     todo = [(n, truth_spec, str(out_dir / n), fs_hz, frame_samples, t0_s, ideal) for n in tests]
     results: list[dict[str, Any]] = []
     if jobs <= 1:

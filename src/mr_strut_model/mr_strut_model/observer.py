@@ -333,10 +333,6 @@ class Observer:
             return None
         return self._run(*(np.concatenate(parts, axis=-1) for parts in zip(*clean, strict=True)))
 
-    def process(self, block: frames.Block, where: str = "daq/frames") -> ObserverOutput | None:
-        c = self._check(block, where)
-        return None if c is None else self._run(*c)
-
     def _check(self, block: frames.Block, where: str) -> tuple[np.ndarray, ...] | None:
         """A frame's finite samples (t, idx, x, xdot, I, measured (3, n)), or None if it is rejected."""
         t = block["time_s"]

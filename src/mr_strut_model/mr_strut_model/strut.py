@@ -172,9 +172,7 @@ class StrutModel:
         n = workers or min(len(runs), os.cpu_count() or 1)
         if n <= 1:
             return [one(r) for r in runs]
-        # compile (or load) once before the threads start
-        r0 = runs[0]
-        self.simulate(r0.time_s[:2], r0.displacement_m[:2], r0.velocity_m_s[:2], r0.current_a[:2])
+        self.warm_up()  # compile (or load) once before the threads start
         with ThreadPoolExecutor(max_workers=n) as pool:
             return list(pool.map(one, runs))
 
