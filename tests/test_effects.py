@@ -280,6 +280,36 @@ def test_fluid_inertia_zero_inertance_is_stable_and_exact():
     assert max_diff(off, simulate(BASE, t, x, xd, cur)) < 1e-6
 
 
+def test_fluid_inertia_converges_in_the_step_through_stick_and_break_away():
+    """A 0.4 m/s stroke at 2 A (quasi_steady) and a 3 Hz half-sine at 1 A (half_sine): the plug
+    locks and breaks away, and just after break-away the valve's incremental resistance is
+    unbounded (stiff).  The model at the diagnosis' 100 us step and the twin's 25 us agree with
+    a 2.5 us reference far below transducer noise (4 kPa).  The explicit-flow Karnopp scheme this
+    replaced was off by 180 kPa RMS on the stroke at 25 us."""
+    from mr_strut_model.excitation import constant_velocity as stroke
+
+    ps = with_effect("fluid_inertia", inertance_kg_m4=1.2e6)
+    n = int(0.35 * FS_HZ)
+    t = np.arange(n) / FS_HZ
+    w = 2 * math.pi * 3.0
+    on = t < 0.5 / 3.0
+    hs = (t, np.where(on, 0.025 * np.sin(w * t), 0.0), np.where(on, 0.025 * w * np.cos(w * t), 0.0),
+          np.full_like(t, 1.0))
+    r = stroke(0.4, 2.0)
+    for case in (hs, (r.time_s, r.displacement_m, r.velocity_m_s, r.current_a)):
+        ref = StrutModel(ps, max_step_s=2.5e-6).simulate(*case)
+        for h_s, tol_pa in ((25e-6, 20.0), (100e-6, 200.0)):
+            got = StrutModel(ps, max_step_s=h_s).simulate(*case)
+            err = np.sqrt(np.mean((got.p_fluid_pa - ref.p_fluid_pa) ** 2))
+            assert err < tol_pa, (h_s, err)
+        # the case does exercise stick and break-away: the flow is exactly zero for a while, then not
+        stuck = ref.q_m3_s == 0.0
+        assert 0.02 < stuck.mean() < 0.98
+        # and inertia matters here: against the baseline the difference is far above noise
+        base = simulate(BASE, *case)
+        assert np.sqrt(np.mean((base.p_fluid_pa - ref.p_fluid_pa) ** 2)) > 4e3
+
+
 def _beta_mixture(p_abs: np.ndarray, phi: float) -> np.ndarray:
     """1/beta_e = (1 - phi')/beta + phi'/(1.4 P), phi' the local air fraction (physics.md section 4)."""
     beta = V["beta_pa"]

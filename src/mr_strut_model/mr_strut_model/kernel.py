@@ -43,7 +43,7 @@ from types import ModuleType
 from .effects import check_compatible, get_effect
 from .params import ConfigError
 
-KERNEL_VERSION = "16"
+KERNEL_VERSION = "17"
 
 
 def _cache_dir() -> Path:
@@ -175,7 +175,8 @@ A_IRB = A_W + 5
 A_P1L = A_W + 6
 A_RL = A_W + 7
 A_NCH = A_W + 8
-N_AUX = A_W + 9
+A_RHO2 = A_W + 9    # chamber-2 density of the last evaluation [kg/m^3] (fluid inertia's valve solve)
+N_AUX = A_W + 10
 # run-time constants (computed once per run): gas constant C (of P va^n = C, unless an effect
 # makes it a state), exponent n, 1 / beta, and the binomial series of (1 + d)^-n to d^6
 KC_C = 0
@@ -258,8 +259,18 @@ def dp_of_q(q, tau, rho, p):
 @njit(cache=True, error_model="numpy", inline="always")
 def q_of_dp(dp, tau, rho, p, aux):
     """Valve flow at total pressure drop dp (forward map) [m^3/s]."""
+    return q_of_dp_series(dp, 0.0, tau, rho, p, aux)
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def q_of_dp_series(dp, r_extra, tau, rho, p, aux):
+    """Valve flow [m^3/s] at pressure drop dp [Pa] across the valve in series with an extra linear
+    resistance r_extra [Pa s/m^3] (0: the valve alone; fluid inertia's implicit step adds I_h/h)."""
     if {closed_valve}:
-        q, w = _valve.q_w_of_dp(dp, tau, p[P_MU], p[P_LA], p[P_LI], p[P_B], p[P_H], aux[A_W])
+        li = p[P_LI]
+        if r_extra != 0.0:  # a linear resistance is a longer inactive section
+            li = li + r_extra * p[P_B] * p[P_H] ** 3 / (12.0 * p[P_MU])
+        q, w = _valve.q_w_of_dp(dp, tau, p[P_MU], p[P_LA], li, p[P_B], p[P_H], aux[A_W])
         aux[A_W] = w  # warm start of the next evaluation's cubic
         return q
     # dp = dpa + series(Q(dpa)); F(dpa) is increasing, F(0) = -|dp|, F(|dp|) >= 0.
@@ -268,9 +279,10 @@ def q_of_dp(dp, tau, rho, p, aux):
     if e == 0.0:
         return 0.0
     lo, hi = 0.0, e
-    flo, fhi = -e, s * series_dp(active_q(s * e, tau, p), rho, p)
+    qe = active_q(s * e, tau, p)
+    flo, fhi = -e, s * (series_dp(qe, rho, p) + r_extra * qe)
     if fhi <= 0.0:
-        return active_q(s * e, tau, p)
+        return qe
     side = 0
     for _ in range(200):
         den = fhi - flo
@@ -278,7 +290,8 @@ def q_of_dp(dp, tau, rho, p, aux):
         mid = (lo * fhi - hi * flo) / den if den > 0.0 else 0.5 * (lo + hi)
         if not (lo < mid < hi):
             mid = 0.5 * (lo + hi)
-        fm = mid + s * series_dp(active_q(s * mid, tau, p), rho, p) - e
+        qm = active_q(s * mid, tau, p)
+        fm = mid + s * (series_dp(qm, rho, p) + r_extra * qm) - e
         if fm > 0.0:
             hi, fhi = mid, fm
             if side == 1:
@@ -457,20 +470,45 @@ def solve_va(m1, vt1, c, n, p, aux, kc):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def valve_flow(y, dp, tau, rho2, p, dy, aux):
-    """Valve flow 2 -> 1 and, with fluid inertia, d Q / dt (Karnopp stick at the plug)."""
+    """Valve flow 2 -> 1 [m^3/s]: the valve law, or with fluid inertia the flow state.
+
+    With fluid inertia the flow is advanced by :func:`inertial_flow_step` between RK4 steps and
+    held over each step (dy = 0)."""
+    aux[A_RHO2] = rho2
     if INERTIA:
-        ih = inertance(p)
-        if ih > 0.0:
-            q = y[KQ]
-            dpy = 2.0 * tau * p[P_LA] / p[P_H]
-            if q == 0.0 and abs(dp) <= dpy:
-                dy[KQ] = 0.0
-            else:
-                dpv = dp_of_q(q, tau, rho2, p) if q != 0.0 else math.copysign(dpy, dp)
-                dy[KQ] = (dp - dpv) / ih
-            return q
-        dy[KQ] = 0.0  # zero inertance: the algebraic valve law, exactly the baseline
+        dy[KQ] = 0.0
+        if inertance(p) > 0.0:
+            return y[KQ]
+        # zero inertance: the algebraic valve law, exactly the baseline
     return q_of_dp(dp, tau, rho2, p, aux)
+
+
+@njit(cache=True, error_model="numpy")
+def inertial_flow_step(y, p, aux, h):
+    """Advance the valve flow y[KQ] over a step h [s] of (F1), I_h dQ/dt = (P2 - P1) - dP_valve(Q).
+
+    Staggered in time: the flow lives at half steps (Q(n - 1/2) -> Q(n + 1/2)) with P2 - P1 at
+    t_n, from the last evaluation (at the state y), and the chambers are then advanced from t_n to
+    t_(n+1) with Q(n + 1/2) held: second order for the LC loop (leapfrog, no numerical damping of
+    its ringing).  The valve term is integrated by the two-stage L-stable SDIRK method
+    (Alexander 1977, gamma = 1 - 1/sqrt 2), each stage an implicit solve of the form
+
+        I_h (Q' - Q*) / (gamma h) = (P2 - P1) - dP_valve(Q'),
+
+    i.e. the valve in series with a resistance I_h / (gamma h), driven by (P2 - P1) + I_h Q* /
+    (gamma h).  The plug's set-valued law is solved exactly -- Q' = 0 while the drive is below
+    the yield pressure (a Karnopp stick without a switching logic) -- and the stiff limit
+    (I_h / h far below the valve's incremental resistance, just after break-away) is the
+    quasi-static valve law, where an explicit step explodes."""
+    g = 1.0 - 0.7071067811865476
+    c = inertance(p) / (g * h)
+    dp = aux[A_OUT + O_P2] - aux[A_OUT + O_P1]
+    tau = y[S_TAU]
+    rho2 = aux[A_RHO2]
+    q0 = y[KQ]
+    q1 = q_of_dp_series(dp + c * q0, c, tau, rho2, p, aux)
+    f1 = (q1 - q0) / (g * h)                       # dQ/dt at stage 1
+    y[KQ] = q_of_dp_series(dp + c * (q0 + (1.0 - g) * h * f1), c, tau, rho2, p, aux)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -524,17 +562,6 @@ def rhs(y, x, xd, cur, p, dy, aux, kc):
     aux[A_OUT + O_MASS] = mass
 
 
-@njit(cache=True, error_model="numpy", inline="always")
-def _post_step(y_old, y, x, xd, cur, p, tmp, aux, kc):
-    """Karnopp stick: valve flow that crosses zero inside the plug region stops there."""
-    if INERTIA and inertance(p) > 0.0:
-        if y[KQ] == 0.0 or y_old[KQ] * y[KQ] < 0.0:
-            rhs_cold(y, x, xd, cur, p, tmp, aux, kc)
-            dp = aux[A_OUT + O_P2] - aux[A_OUT + O_P1]
-            if abs(dp) <= 2.0 * y[S_TAU] * p[P_LA] / p[P_H]:
-                y[KQ] = 0.0
-
-
 @njit(cache=True, error_model="numpy")
 def rhs_cold(y, x, xd, cur, p, dy, aux, kc):
     """rhs as a function call, for the call sites off the hot loop."""
@@ -554,8 +581,6 @@ def run(p, t, x, xd, cur, n_sub, y, aux, out):
     kk = np.empty(3 * ns)  # RK4 stages 1-3
     dy = np.empty(ns)
     ys = np.empty(ns)
-    y_old = np.empty(ns)
-    tmp = np.empty(ns)
     kc = np.empty(N_KC)
     constants(y, p, kc)
     invalidate(aux)
@@ -591,14 +616,20 @@ def run(p, t, x, xd, cur, n_sub, y, aux, out):
         xds = xd[i]
         cs = c0
         for s in range(n_sub):
-            if INERTIA:
-                for j in range(ns):
-                    y_old[j] = y[j]
+            if INERTIA and inertance(p) > 0.0:
+                if s > 0:  # the pressures at the substep's start (s = 0: the output evaluation's)
+                    xs = hw[2 * s, 0] * x0 + hw[2 * s, 1] * v0 + hw[2 * s, 2] * x1 + hw[2 * s, 3] * v1
+                    xds = (hw[2 * s, 4] * x0 + hw[2 * s, 5] * v0 + hw[2 * s, 6] * x1 + hw[2 * s, 7] * v1) / dt
+                    cs = c0 + (c1 - c0) * hw[2 * s, 8]
+                    rhs(y, xs, xds, cs, p, dy, aux, kc)
+                inertial_flow_step(y, p, aux, hstep)
+                rhs(y, xs if s > 0 else x0, xds if s > 0 else xd[i], cs if s > 0 else c0, p, dy, aux, kc)
             for stage in range(4):
                 if stage == 0:
                     for j in range(ns):
                         ys[j] = y[j]
-                if stage > 0 or s > 0:  # (s = 0, stage 0: dy is the output evaluation's)
+                if stage > 0 or (s > 0 and not (INERTIA and inertance(p) > 0.0)):
+                    # (stage 0 of s = 0, or of any s with inertia: dy is already at this state)
                     ju = 2 * s + (0 if stage == 0 else (2 if stage == 3 else 1))
                     xs = hw[ju, 0] * x0 + hw[ju, 1] * v0 + hw[ju, 2] * x1 + hw[ju, 3] * v1
                     xds = (hw[ju, 4] * x0 + hw[ju, 5] * v0 + hw[ju, 6] * x1 + hw[ju, 7] * v1) / dt
@@ -612,7 +643,6 @@ def run(p, t, x, xd, cur, n_sub, y, aux, out):
                 else:
                     for j in range(ns):
                         y[j] = y[j] + hstep / 6.0 * (kk[j] + 2.0 * kk[ns + j] + 2.0 * kk[2 * ns + j] + dy[j])
-                    _post_step(y_old, y, xs, xds, cs, p, tmp, aux, kc)
         rhs(y, x1, xd[i + 1], c1, p, dy, aux, kc)
         for j in range(N_OUT):
             out[i + 1, j] = aux[A_OUT + j]

@@ -24,6 +24,7 @@ import numpy as np
 from ..dataset import TestRun
 from ..excitation import constant_velocity, half_sine, sinusoid, stationary
 from ..params import ConfigError, ParameterSet, load_parameter_set
+from ..strut import MAX_STEP_S
 from . import sensitivity as S
 
 # Sensor noise of the twin's transducers when the hw package is absent (assumed):
@@ -86,7 +87,7 @@ def truth_parameters(hidden: Sequence[str] = ("minor_loss",), magnitudes: dict |
 
 
 def synthesize(truth: ParameterSet, runs: Sequence[TestRun], seed: int = 0, noise_p_pa: float = NOISE_P_PA,
-               noise_f_n: float = NOISE_F_N, max_step_s: float = 50e-6) -> list[TestRun]:
+               noise_f_n: float = NOISE_F_N, max_step_s: float = MAX_STEP_S) -> list[TestRun]:
     """Measured runs from the truth model plus white sensor noise (seeded)."""
     rng = np.random.default_rng(seed)
     preds = S.simulate(truth, runs, max_step_s=max_step_s)
