@@ -225,3 +225,39 @@ def test_model_failure_inside_a_fit_is_a_rejected_step_not_a_crash(monkeypatch):
         assert np.all(jac[:, 0] == 0.0) and np.any(jac[:, 1] != 0.0)
         fit = S.lm_fit(ev, ps, ["mu_pa_s", "beta_pa"], max_nfev=8)
     assert np.isfinite(fit.ssr) and fit.params.values["mu_pa_s"] <= 1.001 * ps.values["mu_pa_s"]
+
+
+def test_bounded_step_holds_the_far_parameter_and_resolves_the_others():
+    """The trust box clips the one component that overshoots and re-solves the rest given it;
+    scaling the whole step instead (the old rule) froze every other parameter."""
+    a = np.array([[2.0, 1.0], [1.0, 2.0]])
+    want = np.array([10.0, 0.5])
+    g = a @ want
+    # the first held at +1, the second re-solved given it: (g1 - a10) / a11 = 5, not 0.5 / 10
+    s = S.bounded_step(a, g, np.array([1.0, 10.0]))
+    assert s == pytest.approx([1.0, (g[1] - a[1, 0] * 1.0) / a[1, 1]])
+    # ... and clipped by its own bound when that is tighter
+    assert S.bounded_step(a, g, np.array([1.0, 1.0])) == pytest.approx([1.0, 1.0])
+    assert S.bounded_step(a, g, np.array([20.0, 20.0])) == pytest.approx(want)
+
+
+def test_refit_reaches_a_leak_eight_times_its_probe():
+    """A hidden leak 8x the signature's probe, a baseline fit that hid it in a 4x-short lag and a
+    low yield stress: 16 simulations of the refit must reach the truth's cost and conductance
+    (before the geometric trust region they crawled to a third of it, and rivals won)."""
+    truth, runs = measured(["bypass_leakage"], {"bypass_leakage": {"g_leak_m3_s_pa": 4.0e-11}}, seed=16)
+    d = D.Diagnoser(runs, load_parameter_set("identified"), effects=["bypass_leakage"])
+    try:
+        yt = d.ev.output(truth)
+        r = (d.camp.y - yt)[d.train]
+        truth_cost = float(r @ r)
+        base = S.lm_fit(d.ev, d.start, S.BASE_FREE, mask=d.train, max_nfev=40)
+        x = S.jacobian(d.ev, base.params, S.BASE_FREE, base.yhat)
+        sigs = S.effect_signatures(d.ev, base.params, ["bypass_leakage"], base.yhat)
+        fit = d._refits(base.params, S.BASE_FREE, x, sigs, ["bypass_leakage"])["bypass_leakage"]
+    finally:
+        d.ev.close()
+    assert fit.nfev <= d.refit_nfev
+    assert base.ssr > 10 * truth_cost            # the baseline cannot explain the leak
+    assert fit.ssr < 1.3 * truth_cost, (fit.ssr, truth_cost)
+    assert fit.params.values["g_leak_m3_s_pa"] == pytest.approx(4.0e-11, rel=0.05)

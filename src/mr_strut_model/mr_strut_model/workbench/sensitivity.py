@@ -350,6 +350,37 @@ def param_scale(ps: ParameterSet, name: str) -> float:
     return float(max(abs(decl.default), 1e-3 * (decl.upper - decl.lower), 1e-12))
 
 
+def _origin(name: str, ps: ParameterSet) -> float:
+    """Where ``name``'s trust region is measured from: an effect strength's neutral value (unless
+    that is a far 'off' sentinel), else 0 [the parameter's SI unit]."""
+    for eff in all_effects().values():
+        if eff.strength == name and eff.name in ps.effects and not _sentinel(eff.name):
+            return float(eff.neutral)
+    return 0.0
+
+
+def bounded_step(a: np.ndarray, g: np.ndarray, bound: np.ndarray) -> np.ndarray:
+    """Solve a s = g with |s_i| <= bound_i: components that overshoot are held at their bound and
+    the rest re-solved given them (an active-set box trust region).  Scaling the whole step down
+    instead lets the one parameter that must travel far freeze all the others."""
+    n = g.size
+    step = np.zeros(n)
+    held = np.zeros(n, bool)
+    for _ in range(n):
+        f = ~held
+        rhs = g[f] - a[np.ix_(f, held)] @ step[held]
+        try:
+            step[f] = np.linalg.solve(a[np.ix_(f, f)], rhs)
+        except np.linalg.LinAlgError:
+            step[f] = np.linalg.lstsq(a[np.ix_(f, f)], rhs, rcond=None)[0]
+        over = f & (np.abs(step) > bound)
+        if not over.any():
+            break
+        step[over] = np.sign(step[over]) * bound[over]
+        held |= over
+    return step
+
+
 def shifted(ps: ParameterSet, name: str, delta: float) -> ParameterSet:
     """Parameter set with ``name`` moved by delta, kept inside the declared bounds."""
     decl = all_declarations(ps.effects)[name]
@@ -477,6 +508,10 @@ def lm_fit(ev: Evaluator, ps: ParameterSet, free: Sequence[str], y0: np.ndarray 
     lo = np.array([decls[n].lower for n in free]) / scales
     hi = np.array([decls[n].upper for n in free]) / scales
     u = np.array([ps.values[n] for n in free]) / scales
+    # a parameter may have to travel several times its scale (a lag 4x too short, a leak 8x the
+    # probe): its trust region grows with its distance from its origin (0, or an effect's neutral
+    # value), so a long way is travelled geometrically (x1.4 per step) rather than 0.3 scales a step
+    u_origin = np.array([_origin(n, ps) for n in free]) / scales
     r = (y - yhat)[m]
     ssr = float(r @ r)
     history = [ssr]
@@ -492,13 +527,8 @@ def lm_fit(ev: Evaluator, ps: ParameterSet, free: Sequence[str], y0: np.ndarray 
         g = jm.T @ r
         d = np.diag(jtj).copy()
         d[d <= 0] = 1.0
-        try:
-            step = np.linalg.solve(jtj + lam * np.diag(d), g)
-        except np.linalg.LinAlgError:
-            step = np.linalg.lstsq(jtj + lam * np.diag(d), g, rcond=None)[0]
-        big = float(np.max(np.abs(step))) if step.size else 0.0
-        if big > max_step_u:  # trust region: no parameter moves more than max_step_u scales at once
-            step = step * (max_step_u / big)
+        bound = np.maximum(max_step_u, 0.4 * np.abs(u - u_origin))
+        step = bounded_step(jtj + lam * np.diag(d), g, bound)
         u_new = np.clip(u + step, lo, hi)
         step = u_new - u
         if not np.any(step):
