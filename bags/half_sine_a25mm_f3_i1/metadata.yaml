@@ -1,80 +1,56 @@
 rosbag2_bagfile_information:
-  compression_format: ''
-  compression_mode: ''
-  custom_data:
-    currents_a: '[1.0]'
-    duration_s: '0.316800'
-    excitation: half-sine 25 mm 3 Hz
-    frame_samples: '10'
-    generator: mr_strut_hw.campaign (fast path, no DDS)
-    rig: '{"a1o_m2": 0.0008, "a2i_m2": 0.0011, "b_m": 0.06415, "h_m": 0.0006, "i_max_a":
-      2.39, "l_m": 0.014, "la_m": 0.00578, "li_m": 0.00822, "p_atm_pa": 101325.0,
-      "pa0_gauge_pa": 750000.0, "rho0_kg_m3": 2370.0, "stroke_m": 0.06, "v10_m3":
-      4e-05, "v20_m3": 0.00012}'
-    safety: '{"faults": [], "commands_clamped": 0}'
-    sample_rate_hz: '10000'
-    test_kind: half_sine
-    test_meta: '{"amplitude_m": 0.025, "current_a": 1.0, "excitation": "half-sine
-      25 mm 3 Hz", "freq_hz": 3.0, "test_kind": "half_sine"}'
-    test_name: half_sine_a25mm_f3_i1
-    truth: '{"config": {"sensor": {"channels": {"current_a": {"bits": 16, "noise_std":
-      0.002, "range": [-3.0, 3.0]}, "displacement_m": {"bits": 16, "noise_std": 5e-06,
-      "range": [-0.005, 0.065]}, "force_n": {"bits": 16, "noise_std": 10.0, "range":
-      [-25000.0, 25000.0]}, "p_fluid_pa": {"bits": 16, "noise_std": 2000.0, "range":
-      [0.0, 21000000.0]}, "p_gas_pa": {"bits": 16, "noise_std": 1000.0, "range": [0.0,
-      21000000.0]}}, "seed": 2007}, "truth": {"effects": ["minor_loss", "fluid_inertia",
-      "gas_heat_transfer", "seal_friction"], "form": "mass", "max_step_s": 2.5e-05,
-      "parameters": {"c_visc_n_s_m": {"provenance": "assumed", "value": 200.0}, "f_coulomb_n":
-      {"provenance": "assumed", "value": 100.0}, "inertance_kg_m4": {"provenance":
-      "derived", "value": 1030000.0}, "k_minor": {"provenance": "paper", "value":
-      2.5}, "tau_th_s": {"provenance": "assumed", "value": 0.7}}, "params": "identified"}},
-      "effects": ["minor_loss", "fluid_inertia", "gas_heat_transfer", "seal_friction"],
-      "form": "mass", "max_step_s": 2.5e-05, "source": "/work/main/src/mr_strut_hw/config/truth_reference.yaml",
-      "values": {"a1o_m2": 0.0008, "a2i_m2": 0.0011, "b_m": 0.06415, "beta_pa": 300000000.0,
-      "c_visc_n_s_m": 200.0, "f_coulomb_n": 100.0, "h_m": 0.0006, "i_max_a": 2.39,
-      "i_sat_a": 1.55, "inertance_kg_m4": 1030000.0, "k_minor": 2.5, "l_m": 0.014,
-      "la_m": 0.00578, "li_m": 0.00822, "m_poly": 1.33, "mu_pa_s": 0.14, "p_atm_pa":
-      101325.0, "pa0_gauge_pa": 750000.0, "rho0_kg_m3": 2370.0, "stroke_m": 0.06,
-      "tau_m_s": 0.0018, "tau_th_s": 0.7, "tau_y_1a_pa": 43000.0, "v10_m3": 4e-05,
-      "v20_m3": 0.00012, "v_eps_m_s": 0.001, "va0_m3": 6.6e-05}}'
-  duration:
-    nanoseconds: 316000000
-  files:
-  - duration:
-      nanoseconds: 316000000
-    message_count: 317
-    path: half_sine_a25mm_f3_i1.mcap
-    starting_time:
-      nanoseconds_since_epoch: 1767225600000900096
-  message_count: 317
+  version: 9
+  storage_identifier: mcap
   relative_file_paths:
   - half_sine_a25mm_f3_i1.mcap
-  ros_distro: rosbags
+  duration:
+    nanoseconds: 316000000
   starting_time:
     nanoseconds_since_epoch: 1767225600000900096
-  storage_identifier: mcap
+  message_count: 317
   topics_with_message_count:
-  - message_count: 317
-    topic_metadata:
+  - topic_metadata:
       name: /strut/daq/frames
+      type: std_msgs/msg/Float64MultiArray
+      serialization_format: cdr
       offered_qos_profiles:
-      - avoid_ros_namespace_conventions: false
-        deadline:
-          nsec: 854775807
-          sec: 9223372036
+      - history: keep_last
         depth: 10
+        reliability: reliable
         durability: volatile
-        history: keep_last
-        lifespan:
-          nsec: 854775807
+        deadline:
           sec: 9223372036
+          nsec: 854775807
+        lifespan:
+          sec: 9223372036
+          nsec: 854775807
         liveliness: automatic
         liveliness_lease_duration:
-          nsec: 854775807
           sec: 9223372036
-        reliability: reliable
-      serialization_format: cdr
-      type: std_msgs/msg/Float64MultiArray
-      type_description_hash: 
-        RIHS01_1025ddc6b9552d191f89ef1a8d2f60f3d373e28b283d8891ddcc974e8c55397f
-  version: 9
+          nsec: 854775807
+        avoid_ros_namespace_conventions: false
+      type_description_hash: RIHS01_1025ddc6b9552d191f89ef1a8d2f60f3d373e28b283d8891ddcc974e8c55397f
+    message_count: 317
+  compression_format: ''
+  compression_mode: ''
+  files:
+  - path: half_sine_a25mm_f3_i1.mcap
+    starting_time:
+      nanoseconds_since_epoch: 1767225600000900096
+    duration:
+      nanoseconds: 316000000
+    message_count: 317
+  custom_data:
+    test_name: half_sine_a25mm_f3_i1
+    test_kind: half_sine
+    excitation: half-sine 25 mm 3 Hz
+    currents_a: '[1.0]'
+    test_meta: '{"amplitude_m": 0.025, "current_a": 1.0, "excitation": "half-sine 25 mm 3 Hz", "freq_hz": 3.0, "test_kind": "half_sine"}'
+    truth: '{"config": {"sensor": {"channels": {"current_a": {"bits": 16, "noise_std": 0.002, "range": [-3.0, 3.0]}, "displacement_m": {"bits": 16, "noise_std": 5e-06, "range": [-0.005, 0.065]}, "force_n": {"bits": 16, "noise_std": 10.0, "range": [-25000.0, 25000.0]}, "p_fluid_pa": {"bits": 16, "noise_std": 2000.0, "range": [0.0, 21000000.0]}, "p_gas_pa": {"bits": 16, "noise_std": 1000.0, "range": [0.0, 21000000.0]}}, "seed": 2007}, "truth": {"effects": ["minor_loss", "fluid_inertia", "gas_heat_transfer", "seal_friction"], "form": "mass", "max_step_s": 2.5e-05, "parameters": {"c_visc_n_s_m": {"provenance": "assumed", "value": 200.0}, "f_coulomb_n": {"provenance": "assumed", "value": 100.0}, "inertance_kg_m4": {"provenance": "derived", "value": 1030000.0}, "k_minor": {"provenance": "paper", "value": 2.5}, "tau_th_s": {"provenance": "assumed", "value": 0.7}}, "params": "identified"}}, "effects": ["minor_loss", "fluid_inertia", "gas_heat_transfer", "seal_friction"], "form": "mass", "max_step_s": 2.5e-05, "source": "/work/main/src/mr_strut_hw/config/truth_reference.yaml", "values": {"a1o_m2": 0.0008, "a2i_m2": 0.0011, "b_m": 0.06415, "beta_pa": 300000000.0, "c_visc_n_s_m": 200.0, "f_coulomb_n": 100.0, "h_m": 0.0006, "i_max_a": 2.39, "i_sat_a": 1.55, "inertance_kg_m4": 1030000.0, "k_minor": 2.5, "l_m": 0.014, "la_m": 0.00578, "li_m": 0.00822, "m_poly": 1.33, "mu_pa_s": 0.14, "p_atm_pa": 101325.0, "pa0_gauge_pa": 750000.0, "rho0_kg_m3": 2370.0, "stroke_m": 0.06, "tau_m_s": 0.0018, "tau_th_s": 0.7, "tau_y_1a_pa": 43000.0, "v10_m3": 4e-05, "v20_m3": 0.00012, "v_eps_m_s": 0.001, "va0_m3": 6.6e-05}}'
+    rig: '{"a1o_m2": 0.0008, "a2i_m2": 0.0011, "b_m": 0.06415, "h_m": 0.0006, "i_max_a": 2.39, "l_m": 0.014, "la_m": 0.00578, "li_m": 0.00822, "p_atm_pa": 101325.0, "pa0_gauge_pa": 750000.0, "rho0_kg_m3": 2370.0, "stroke_m": 0.06, "v10_m3": 4e-05, "v20_m3": 0.00012}'
+    generator: mr_strut_hw.campaign (fast path, no DDS)
+    sample_rate_hz: '10000'
+    frame_samples: '10'
+    duration_s: '0.316800'
+    safety: '{"faults": [], "commands_clamped": 0}'
+  ros_distro: rosbags
