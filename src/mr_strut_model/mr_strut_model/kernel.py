@@ -43,7 +43,7 @@ from types import ModuleType
 from .effects import check_compatible, get_effect
 from .params import ConfigError
 
-KERNEL_VERSION = "17"
+KERNEL_VERSION = "20"
 
 
 def _cache_dir() -> Path:
@@ -176,7 +176,9 @@ A_P1L = A_W + 6
 A_RL = A_W + 7
 A_NCH = A_W + 8
 A_RHO2 = A_W + 9    # chamber-2 density of the last evaluation [kg/m^3] (fluid inertia's valve solve)
-N_AUX = A_W + 10
+A_DPA = A_W + 10    # active-section pressure drop of fluid inertia's last valve solve [Pa] (warm start)
+A_DPB = A_W + 11    # ... of the algebraic valve law's last solve [Pa] (warm start)
+N_AUX = A_W + 12
 # run-time constants (computed once per run): gas constant C (of P va^n = C, unless an effect
 # makes it a state), exponent n, 1 / beta, and the binomial series of (1 + d)^-n to d^6
 KC_C = 0
@@ -259,13 +261,19 @@ def dp_of_q(q, tau, rho, p):
 @njit(cache=True, error_model="numpy", inline="always")
 def q_of_dp(dp, tau, rho, p, aux):
     """Valve flow at total pressure drop dp (forward map) [m^3/s]."""
-    return q_of_dp_series(dp, 0.0, tau, rho, p, aux)
+    return q_of_dp_series(dp, 0.0, tau, rho, p, aux, A_DPB)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
-def q_of_dp_series(dp, r_extra, tau, rho, p, aux):
+def q_of_dp_series(dp, r_extra, tau, rho, p, aux, slot):
     """Valve flow [m^3/s] at pressure drop dp [Pa] across the valve in series with an extra linear
-    resistance r_extra [Pa s/m^3] (0: the valve alone; fluid inertia's implicit step adds I_h/h)."""
+    resistance r_extra [Pa s/m^3] (0: the valve alone; fluid inertia's implicit step adds I_h/h).
+
+    The general valve (an effect's active-section law or series drop) is solved for its
+    active-section drop dpa: F(dpa) = dpa + series(Q(dpa)) - |dp| is increasing, F(0) = -|dp|,
+    F(|dp|) >= 0.  The drive changes little between evaluations, so the root is bracketed at
+    +-0.1 % about the last one (aux[slot]; widened 8x until it holds the root) and refined by
+    Illinois: a few iterations where the whole range [0, |dp|] takes dozens."""
     if {closed_valve}:
         li = p[P_LI]
         if r_extra != 0.0:  # a linear resistance is a longer inactive section
@@ -273,25 +281,49 @@ def q_of_dp_series(dp, r_extra, tau, rho, p, aux):
         q, w = _valve.q_w_of_dp(dp, tau, p[P_MU], p[P_LA], li, p[P_B], p[P_H], aux[A_W])
         aux[A_W] = w  # warm start of the next evaluation's cubic
         return q
-    # dp = dpa + series(Q(dpa)); F(dpa) is increasing, F(0) = -|dp|, F(|dp|) >= 0.
     s = 1.0 if dp >= 0.0 else -1.0
     e = abs(dp)
     if e == 0.0:
         return 0.0
-    lo, hi = 0.0, e
-    qe = active_q(s * e, tau, p)
-    flo, fhi = -e, s * (series_dp(qe, rho, p) + r_extra * qe)
-    if fhi <= 0.0:
-        return qe
+    g0 = aux[slot]
+    if not (0.0 < g0 < e):
+        g0 = 0.5 * e  # no usable last root: start mid-range (the bracket reaches 0 and e in 3 widenings)
+    d = 1e-3 * g0
+    lo = max(0.0, g0 - d)
+    hi = min(e, g0 + d)
+    qm = active_q(s * lo, tau, p)
+    flo = lo + s * (series_dp(qm, rho, p) + r_extra * qm) - e
+    qm = active_q(s * hi, tau, p)
+    fhi = hi + s * (series_dp(qm, rho, p) + r_extra * qm) - e
+    while flo > 0.0 and lo > 0.0:       # F increasing: the root is below lo
+        hi, fhi = lo, flo
+        d *= 8.0
+        lo = max(0.0, g0 - d)
+        qm = active_q(s * lo, tau, p)
+        flo = lo + s * (series_dp(qm, rho, p) + r_extra * qm) - e
+    while fhi < 0.0 and hi < e:         # ... above hi
+        lo, flo = hi, fhi
+        d *= 8.0
+        hi = min(e, g0 + d)
+        qm = active_q(s * hi, tau, p)
+        fhi = hi + s * (series_dp(qm, rho, p) + r_extra * qm) - e
     side = 0
+    mid = 0.5 * (lo + hi)
     for _ in range(200):
+        if flo == 0.0:
+            mid = lo
+            break
+        if fhi == 0.0:
+            mid = hi
+            break
         den = fhi - flo
-        # regula falsi; bisection when the secant is degenerate or leaves the bracket
         mid = (lo * fhi - hi * flo) / den if den > 0.0 else 0.5 * (lo + hi)
         if not (lo < mid < hi):
             mid = 0.5 * (lo + hi)
         qm = active_q(s * mid, tau, p)
         fm = mid + s * (series_dp(qm, rho, p) + r_extra * qm) - e
+        if fm == 0.0:
+            break
         if fm > 0.0:
             hi, fhi = mid, fm
             if side == 1:
@@ -302,11 +334,11 @@ def q_of_dp_series(dp, r_extra, tau, rho, p, aux):
             if side == -1:
                 fhi *= 0.5
             side = -1
-        if fm == 0.0:  # landed on the root: return it, not the bracket's midpoint
-            return active_q(s * mid, tau, p)
         if hi - lo <= 1e-13 * e:
+            mid = 0.5 * (lo + hi)
             break
-    return active_q(s * 0.5 * (lo + hi), tau, p)
+    aux[slot] = mid
+    return active_q(s * mid, tau, p)
 
 
 @njit(cache=True, error_model="numpy")
@@ -506,9 +538,9 @@ def inertial_flow_step(y, p, aux, h):
     tau = y[S_TAU]
     rho2 = aux[A_RHO2]
     q0 = y[KQ]
-    q1 = q_of_dp_series(dp + c * q0, c, tau, rho2, p, aux)
+    q1 = q_of_dp_series(dp + c * q0, c, tau, rho2, p, aux, A_DPA)
     f1 = (q1 - q0) / (g * h)                       # dQ/dt at stage 1
-    y[KQ] = q_of_dp_series(dp + c * (q0 + (1.0 - g) * h * f1), c, tau, rho2, p, aux)
+    y[KQ] = q_of_dp_series(dp + c * (q0 + (1.0 - g) * h * f1), c, tau, rho2, p, aux, A_DPA)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -622,8 +654,16 @@ def run(p, t, x, xd, cur, n_sub, y, aux, out):
                     xds = (hw[2 * s, 4] * x0 + hw[2 * s, 5] * v0 + hw[2 * s, 6] * x1 + hw[2 * s, 7] * v1) / dt
                     cs = c0 + (c1 - c0) * hw[2 * s, 8]
                     rhs(y, xs, xds, cs, p, dy, aux, kc)
+                q_old = y[KQ]
                 inertial_flow_step(y, p, aux, hstep)
-                rhs(y, xs if s > 0 else x0, xds if s > 0 else xd[i], cs if s > 0 else c0, p, dy, aux, kc)
+                if CONSTANT_DENSITY:
+                    rhs(y, xs if s > 0 else x0, xds if s > 0 else xd[i], cs if s > 0 else c0, p, dy, aux, kc)
+                else:
+                    # the chambers' pressures do not depend on Q: only the mass flow changes
+                    dq = y[KQ] - q_old
+                    dy[S_M1] += aux[A_RHO2] * dq
+                    dy[S_M2] -= aux[A_RHO2] * dq
+                    aux[A_OUT + O_Q] += dq
             for stage in range(4):
                 if stage == 0:
                     for j in range(ns):
