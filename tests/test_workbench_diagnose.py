@@ -34,15 +34,11 @@ CASES = {
     "fluid_inertia": ({"inertance_kg_m4": 1.2e6}, 13, True),
     "entrained_air": ({"phi_air": 0.02}, 14, True),
     "gas_heat_transfer": ({"tau_th_s": 1.5}, 15, True),
-    "bypass_leakage": ({"g_leak_m3_s_pa": 4.0e-11}, 16, False),  # found, but g comes back ~3x low
+    "bypass_leakage": ({"g_leak_m3_s_pa": 4.0e-11}, 16, True),
     "seal_friction": ({"f_coulomb_n": 250.0}, 17, True),
     "cavitation": ({"p_vap_pa": 3.0e3}, 18, False),
     "sensor_offset": ({"offset_fluid_pa": 40.0e3}, 19, True),
 }
-
-# Since the held-out check takes each segment's variance about its own mean (session 2), a rival
-# passes it too and wins on BIC against the hidden effect's refit; the hidden effect is second.
-RIVAL_NAMED_FIRST = {"bypass_leakage": "fluid_inertia", "cavitation": "entrained_air"}
 
 _CAMPAIGN: list = []
 
@@ -144,11 +140,6 @@ def _check_hidden(effect, res, truth, identifiable):
 def test_hidden_effect_found_first(effect):
     if not FULL and effect not in DEFAULT_EFFECTS:
         pytest.skip("full nine-effect sweep: set MR_STRUT_FULL_SWEEP=1")
-    if effect == "fluid_inertia":
-        pytest.xfail("known shortfall: the refit from the probe cannot cross the Karnopp-stick "
-                     "discontinuity of the locked plug; bypass_leakage is named instead")
-    if effect in RIVAL_NAMED_FIRST:
-        pytest.xfail(f"known shortfall: {RIVAL_NAMED_FIRST[effect]} is named first, then {effect}")
     mags, seed, identifiable = CASES[effect]
     truth, runs = measured([effect], {effect: mags}, seed=seed)
     res = D.diagnose(runs, load_parameter_set("identified"))

@@ -320,8 +320,8 @@ class Diagnoser:
 
     def __init__(self, runs: Sequence[TestRun], start: ParameterSet, progress: Callable[[str], None] | None = None,
                  alpha: float = ALPHA, max_effects: int = 3, max_refits: int = 9, refit_nfev: int = 16,
-                 base_nfev: int = 40, workers: int | None = None, effects: Sequence[str] | None = None,
-                 heldout: bool = True):
+                 base_nfev: int = 40, polish_nfev: int = 24, workers: int | None = None,
+                 effects: Sequence[str] | None = None, heldout: bool = True):
         self.camp = S.Campaign.build(runs)
         if not self.camp.channels:
             raise ValueError("no measured channel common to all runs")
@@ -334,6 +334,7 @@ class Diagnoser:
         self.max_refits = max_refits
         self.refit_nfev = refit_nfev
         self.base_nfev = base_nfev
+        self.polish_nfev = polish_nfev
         self.ev = S.Evaluator(self.camp, workers)
         self.held = heldout_split(self.camp.runs) if heldout else set()
         self.train = self.camp.run_mask({r.name for r in self.camp.runs} - self.held)
@@ -483,7 +484,7 @@ class Diagnoser:
             missing.append(best)
             self.progress(f"round {rnd}: adding {best} (delta BIC {cands[best].delta_bic:.4g})"
                           + (f"; ambiguous with {', '.join(group[1:])}" if len(group) > 1 else ""))
-            model = best_fit
+            model = self._polish(best_fit)
             remaining.remove(best)
             ladder.append({"model": "+ " + " + ".join(missing), "effects": list(model.params.effects),
                            "nrmse": nrmse_channels(y, model.yhat, camp),
@@ -511,6 +512,17 @@ class Diagnoser:
                          "noise_sigma": camp.sigma, "simulations": self.ev.nsim,
                          "timing_s": {k: round(v, 3) for k, v in self.timing.items()}},
         }
+
+    def _polish(self, fit: S.FitResult) -> S.FitResult:
+        """Carry the chosen refit on to convergence (fresh Jacobian): the next round's score tests
+        and BICs are measured against this model, and an unconverged one would let any candidate
+        look significant by merely finishing the previous fit."""
+        t0 = time.perf_counter()
+        f = S.lm_fit(self.ev, fit.params, fit.free, y0=fit.yhat, mask=self.train, max_nfev=self.polish_nfev)
+        self._tick("polish", t0)
+        self.progress(f"  polish +{'+'.join(fit.params.effects)}: {f.nfev} simulations, "
+                      f"cost {fit.ssr:.5g} -> {f.ssr:.5g}")
+        return f if f.ssr < fit.ssr else fit
 
     def _refits(self, ps: ParameterSet, free: tuple[str, ...], x: np.ndarray, sigs: dict,
                 names: list[str]) -> dict[str, S.FitResult]:
