@@ -43,7 +43,7 @@ from types import ModuleType
 from .effects import check_compatible, get_effect
 from .params import ConfigError
 
-KERNEL_VERSION = "20"
+KERNEL_VERSION = "22"
 
 
 def _cache_dir() -> Path:
@@ -119,6 +119,7 @@ def generate_source(effects: tuple[str, ...], form: str) -> str:
     floor_lines = "".join(f"    pa = {alias}(pa, p, O_{i})\n" for alias, i in hooks.get("pressure_floor", []))
     gas_deriv = "".join(f"    {alias}(p1, va, y, K_{i}, p, O_{i}, dy)\n" for alias, i in hooks.get("gas_deriv", []))
     closed_valve = not any(h in hooks for h in ("active_q", "series_dp"))
+    bingham_active = "active_q" not in hooks
     inertia = "inertance" in hooks
     gas_c_args = f"y, K_{hooks['gas_constant'][0][1]}, p" if "gas_constant" in hooks else ""
     kq = f"K_{hooks['inertance'][0][1]}" if inertia else "-1"
@@ -288,6 +289,40 @@ def q_of_dp_series(dp, r_extra, tau, rho, p, aux, slot):
     g0 = aux[slot]
     if not (0.0 < g0 < e):
         g0 = 0.5 * e  # no usable last root: start mid-range (the bracket reaches 0 and e in 3 widenings)
+    if {bingham_active} and p[P_LA] > 0.0:
+        # Bingham active section (Eq 6): dQ/dw is explicit, so Newton from the last root converges
+        # in two or three steps inside the bracket [0, e] (F(0) = -e < 0 <= F(e)); a step that
+        # leaves the bracket or stalls hands over to the bracketed Illinois below
+        hh = p[P_H]
+        y0 = tau * p[P_LA] / hh
+        ca = p[P_B] * hh * hh * hh / (12.0 * p[P_MU] * p[P_LA])
+        nlo, nhi = 0.0, e
+        xn = g0
+        for _ in range(12):
+            x = xn
+            qm = active_q(s * x, tau, p)
+            sq = series_dp(qm, rho, p)
+            fx = x + s * (sq + r_extra * qm) - e
+            if fx == 0.0:
+                aux[slot] = x
+                return qm
+            if fx > 0.0:
+                nhi = x
+            else:
+                nlo = x
+            w = x - 2.0 * y0
+            fp = 1.0
+            if w > 0.0:
+                dq = ca * w * (w * w + 6.0 * w * y0 + 12.0 * y0 * y0) / (w + 2.0 * y0) ** 3
+                dd = 1e-7 * abs(qm) + 1e-15
+                fp += ((series_dp(qm + dd, rho, p) - sq) / dd + r_extra) * dq
+            xn = x - fx / fp
+            if not (nlo <= xn <= nhi):
+                break
+            if abs(xn - x) <= 1e-13 * e:
+                aux[slot] = xn
+                return active_q(s * xn, tau, p)
+        g0 = min(max(xn, nlo), nhi) if nlo < nhi else g0
     d = 1e-3 * g0
     lo = max(0.0, g0 - d)
     hi = min(e, g0 + d)
