@@ -150,7 +150,9 @@ def test_two_hidden_effects_both_found():
     hidden = ["minor_loss", "seal_friction"]
     truth, runs = measured(hidden, {"minor_loss": {"k_minor": 2.5}, "seal_friction": {"f_coulomb_n": 200.0}},
                            seed=31)
-    res = D.diagnose(runs, load_parameter_set("identified"))
+    # two rounds: the question is whether both are found first (a third round would only compile
+    # and fit seven more three-effect kernels)
+    res = D.diagnose(runs, load_parameter_set("identified"), max_effects=2)
     assert set(res["verdict"]["missing"][:2]) == set(hidden), res["verdict"]
     assert math.isclose(res["final_parameters"]["k_minor"], 2.5, rel_tol=0.2)
 

@@ -43,7 +43,7 @@ from types import ModuleType
 from .effects import check_compatible, get_effect
 from .params import ConfigError
 
-KERNEL_VERSION = "22"
+KERNEL_VERSION = "23"
 
 
 def _cache_dir() -> Path:
@@ -265,7 +265,7 @@ def q_of_dp(dp, tau, rho, p, aux):
     return q_of_dp_series(dp, 0.0, tau, rho, p, aux, A_DPB)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@njit(cache=True, error_model="numpy")
 def q_of_dp_series(dp, r_extra, tau, rho, p, aux, slot):
     """Valve flow [m^3/s] at pressure drop dp [Pa] across the valve in series with an extra linear
     resistance r_extra [Pa s/m^3] (0: the valve alone; fluid inertia's implicit step adds I_h/h).
