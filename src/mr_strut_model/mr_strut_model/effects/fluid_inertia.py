@@ -17,10 +17,12 @@ for the loop Q runs round) this is an LC circuit; linearised about a steady flow
 rings at omega0 = sqrt((1/C1 + 1/C2) / I_h), damping ratio zeta = (R/2) sqrt(1/(I_h (1/C1 + 1/C2)))
 with R the valve's incremental resistance: about 250 Hz at beta = 0.3 GPa, v2 = 120 cm^3.
 
-The kernel integrates Q (state ``q_m3_s``) and holds it at zero while the plug holds
-(Karnopp stick at |P2 - P1| <= 2 tau_y la / h).  I_h = 0 switches the effect off: the kernel
-then uses the algebraic valve law, exactly the baseline.  Small non-zero I_h makes the model
-stiff: the RK4 step h must satisfy h R / I_h < 2.8, i.e. I_h > ~2e4 kg/m^4 at 25 us and mu = 0.14.
+The kernel integrates Q (state ``q_m3_s``) at half steps, staggered with the chambers, and
+takes the valve term of (F1) by an L-stable implicit step (``kernel.inertial_flow_step``):
+just after break-away the plug valve's incremental resistance is unbounded, which no explicit
+step survives, and the implicit solve gives Q = 0 exactly while the drive is below the yield
+pressure 2 tau_y la / h (the plug holds).  I_h = 0 switches the effect off: the kernel then uses
+the algebraic valve law, exactly the baseline.
 """
 
 from __future__ import annotations
