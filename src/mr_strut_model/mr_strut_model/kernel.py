@@ -43,7 +43,7 @@ from types import ModuleType
 from .effects import check_compatible, get_effect
 from .params import ConfigError
 
-KERNEL_VERSION = "23"
+KERNEL_VERSION = "24"
 
 
 def _cache_dir() -> Path:
@@ -265,16 +265,13 @@ def q_of_dp(dp, tau, rho, p, aux):
     return q_of_dp_series(dp, 0.0, tau, rho, p, aux, A_DPB)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def q_of_dp_series(dp, r_extra, tau, rho, p, aux, slot):
     """Valve flow [m^3/s] at pressure drop dp [Pa] across the valve in series with an extra linear
     resistance r_extra [Pa s/m^3] (0: the valve alone; fluid inertia's implicit step adds I_h/h).
 
-    The general valve (an effect's active-section law or series drop) is solved for its
-    active-section drop dpa: F(dpa) = dpa + series(Q(dpa)) - |dp| is increasing, F(0) = -|dp|,
-    F(|dp|) >= 0.  The drive changes little between evaluations, so the root is bracketed at
-    +-0.1 % about the last one (aux[slot]; widened 8x until it holds the root) and refined by
-    Illinois: a few iterations where the whole range [0, |dp|] takes dozens."""
+    The closed-form valve (Eq 6, inlined) or the general one (:func:`q_of_dp_general`, a call:
+    inlined at every call site it doubled a kernel's compile time)."""
     if {closed_valve}:
         li = p[P_LI]
         if r_extra != 0.0:  # a linear resistance is a longer inactive section
@@ -282,6 +279,18 @@ def q_of_dp_series(dp, r_extra, tau, rho, p, aux, slot):
         q, w = _valve.q_w_of_dp(dp, tau, p[P_MU], p[P_LA], li, p[P_B], p[P_H], aux[A_W])
         aux[A_W] = w  # warm start of the next evaluation's cubic
         return q
+    return q_of_dp_general(dp, r_extra, tau, rho, p, aux, slot)
+
+
+@njit(cache=True, error_model="numpy")
+def q_of_dp_general(dp, r_extra, tau, rho, p, aux, slot):
+    """:func:`q_of_dp_series` for the general valve.
+
+    The general valve (an effect's active-section law or series drop) is solved for its
+    active-section drop dpa: F(dpa) = dpa + series(Q(dpa)) - |dp| is increasing, F(0) = -|dp|,
+    F(|dp|) >= 0.  The drive changes little between evaluations, so the root is bracketed at
+    +-0.1 % about the last one (aux[slot]; widened 8x until it holds the root) and refined by
+    Illinois: a few iterations where the whole range [0, |dp|] takes dozens."""
     s = 1.0 if dp >= 0.0 else -1.0
     e = abs(dp)
     if e == 0.0:
