@@ -338,12 +338,12 @@ def one_sided(effect_name: str) -> bool:
 def param_scale(ps: ParameterSet, name: str) -> float:
     """Scale for finite differences and for the refit's normalised coordinates (SI unit of name)."""
     decl = all_declarations(ps.effects)[name]
-    for eff in all_effects().values():
-        if eff.strength == name and name in ps.values:
-            nominal = nominal_strength(eff.name)
-            if _sentinel(eff.name):
-                return float(max(abs(nominal), 1e-12))
-            return float(max(abs(nominal - eff.neutral), 1e-12))
+    eff = _effect_of_strength(name)
+    if eff is not None and name in ps.values:
+        nominal = nominal_strength(eff.name)
+        if _sentinel(eff.name):
+            return float(max(abs(nominal), 1e-12))
+        return float(max(abs(nominal - eff.neutral), 1e-12))
     v = abs(ps.values[name])
     if v > 0:
         return float(v)
@@ -353,10 +353,15 @@ def param_scale(ps: ParameterSet, name: str) -> float:
 def _origin(name: str, ps: ParameterSet) -> float:
     """Where ``name``'s trust region is measured from: an effect strength's neutral value (unless
     that is a far 'off' sentinel), else 0 [the parameter's SI unit]."""
-    for eff in all_effects().values():
-        if eff.strength == name and eff.name in ps.effects and not _sentinel(eff.name):
-            return float(eff.neutral)
+    eff = _effect_of_strength(name)
+    if eff is not None and eff.name in ps.effects and not _sentinel(eff.name):
+        return float(eff.neutral)
     return 0.0
+
+
+def _effect_of_strength(name: str):
+    """The effect whose strength parameter is ``name``, or None."""
+    return next((e for e in all_effects().values() if e.strength == name), None)
 
 
 def bounded_step(a: np.ndarray, g: np.ndarray, bound: np.ndarray) -> np.ndarray:
