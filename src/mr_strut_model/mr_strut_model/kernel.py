@@ -43,7 +43,7 @@ from types import ModuleType
 from .effects import check_compatible, get_effect
 from .params import ConfigError
 
-KERNEL_VERSION = "24"
+KERNEL_VERSION = "25"
 
 
 def _cache_dir() -> Path:
@@ -243,20 +243,9 @@ def active_q(dpa, tau, p):
 
 
 @njit(cache=True, error_model="numpy")
-def active_dpa(q, tau, p):
-    return {one("active_dpa", "_valve.dpa_of_q(q, tau, p[P_MU], p[P_LA], p[P_B], p[P_H])", "q, tau, p")}
-
-
-@njit(cache=True, error_model="numpy")
 def series_dp(q, rho, p):
     ri = 12.0 * p[P_MU] * p[P_LI] / (p[P_B] * p[P_H] ** 3)
     return ri * q + {summed("series_dp", "q, rho, p")}
-
-
-@njit(cache=True, error_model="numpy")
-def dp_of_q(q, tau, rho, p):
-    """Total valve pressure drop that drives flow q (inverse map) [Pa]."""
-    return active_dpa(q, tau, p) + series_dp(q, rho, p)
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -280,6 +269,14 @@ def q_of_dp_series(dp, r_extra, tau, rho, p, aux, slot):
         aux[A_W] = w  # warm start of the next evaluation's cubic
         return q
     return q_of_dp_general(dp, r_extra, tau, rho, p, aux, slot)
+
+
+@njit(cache=True, error_model="numpy")
+def valve_residual(x, s, e, r_extra, tau, rho, p):
+    """q_of_dp_general's F at active-section drop x [Pa]: (F [Pa], Q [m^3/s], series drop [Pa])."""
+    qm = active_q(s * x, tau, p)
+    sq = series_dp(qm, rho, p)
+    return x + s * (sq + r_extra * qm) - e, qm, sq
 
 
 @njit(cache=True, error_model="numpy")
@@ -309,9 +306,7 @@ def q_of_dp_general(dp, r_extra, tau, rho, p, aux, slot):
         xn = g0
         for _ in range(12):
             x = xn
-            qm = active_q(s * x, tau, p)
-            sq = series_dp(qm, rho, p)
-            fx = x + s * (sq + r_extra * qm) - e
+            fx, qm, sq = valve_residual(x, s, e, r_extra, tau, rho, p)
             if fx == 0.0:
                 aux[slot] = x
                 return qm
@@ -335,22 +330,18 @@ def q_of_dp_general(dp, r_extra, tau, rho, p, aux, slot):
     d = 1e-3 * g0
     lo = max(0.0, g0 - d)
     hi = min(e, g0 + d)
-    qm = active_q(s * lo, tau, p)
-    flo = lo + s * (series_dp(qm, rho, p) + r_extra * qm) - e
-    qm = active_q(s * hi, tau, p)
-    fhi = hi + s * (series_dp(qm, rho, p) + r_extra * qm) - e
+    flo = valve_residual(lo, s, e, r_extra, tau, rho, p)[0]
+    fhi = valve_residual(hi, s, e, r_extra, tau, rho, p)[0]
     while flo > 0.0 and lo > 0.0:       # F increasing: the root is below lo
         hi, fhi = lo, flo
         d *= 8.0
         lo = max(0.0, g0 - d)
-        qm = active_q(s * lo, tau, p)
-        flo = lo + s * (series_dp(qm, rho, p) + r_extra * qm) - e
+        flo = valve_residual(lo, s, e, r_extra, tau, rho, p)[0]
     while fhi < 0.0 and hi < e:         # ... above hi
         lo, flo = hi, fhi
         d *= 8.0
         hi = min(e, g0 + d)
-        qm = active_q(s * hi, tau, p)
-        fhi = hi + s * (series_dp(qm, rho, p) + r_extra * qm) - e
+        fhi = valve_residual(hi, s, e, r_extra, tau, rho, p)[0]
     side = 0
     mid = 0.5 * (lo + hi)
     for _ in range(200):
@@ -364,8 +355,7 @@ def q_of_dp_general(dp, r_extra, tau, rho, p, aux, slot):
         mid = (lo * fhi - hi * flo) / den if den > 0.0 else 0.5 * (lo + hi)
         if not (lo < mid < hi):
             mid = 0.5 * (lo + hi)
-        qm = active_q(s * mid, tau, p)
-        fm = mid + s * (series_dp(qm, rho, p) + r_extra * qm) - e
+        fm = valve_residual(mid, s, e, r_extra, tau, rho, p)[0]
         if fm == 0.0:
             break
         if fm > 0.0:
@@ -640,7 +630,7 @@ def rhs(y, x, xd, cur, p, dy, aux, kc):
 
 @njit(cache=True, error_model="numpy")
 def rhs_cold(y, x, xd, cur, p, dy, aux, kc):
-    """rhs as a function call, for the call sites off the hot loop."""
+    """rhs as a function call, for the call sites off the hot loop (compiled only if called)."""
     rhs(y, x, xd, cur, p, dy, aux, kc)
 
 
@@ -650,7 +640,9 @@ def run(p, t, x, xd, cur, n_sub, y, aux, out):
 
     y and aux hold the state at t[0] on entry and at t[-1] on return.  The evaluation that
     gives sample i's outputs is also the first RK4 stage of the next step (same state, time
-    and inputs), so a sample costs 4 n_sub evaluations.
+    and inputs), so a sample costs 4 n_sub evaluations.  Every evaluation goes through the one
+    inlined rhs call in the stage loop: each inlined copy of rhs costs numba more than a second
+    of compile time per effect combination, and a called rhs runs ~17 % slower.
     """
     n = t.shape[0]
     ns = N_STATE
@@ -676,49 +668,57 @@ def run(p, t, x, xd, cur, n_sub, y, aux, out):
         hw[j, 6] = -6 * u2 + 6 * u
         hw[j, 7] = 3 * u2 - 2 * u
         hw[j, 8] = u
-    rhs_cold(y, x[0], xd[0], cur[0], p, dy, aux, kc)
-    for j in range(N_OUT):
-        out[0, j] = aux[A_OUT + j]
-    for i in range(n - 1):
-        dt = t[i + 1] - t[i]
-        hstep = dt / n_sub
+    for i in range(n):
+        last = i == n - 1
         x0 = x[i]
-        x1 = x[i + 1]
-        v0 = xd[i] * dt
-        v1 = xd[i + 1] * dt
         c0 = cur[i]
-        c1 = cur[i + 1]
-        xs = x0
-        xds = xd[i]
-        cs = c0
-        for s in range(n_sub):
-            if INERTIA and inertance(p) > 0.0:
-                if s > 0:  # the pressures at the substep's start (s = 0: the output evaluation's)
-                    xs = hw[2 * s, 0] * x0 + hw[2 * s, 1] * v0 + hw[2 * s, 2] * x1 + hw[2 * s, 3] * v1
-                    xds = (hw[2 * s, 4] * x0 + hw[2 * s, 5] * v0 + hw[2 * s, 6] * x1 + hw[2 * s, 7] * v1) / dt
-                    cs = c0 + (c1 - c0) * hw[2 * s, 8]
-                    rhs(y, xs, xds, cs, p, dy, aux, kc)
-                q_old = y[KQ]
-                inertial_flow_step(y, p, aux, hstep)
-                if CONSTANT_DENSITY:
-                    rhs(y, xs if s > 0 else x0, xds if s > 0 else xd[i], cs if s > 0 else c0, p, dy, aux, kc)
-                else:
-                    # the chambers' pressures do not depend on Q: only the mass flow changes
-                    dq = y[KQ] - q_old
-                    dy[S_M1] += aux[A_RHO2] * dq
-                    dy[S_M2] -= aux[A_RHO2] * dq
-                    aux[A_OUT + O_Q] += dq
+        if last:  # only the output evaluation at the last sample
+            dt = 1.0
+            x1 = x0
+            v0 = 0.0
+            v1 = 0.0
+            c1 = c0
+            n_sub_i = 1
+        else:
+            dt = t[i + 1] - t[i]
+            x1 = x[i + 1]
+            v0 = xd[i] * dt
+            v1 = xd[i + 1] * dt
+            c1 = cur[i + 1]
+            n_sub_i = n_sub
+        hstep = dt / n_sub
+        for s in range(n_sub_i):
             for stage in range(4):
                 if stage == 0:
                     for j in range(ns):
                         ys[j] = y[j]
-                if stage > 0 or (s > 0 and not (INERTIA and inertance(p) > 0.0)):
-                    # (stage 0 of s = 0, or of any s with inertia: dy is already at this state)
+                if s == 0 and stage == 0:  # the sample itself: its inputs exactly
+                    xs = x0
+                    xds = xd[i]
+                    cs = c0
+                else:
                     ju = 2 * s + (0 if stage == 0 else (2 if stage == 3 else 1))
                     xs = hw[ju, 0] * x0 + hw[ju, 1] * v0 + hw[ju, 2] * x1 + hw[ju, 3] * v1
                     xds = (hw[ju, 4] * x0 + hw[ju, 5] * v0 + hw[ju, 6] * x1 + hw[ju, 7] * v1) / dt
                     cs = c0 + (c1 - c0) * hw[ju, 8]
-                    rhs(ys, xs, xds, cs, p, dy, aux, kc)
+                rhs(ys, xs, xds, cs, p, dy, aux, kc)
+                if s == 0 and stage == 0:
+                    for j in range(N_OUT):
+                        out[i, j] = aux[A_OUT + j]
+                    if last:
+                        break
+                if stage == 0 and INERTIA and inertance(p) > 0.0:
+                    # the flow's half step, with the pressures of this evaluation (substep start)
+                    q_old = y[KQ]
+                    inertial_flow_step(y, p, aux, hstep)
+                    if CONSTANT_DENSITY:
+                        rhs_cold(y, xs, xds, cs, p, dy, aux, kc)
+                    else:
+                        # the chambers' pressures do not depend on Q: only the mass flow changes
+                        dq = y[KQ] - q_old
+                        dy[S_M1] += aux[A_RHO2] * dq
+                        dy[S_M2] -= aux[A_RHO2] * dq
+                        aux[A_OUT + O_Q] += dq
                 if stage < 3:
                     a = hstep if stage == 2 else 0.5 * hstep
                     for j in range(ns):
@@ -727,9 +727,6 @@ def run(p, t, x, xd, cur, n_sub, y, aux, out):
                 else:
                     for j in range(ns):
                         y[j] = y[j] + hstep / 6.0 * (kk[j] + 2.0 * kk[ns + j] + 2.0 * kk[2 * ns + j] + dy[j])
-        rhs(y, x1, xd[i + 1], c1, p, dy, aux, kc)
-        for j in range(N_OUT):
-            out[i + 1, j] = aux[A_OUT + j]
 '''
     return src
 
