@@ -579,7 +579,7 @@ def inertial_flow_step(y, p, aux, h):
 
 @njit(cache=True, error_model="numpy", inline="always")
 def rhs(y, x, xd, cur, p, dy, aux, kc):
-    """dy/dt of the strut; writes the algebraic outputs to aux[A_OUT:]; kc from constants()."""
+    """dy/dt of the strut; writes the algebraic outputs but the force to aux[A_OUT:]; kc from constants()."""
     a2i = p[P_A2I]
     a1o = p[P_A1O]
     v2 = p[P_V20] - a2i * x
@@ -618,10 +618,8 @@ def rhs(y, x, xd, cur, p, dy, aux, kc):
         dy[S_M2] = -mdot
         mass = m1 + m2
     dy[S_TAU] = _ys.dtau_dt(tau, cur, p)
-{gas_deriv}    force = dp * a2i + (p1 - p[P_PATM]) * a1o + extra_force(x, xd, p)
-    aux[A_OUT + O_P2] = p2
+{gas_deriv}    aux[A_OUT + O_P2] = p2
     aux[A_OUT + O_P1] = p1
-    aux[A_OUT + O_FORCE] = force
     aux[A_OUT + O_TAU] = tau
     aux[A_OUT + O_Q] = qt
     aux[A_OUT + O_VA] = va
@@ -703,6 +701,11 @@ def run(p, t, x, xd, cur, n_sub, y, aux, out):
                     cs = c0 + (c1 - c0) * hw[ju, 8]
                 rhs(ys, xs, xds, cs, p, dy, aux, kc)
                 if s == 0 and stage == 0:
+                    # the force (Eq 1 and any effect's extra force) is an output only: the rig
+                    # prescribes x, so it is computed here, not in each of the 4 n_sub evaluations
+                    p1o = aux[A_OUT + O_P1]
+                    aux[A_OUT + O_FORCE] = ((aux[A_OUT + O_P2] - p1o) * p[P_A2I] + (p1o - p[P_PATM]) * p[P_A1O]
+                                           + extra_force(x0, xd[i], p))
                     for j in range(N_OUT):
                         out[i, j] = aux[A_OUT + j]
                     if last:
