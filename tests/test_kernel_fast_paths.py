@@ -55,6 +55,23 @@ def test_gas_law_and_chamber_volumes_hold_to_round_off():
     assert np.ptp(pr.p_gas_pa) > 1e5 and np.max(np.abs(pr.q_m3_s)) > 1e-5  # the test moves the strut
 
 
+def test_series_gas_solve_follows_a_moving_gas_constant():
+    """With heat exchange C = P1 va^n is a state; the series solve rescales P1 at the kept root by
+    C / C_last.  ln(P1 va^n) from the outputs must follow (G2), d ln C/dt = (Pa0 va0/(P1 va) - 1)/tau,
+    integrated by the trapezoid rule (error ~1e-9 here), where a stale C would lag by ~1e-4."""
+    ps = load_parameter_set("identified", effects=["gas_heat_transfer"])
+    ps.set("tau_th_s", 0.05)
+    t, x, xd, cur = _sinusoid(0.6, f_hz=3.0)
+    pr = StrutModel(ps).simulate(t, x, xd, cur)
+    n = ps["m_poly"]
+    p1 = pr.p_gas_pa + ps["p_atm_pa"]
+    ln_c = np.log(p1) + n * np.log(pr.va_m3)
+    rate = (ps.pa0_abs_pa() * ps["va0_m3"] / (p1 * pr.va_m3) - 1.0) / 0.05
+    integral = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t))])
+    assert np.ptp(ln_c) > 1e-2  # the heat exchange really moves C
+    np.testing.assert_allclose(ln_c - ln_c[0], integral, rtol=0, atol=2e-7)
+
+
 def test_chunked_simulator_equals_one_simulate_call():
     """State and the kernel's caches carried over: chunks of 1..997 samples give the long run."""
     t, x, xd, cur = _sinusoid(0.4)

@@ -127,7 +127,9 @@ def generate_source(effects: tuple[str, ...], form: str) -> str:
     # gas-volume Newton iteration can use; an effect's equation of state is called as it is
     base_eos = not any(h in hooks for h in ("eos_p", "eos_rho", "eos_beta"))
     gas_c_const = "gas_constant" not in hooks
-    fast_va = base_eos and gas_c_const
+    # the series solve of the gas volume needs the baseline equation of state; a gas constant that
+    # is a state (heat exchange) only rescales P1 at the kept root
+    fast_va = base_eos
     if base_eos:
         inv_rho_body = """    irb = aux[A_IRB]
     z = (aux[A_PB] - p1) * kc[KC_IBETA]
@@ -179,7 +181,8 @@ A_NCH = A_W + 8
 A_RHO2 = A_W + 9    # chamber-2 density of the last evaluation [kg/m^3] (fluid inertia's valve solve)
 A_DPA = A_W + 10    # active-section pressure drop of fluid inertia's last valve solve [Pa] (warm start)
 A_DPB = A_W + 11    # ... of the algebraic valve law's last solve [Pa] (warm start)
-N_AUX = A_W + 12
+A_CL = A_W + 12     # gas constant C at the last root aux[A_VA] (when C is a state) [Pa m^(3n)]
+N_AUX = A_W + 13
 # run-time constants (computed once per run): gas constant C (of P va^n = C, unless an effect
 # makes it a state), exponent n, 1 / beta, and the binomial series of (1 + d)^-n to d^6
 KC_C = 0
@@ -476,9 +479,10 @@ def solve_va_newton(m1, vt1, c, n, p, aux, kc, va):
 def solve_va(m1, vt1, c, n, p, aux, kc):
     """solve_va_newton from the last evaluation's root aux[A_VA]; returns (va, P1(va)).
 
-    Baseline gas law and equation of state: P1 and 1/rho at the last root are kept (aux[A_P1L],
-    aux[A_RL]; recomputed from the Taylor bases every 32nd evaluation, which bounds their
-    round-off drift), so the first Newton step costs no series evaluation.  With x = va/va0 - 1
+    Baseline equation of state: P1 and 1/rho at the last root are kept (aux[A_P1L], aux[A_RL];
+    recomputed from the Taylor bases every 32nd evaluation, which bounds their round-off drift),
+    so the first Newton step costs no series evaluation (with C a state, P1 is rescaled by
+    C / C_last and 1/rho is a Taylor evaluation).  With x = va/va0 - 1
     the residual is a power series, f = f0 + va0 x + v1 (exp(k (1 - (1 + x)^-n)) - 1) with
     k = P1/beta, v1 = m1/rho; taken to x^4 (truncation ~ k x^5 v1, below 1e-19 va for |x| <= 1e-4),
     the certifying second Newton step is polynomial.  Same stopping rule as solve_va_newton (a
@@ -489,8 +493,14 @@ def solve_va(m1, vt1, c, n, p, aux, kc):
         return solve_va_newton(m1, vt1, c, n, p, aux, kc, va)
     cnt = aux[A_NCH]
     if aux[A_P1L] > 0.0 and cnt < 32.0:
-        p1 = aux[A_P1L]
-        r = aux[A_RL]
+        if {gas_c_const}:
+            p1 = aux[A_P1L]
+            r = aux[A_RL]
+        else:
+            # C has moved since the last root (an effect's state, e.g. heat exchange): at the same
+            # va, P1 = C va^-n scales with C, and 1/rho comes from its Taylor base
+            p1 = aux[A_P1L] * (c / aux[A_CL])
+            r = inv_rho(p1, p, aux, kc)
         cnt += 1.0
     else:
         p1 = c * gas_g(va, aux, kc)
@@ -531,6 +541,7 @@ def solve_va(m1, vt1, c, n, p, aux, kc):
     aux[A_P1L] = p1n
     aux[A_RL] = rn
     aux[A_NCH] = cnt
+    aux[A_CL] = c
     return va_new, p1n
 
 
