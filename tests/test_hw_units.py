@@ -284,6 +284,8 @@ def test_nodes_refuse_bad_input_with_one_line(tmp_path):
         (["mr_strut_hw.hw_node", "--ros-args", "-p", "backend:=fpga"], "unknown backend 'fpga'"),
         (["mr_strut_hw.hw_node", "--ros-args", "-p", "sample_rate_hz:=fast"], "sample_rate_hz"),
         (["mr_strut_hw.hw_node", "--ros-args", "-p", "i_max_a:=50.0"], "i_max_a"),
+        (["mr_strut_hw.hw_node", "--ros-args", "-p", "backend:=nidaq", "-p", "lockstep:=true"],
+         "lockstep: only the sim backend"),
         (["mr_strut_hw.recorder_node", "--ros-args", "-p", f"bag_path:={bag}"], "exists already"),
         (["mr_strut_hw.campaign", "--out", str(bag)], "refusing to overwrite"),
         (["mr_strut_hw.campaign", "--out", str(tmp_path / "new"), "--tests", "nope"], "unknown test"),

@@ -4,6 +4,13 @@ The hw node runs the paper's 0.03 m/s constant-velocity compression (protocol
 quasi_steady_v0.03_i0.5, current from the topic); the controller tracks a 20 Hz pressure-drop
 sine with and without the lag compensation.  Asserts the tracking-error RMS ratio and that the
 current never left [0, i_max].
+
+By default the twin runs in lockstep (``lockstep: true``): it waits for the controller's
+command after each frame, so the loop's transport delay is exactly one frame (2 ms) however
+busy the machine is, and the comparison measures the control design, not the scheduler.  In
+real time (``MR_STRUT_LIVE_CLOSED_LOOP=1``) the same loop also carries the DDS and Python
+latency of three nodes on two cores (several ms, varying from run to run), which the lag
+compensation does not model -- bench/bench_latency.py measures that latency.
 """
 
 from __future__ import annotations
@@ -15,22 +22,17 @@ import pytest
 import yaml
 from test_live_common import ROOT, NodeProc, Recorder, domain_id, hw_params, lifecycle, module_proc, ros_env, wait_graph
 
-# Separate processes over DDS on a 2-core machine: discovery and scheduling jitter can starve a
-# run; a timing miss is retried, a wrong result fails every attempt.
-pytestmark = [
-    pytest.mark.flaky(reruns=3, reruns_delay=2),
-    # Opt-in: with the twin, observer, controller and this test's recorder on two cores, the loop's
-    # latency (and with it the RMS ratio) depends on what else the machine runs; it passes on a
-    # quiet machine and failed under load.  Issue 5 stays open until it holds everywhere.
-    pytest.mark.skipif(os.environ.get("MR_STRUT_LIVE_CLOSED_LOOP") != "1",
-                       reason="set MR_STRUT_LIVE_CLOSED_LOOP=1 on a quiet machine (timing-sensitive)"),
-]
+# Separate processes over DDS on a 2-core machine: discovery can starve a start-up; a timing
+# miss is retried, a wrong result fails every attempt.
+pytestmark = [pytest.mark.flaky(reruns=2, reruns_delay=2)]
+REALTIME = pytest.mark.skipif(os.environ.get("MR_STRUT_LIVE_CLOSED_LOOP") != "1",
+                              reason="set MR_STRUT_LIVE_CLOSED_LOOP=1 on a quiet machine (timing-sensitive)")
 
 STATUS = ("time_s", "sample_index", "dp_ref_pa", "dp_meas_pa", "tau_target_pa", "tau_cmd_pa",
           "current_cmd_a", "saturation", "cavitation_guard", "safe", "q_m3_s")
 
 
-def _run(tmp_path, offset: int, lag_comp: bool) -> dict[str, np.ndarray]:
+def _run(tmp_path, offset: int, lag_comp: bool, lockstep: bool) -> dict[str, np.ndarray]:
     env = ros_env(offset)
     cfg = yaml.safe_load((ROOT / "src/mr_strut_controller/config/controller.yaml").read_text())
     # control quality is measured here (the timeout itself in test_live_safety): a loaded 2-core
@@ -39,6 +41,8 @@ def _run(tmp_path, offset: int, lag_comp: bool) -> dict[str, np.ndarray]:
     # 20 samples per frame (500 control periods per second): three Python nodes and the twin share
     # two cores here; at 1 kHz of messages the observer falls behind whenever the machine is busy
     cfg.update(mode="dp_tracking", stale_timeout_s=1.0, dp_reference=ref, lag_horizon_s=2e-3)
+    if lockstep:  # data time runs behind the wall clock: frame age says nothing about staleness
+        cfg.update(max_frame_age_s=60.0)
     cfg_path = tmp_path / f"ctl_{offset}.yaml"
     cfg_path.write_text(yaml.safe_dump(cfg))
     tag = "on" if lag_comp else "off"
@@ -52,7 +56,7 @@ def _run(tmp_path, offset: int, lag_comp: bool) -> dict[str, np.ndarray]:
         obs.wait_for("observer ready")
         ctl.wait_for("controller ready")
         params = hw_params(tmp_path / f"hw_{tag}.yaml", protocol="quasi_steady_v0.03_i0.5", autostart="",
-                           exit_when_done=True, frame_samples=20)
+                           exit_when_done=True, frame_samples=20, lockstep=lockstep)
         hw = NodeProc([str(ROOT / ".venv/bin/python"), "-m", "mr_strut_hw.hw_node", "--ros-args",
                        "--params-file", str(params)], env, tmp_path / f"hw_{tag}.log")
         hw.wait_for("ready")
@@ -72,8 +76,8 @@ def _run(tmp_path, offset: int, lag_comp: bool) -> dict[str, np.ndarray]:
     return {"daq": daq, "status": st}
 
 
-def test_closed_loop_lag_compensation_on_the_twin(tmp_path):
-    res = {c: _run(tmp_path, 11 + int(c), c) for c in (True, False)}
+def _rms_ratio(tmp_path, lockstep: bool) -> float:
+    res = {c: _run(tmp_path, 11 + int(c), c, lockstep) for c in (True, False)}
     rms = {}
     for comp, r in res.items():
         daq, st = r["daq"], r["status"]
@@ -96,6 +100,15 @@ def test_closed_loop_lag_compensation_on_the_twin(tmp_path):
         # what the hw applied (DAQ current_cmd_a) is within limits as well
         assert np.all(daq[5] >= 0.0) and np.all(daq[5] <= 2.39 + 1e-12)
     ratio = rms[True] / rms[False]
-    print(f"live closed loop, 20 Hz dP sine at 0.03 m/s: RMS with {rms[True]:.0f} Pa, without "
-          f"{rms[False]:.0f} Pa, ratio {ratio:.3f}")
-    assert ratio < 0.75
+    print(f"live closed loop ({'lockstep' if lockstep else 'real time'}), 20 Hz dP sine at 0.03 m/s: "
+          f"RMS with {rms[True]:.0f} Pa, without {rms[False]:.0f} Pa, ratio {ratio:.3f}")
+    return ratio
+
+
+def test_closed_loop_lag_compensation_on_the_twin_in_lockstep(tmp_path):
+    assert _rms_ratio(tmp_path, lockstep=True) < 0.75
+
+
+@REALTIME
+def test_closed_loop_lag_compensation_on_the_twin_in_real_time(tmp_path):
+    assert _rms_ratio(tmp_path, lockstep=False) < 0.75

@@ -9,6 +9,7 @@
     truth_config: truth_default.yaml  # sim: truth + sensor model (name in share/mr_strut_hw/config, or a path)
     ideal_sensor: false               # sim: bypass the sensor model (no noise, no quantisation)
     realtime: true                    # sim: pace by the wall clock; false = as fast as possible
+    lockstep: false                   # sim: wait for each frame's command (deterministic closed-loop tests)
     nidaq_config: nidaq.yaml          # nidaq: channel map and scaling
     protocol: hold                    # actuator demand: hold | a campaign test name (see mr_strut_hw.protocols)
     hold_x_m: 0.0                     # position held by the 'hold' protocol [m]

@@ -63,6 +63,9 @@ PARAMETERS: dict[str, tuple[Any, str, tuple[float, float] | None]] = {
     "truth_config": ("truth_default.yaml", "sim: truth + sensor config (share/mr_strut_hw/config name or path)", None),
     "ideal_sensor": (False, "sim: bypass the sensor model (no noise, no quantisation)", None),
     "realtime": (True, "sim: pace by the wall clock (false: as fast as possible)", None),
+    "lockstep": (False, "sim, active: after each frame wait for the controller's command (up to "
+                        "watchdog_timeout_s) before the next frame -- a one-frame command delay whatever "
+                        "the machine's load; implies realtime false", None),
     "nidaq_config": ("nidaq.yaml", "nidaq: channel map and scaling (share/mr_strut_hw/config name or path)", None),
     "protocol": ("hold", "actuator demand: 'hold' or a campaign test name (mr_strut_hw.protocols)", None),
     "hold_x_m": (0.0, "position held by the 'hold' protocol [m]", (-0.1, 0.1)),
@@ -112,6 +115,7 @@ class HwNode(LifecycleNode):
         self._running = threading.Event()
         self._fault_gc = self.create_guard_condition(self._on_fault_in_executor)
         self._pending_faults: list[Fault] = []
+        self._answered = threading.Event()  # lockstep: a command arrived since the last frame
         self._pub_lock = threading.Lock()
         self.exit_requested = threading.Event()
         # Endpoints live as long as the node (subscribers stay matched across configure/cleanup);
@@ -142,6 +146,9 @@ class HwNode(LifecycleNode):
                                 f"{', '.join(CURRENT_SOURCES)}")
         if c["autostart"] not in ("", "inactive", "active"):
             raise HwConfigError(f"parameter autostart: '{c['autostart']}' is not '', 'inactive' or 'active'")
+        if c["lockstep"] and c["backend"] != "sim":
+            raise HwConfigError("parameter lockstep: only the sim backend can wait for commands (real "
+                                "hardware runs on its own clock)")
         if not c["x_min_m"] < c["x_max_m"]:
             raise HwConfigError("parameters x_min_m / x_max_m: x_min_m must be below x_max_m")
         by_name(c["protocol"], c["sample_rate_hz"], c["hold_x_m"])  # unknown test names refused here
@@ -156,7 +163,7 @@ class HwNode(LifecycleNode):
         c = self.cfg
         if c["backend"] == "sim":
             return make_backend("sim", truth=c["truth_config"], sample_rate_hz=c["sample_rate_hz"],
-                                frame_samples=c["frame_samples"], realtime=c["realtime"],
+                                frame_samples=c["frame_samples"], realtime=c["realtime"] and not c["lockstep"],
                                 ideal_sensor=c["ideal_sensor"])
         return make_backend("nidaq", nidaq_config=c["nidaq_config"], sample_rate_hz=c["sample_rate_hz"],
                             frame_samples=c["frame_samples"])
@@ -243,6 +250,7 @@ class HwNode(LifecycleNode):
             return  # inactive: commands are ignored, the coil stays at 0 A
         value = msg.data
         applied = self.supervisor.command(value, time.monotonic())
+        self._answered.set()
         if math.isnan(value) or applied != value:
             self.get_logger().warn(f"current/command {value!r} A clamped to {applied:g} A "
                                    f"(limit [0, {self.supervisor.limits.i_max_a:g}] A)",
@@ -283,8 +291,13 @@ class HwNode(LifecycleNode):
             if block.shape[1] != dims[1][1]:
                 dims, _ = pack(DAQ_CHANNELS, block)
                 layout_dims = [MultiArrayDimension(label=lab, size=size, stride=stride) for lab, size, stride in dims]
+            self._answered.clear()
             self._publish_block(block, layout_dims, frame % every == 0)
             frame += 1
+            if c["lockstep"] and self.supervisor.enabled:
+                # the twin's clock stops until the loop has answered this frame; a silent
+                # controller costs one watchdog timeout, after which the watchdog has tripped
+                self._answered.wait(c["watchdog_timeout_s"])
             if faults:
                 self._report_faults(faults)
             if c["exit_when_done"] and acq.protocol.done:
