@@ -46,7 +46,6 @@ def cpu_s(pid: int) -> float:
 def rig(duration_s: float, out: str) -> None:
     """The hw-node stand-in: publish frames at 1 kHz, record commands and status."""
     import rclpy
-    from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import Float64, Float64MultiArray
 
     from mr_strut_model import excitation, frames
@@ -70,7 +69,9 @@ def rig(duration_s: float, out: str) -> None:
         b = frames.unpack(msg_dims(m), msg_data(m))
         status.append((time.time(), float(b.data[0, -1]), float(b.data[1, -1])))
     node.create_subscription(Float64MultiArray, "controller/status", on_status, FRAMES_QOS)
-    ex = SingleThreadedExecutor()
+    from mr_strut_model.observer_node import make_executor
+
+    ex = make_executor()  # the nodes' executor, so that the stand-in costs what the hw node does
     ex.add_node(node)
     stop = threading.Event()
     th = threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.05) for _ in iter(stop.is_set, True)])
@@ -132,10 +133,18 @@ def echo() -> None:
         row[0, 0], row[1, 0] = b.data[0, -1], b.data[1, -1]
         st.publish(block_msg(STATUS_CHANNELS, row))
     node.create_subscription(Float64MultiArray, "daq/frames", cb, FRAMES_QOS)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, rclpy.executors.ExternalShutdownException):
-        pass
+    import signal
+
+    from mr_strut_model.observer_node import make_executor
+
+    stop = threading.Event()
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    ex = make_executor()  # the nodes' executor: the floor they could reach
+    ex.add_node(node)
+    while not stop.is_set():
+        ex.spin_once(timeout_sec=0.05)
+    ex.shutdown()
     rclpy.try_shutdown()
 
 

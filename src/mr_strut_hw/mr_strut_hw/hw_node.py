@@ -53,6 +53,7 @@ P_ATM_PA = 101325.0  # FluidPressure is absolute: gauge + atmosphere (physics.md
 # behind (a recorder on a loaded PC) still gets every frame, and the publisher never blocks.
 FRAMES_QOS = QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE)
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+FAULT_POLL_S = 0.02  # the lifecycle follows a fault within this (the coil is at 0 A at once)
 
 # name: (default, description, range) -- the type is the default's type
 PARAMETERS: dict[str, tuple[Any, str, tuple[float, float] | None]] = {
@@ -113,7 +114,9 @@ class HwNode(LifecycleNode):
         self.acq: Acquisition | None = None
         self._thread: threading.Thread | None = None
         self._running = threading.Event()
-        self._fault_gc = self.create_guard_condition(self._on_fault_in_executor)
+        # faults found in the acquisition thread (coil already at 0 A there) are taken through the
+        # lifecycle by the executor; polled, since the EventsExecutor takes no guard conditions
+        self.create_timer(FAULT_POLL_S, self._on_fault_in_executor)
         self._pending_faults: list[Fault] = []
         self._answered = threading.Event()  # lockstep: a command arrived since the last frame
         self._pub_lock = threading.Lock()
@@ -339,7 +342,6 @@ class HwNode(LifecycleNode):
         for f in faults:
             self.get_logger().error(f"FAULT {f.message} at sample {f.sample_index}: coil at 0 A")
         self._pending_faults.extend(faults)
-        self._fault_gc.trigger()
 
     def _on_fault_in_executor(self) -> None:
         """Runs in the executor: take the node through ErrorProcessing (0 A, stop) to unconfigured."""
