@@ -108,12 +108,13 @@ def bench_realtime(duration_s: float) -> None:
     shutil.rmtree(tmp, ignore_errors=True)
 
 
-def bench_campaign() -> None:
-    from mr_strut_hw.campaign import REFERENCE_TRUTH, run_fast
+def bench_campaign(truth_spec: str) -> float:
+    """Campaign generation with this truth; returns the best wall-clock real-time factor."""
+    from mr_strut_hw.campaign import run_fast
     from mr_strut_hw.protocols import campaign_protocols
     from mr_strut_hw.twin import load_truth, make_model
 
-    truth = load_truth(REFERENCE_TRUTH)
+    truth = load_truth(truth_spec)
     model = make_model(truth)
     protos = campaign_protocols()
     rig_s = sum(p.duration_s for p in protos)
@@ -142,14 +143,14 @@ def bench_campaign() -> None:
         tmp = Path(tempfile.mkdtemp())
         ra0, rc0, t0 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN), \
             time.perf_counter()
-        run_fast(names, REFERENCE_TRUTH, tmp, jobs, 1e4, 10, 1.7e9, False, quiet=True)
+        run_fast(names, truth_spec, tmp, jobs, 1e4, 10, 1.7e9, False, quiet=True)
         ra1, rc1, t1 = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN), \
             time.perf_counter()
         cpu = sum((b.ru_utime + b.ru_stime) - (a.ru_utime + a.ru_stime) for a, b in ((ra0, ra1), (rc0, rc1)))
         out[jobs] = (t1 - t0, cpu)
         shutil.rmtree(tmp, ignore_errors=True)
-    print(f"campaign generation, reference truth ({', '.join(truth.params.effects)}), {len(protos)} tests, "
-          f"{rig_s:.2f} s of rig time:")
+    effects = ", ".join(truth.params.effects) or "no effects"
+    print(f"campaign generation, {truth_spec} ({effects}), {len(protos)} tests, {rig_s:.2f} s of rig time:")
     print(f"  baseline bare model.simulate    {rig_s / base_wall:6.1f}x real time (wall), "
           f"{rig_s / max(base_cpu, 1e-9):6.1f}x per CPU second")
     for batch, (wall, cpu) in inproc.items():
@@ -163,6 +164,7 @@ def bench_campaign() -> None:
     print(f"  fast path / bare model (1 process, CPU): {(rig_s / out[1][1]) / (rig_s / base_cpu):.2f}; "
           f"target >= 50x real time -> {'PASS' if best >= 50 else 'FAIL'} (best {best:.1f}x)")
     print(f"  machine load average during the run: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
+    return best
 
 
 def main() -> int:
@@ -172,7 +174,13 @@ def main() -> int:
     a = ap.parse_args()
     if not a.skip_realtime:
         bench_realtime(a.duration)
-    bench_campaign()
+    # the campaign command's default truth (the paper's model), then the reference bags' truth with
+    # its four effects (minor loss's general valve solve, fluid inertia's implicit flow step, the
+    # gas heat-transfer state, seal friction)
+    from mr_strut_hw.campaign import REFERENCE_TRUTH
+
+    for spec in ("truth_default.yaml", REFERENCE_TRUTH):
+        bench_campaign(spec)
     return 0
 
 

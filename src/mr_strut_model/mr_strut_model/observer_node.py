@@ -163,6 +163,7 @@ class ObserverNode(Node):
         self._pending: list[Float64MultiArray] = []
         self._cv = threading.Condition()
         self._lock = threading.Lock()  # the Observer: worker vs diagnostics
+        self._diag_snapshot: tuple[dict[str, float], dict[str, Any]] = ({}, dict(self.obs.counts))
         self._closing = False
         self._worker = threading.Thread(target=self._work, name="observer_worker", daemon=True)
         self._worker.start()
@@ -202,11 +203,19 @@ class ObserverNode(Node):
         self._worker.join(5.0)
 
     def _diagnostics(self) -> None:
-        with self._lock:
-            fit = self.obs.fit.fit_percent()
-            c = dict(self.obs.counts)
+        # never wait for the worker: a long backlog batch would stall the executor (and with it
+        # SIGINT handling) for as long as the batch runs; report the last snapshot instead
+        if self._lock.acquire(blocking=False):
+            try:
+                self._diag_snapshot = (self.obs.fit.fit_percent(), dict(self.obs.counts))
+            finally:
+                self._lock.release()
+        fit, c = self._diag_snapshot
+        with self._cv:
+            backlog = len(self._pending)
         values: dict[str, Any] = {f"fit_{ch}_pct": f"{v:.2f}" for ch, v in fit.items()}
         values.update({k: v for k, v in c.items()})
+        values["backlog_frames"] = backlog
         values.update({"params": self.cfg.params, "effects": ",".join(self.cfg.effects) or "none",
                        "last_error": self.obs.last_error})
         bad = c["bad_frames"] + c["out_of_order"] + c["nan_samples"]
