@@ -135,6 +135,9 @@ def _loaded(truth_spec: str, ideal: bool) -> tuple[TruthConfig, Any]:
         truth = load_truth(truth_spec)
         model = make_model(truth)
         model.warm_up()
+        from mr_strut_model.bagio import preload_writer
+
+        preload_writer()
         _TRUTHS[(truth_spec, ideal)] = (truth, model)
     return _TRUTHS[(truth_spec, ideal)]
 

@@ -1668,6 +1668,13 @@ def _atomic_json(path: Path, data: Mapping[str, Any]) -> None:
     os.replace(tmp, path)
 
 
+def preload_writer() -> None:
+    """Import what :class:`BagWriter` needs now: rosbags' Jazzy typestore generates ~190 message
+    dataclasses on first use (~0.4 s), which forked campaign workers then inherit instead of each
+    paying for it."""
+    get_typestore(Stores.ROS2_JAZZY)
+
+
 class BagWriter:
     """Write a rosbag2 bag: metadata version 9, MCAP storage, zstd chunk compression.
 
