@@ -8,6 +8,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 from mr_strut_hw.testing import ROOT, Proc, domain_id, ros_env
@@ -48,6 +49,10 @@ def test_installed_executables_start_and_stop(tmp_path):
     try:
         hw.wait_for("active: current commands accepted")
         rec.wait_for("recording")
+        # still acquiring a moment later: a second autostart (a timer expiry the executor had
+        # queued while configure ran) once tried to configure the active node and killed it
+        time.sleep(1.0)
+        assert hw.p.poll() is None and "Exception in" not in hw.text(), hw.text()[-2000:]
     finally:
         rc_hw, rc_rec = hw.stop(), rec.stop()
     assert rc_hw == 0 and "shut down: coil at 0 A" in hw.text(), hw.text()[-2000:]

@@ -172,7 +172,11 @@ class HwNode(LifecycleNode):
                             frame_samples=c["frame_samples"])
 
     def _autostart(self) -> None:
+        # once only: the EventsExecutor may still run an expiry queued while configure was busy
+        if self._autostart_timer is None:
+            return
         self.destroy_timer(self._autostart_timer)
+        self._autostart_timer = None
         if self.trigger_configure() == TransitionCallbackReturn.SUCCESS and self.cfg["autostart"] == "active":
             self.trigger_activate()
 
