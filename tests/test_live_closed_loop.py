@@ -6,8 +6,10 @@ sine with and without the lag compensation.  Asserts the tracking-error RMS rati
 current never left [0, i_max].
 
 By default the twin runs in lockstep (``lockstep: true``): it waits for the controller's
-command after each frame, so the loop's transport delay is exactly one frame (2 ms) however
-busy the machine is, and the comparison measures the control design, not the scheduler.  In
+command after each frame, and the controller answers each frame with the observer's state for
+that same sample (``wait_for_state: true``), so the loop's transport delay is exactly one frame
+(2 ms) however busy the machine is, and the comparison measures the control design, not the
+scheduler.  In
 real time (``MR_STRUT_LIVE_CLOSED_LOOP=1``) the same loop also carries the DDS and Python
 latency of three nodes on two cores (several ms, varying from run to run), which the lag
 compensation does not model -- bench/bench_latency.py measures that latency.
@@ -21,6 +23,8 @@ import numpy as np
 import pytest
 import yaml
 from test_live_common import ROOT, NodeProc, Recorder, domain_id, hw_params, lifecycle, module_proc, ros_env, wait_graph
+
+from mr_strut_model import frames
 
 # Separate processes over DDS on a 2-core machine: discovery can starve a start-up; a timing
 # miss is retried, a wrong result fails every attempt.
@@ -41,8 +45,9 @@ def _run(tmp_path, offset: int, lag_comp: bool, lockstep: bool) -> dict[str, np.
     # 20 samples per frame (500 control periods per second): three Python nodes and the twin share
     # two cores here; at 1 kHz of messages the observer falls behind whenever the machine is busy
     cfg.update(mode="dp_tracking", stale_timeout_s=1.0, dp_reference=ref, lag_horizon_s=2e-3)
-    if lockstep:  # data time runs behind the wall clock: frame age says nothing about staleness
-        cfg.update(max_frame_age_s=60.0)
+    if lockstep:  # data time runs behind the wall clock: frame age says nothing about staleness;
+        # each frame answered with the observer's state for that same sample: deterministic
+        cfg.update(max_frame_age_s=60.0, wait_for_state=True)
     cfg_path = tmp_path / f"ctl_{offset}.yaml"
     cfg_path.write_text(yaml.safe_dump(cfg))
     tag = "on" if lag_comp else "off"
@@ -82,11 +87,14 @@ def _rms_ratio(tmp_path, lockstep: bool) -> float:
     for comp, r in res.items():
         daq, st = r["daq"], r["status"]
         assert daq.shape[1] > 5000, "the twin's protocol did not arrive"
-        t0 = daq[0, 0]
+        # the stroke's start in the data (the demand leaves its rest); the protocol rests 0.05 s
+        # before it, and the window is the protocol's 0.3-1.0 s
+        xd = daq[frames.DAQ_CHANNELS.index("x_demand_m")]
+        t0 = daq[0, int(np.argmax(np.abs(xd - xd[0]) > 1e-9))]
         ok = np.isfinite(st[1])
         s = st[:, ok]
         t = s[0] - t0
-        cruise = (t > 0.3) & (t < 1.0)
+        cruise = (t > 0.25) & (t < 0.95)
         # 0.7 s of 20-sample frames at 10 kHz is 350 control periods; the controller keeps only the
         # newest frame, so a busy machine drops some -- the loop must still have run for most of it
         assert cruise.sum() > 100, f"controller answered only {cruise.sum()} frames during the stroke"
@@ -106,7 +114,8 @@ def _rms_ratio(tmp_path, lockstep: bool) -> float:
 
 
 def test_closed_loop_lag_compensation_on_the_twin_in_lockstep(tmp_path):
-    assert _rms_ratio(tmp_path, lockstep=True) < 0.75
+    # measured 0.367-0.376 in ten runs (RMS ~9.8 kPa with, ~26.4 kPa without)
+    assert _rms_ratio(tmp_path, lockstep=True) < 0.5
 
 
 @REALTIME

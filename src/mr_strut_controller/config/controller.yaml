@@ -10,6 +10,8 @@ i_max_a: 2.39                 # current clamp (physics.md: current for the maxim
 rate_limit_a_per_s: 2000.0    # current slew limit
 stale_timeout_s: 0.05         # observer / DAQ older than this -> safe current
 max_frame_age_s: 0.01         # sample older than this on arrival -> feed-forward only (no PI update)
+wait_for_state: false         # answer a frame only once the observer's state for it is in (deterministic
+                              # lockstep runs; on the rig it adds the observer's latency to the loop)
 lag_compensation: true        # model-based inverse of G(s) = 1/(tau_m s + 1) (Eq 7)
 tau_m_s: 1.8e-3               # yield-stress lag (paper, current-controlled amplifier)
 lag_horizon_s: 1.0e-3         # horizon of the inverse; = control period -> deadbeat

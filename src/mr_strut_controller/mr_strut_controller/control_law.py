@@ -89,6 +89,7 @@ class ControllerConfig:
     rate_limit_a_per_s: float = 2000.0
     stale_timeout_s: float = 0.05
     max_frame_age_s: float = 0.01
+    wait_for_state: bool = False
     lag_compensation: bool = True
     tau_m_s: float = 1.8e-3
     lag_horizon_s: float = 1.0e-3

@@ -20,6 +20,7 @@ import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
@@ -53,8 +54,8 @@ def default_config() -> Path:
 
 
 class ControllerNode(Node):
-    def __init__(self) -> None:
-        super().__init__("mr_strut_controller", namespace=NAMESPACE)
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("mr_strut_controller", namespace=NAMESPACE, **kwargs)
         path = self.declare_parameter("config_file", str(default_config())).value
         self.cfg = ControllerConfig.from_yaml(path)
         mode = self.declare_parameter("mode", self.cfg.mode,
@@ -84,6 +85,7 @@ class ControllerNode(Node):
         self.state: dict[str, float] | None = None
         self.t_frame = self.t_state = -math.inf      # wall-clock receipt times (monotonic)
         self.last_index: float | None = None
+        self._waiting: dict[str, float] | None = None  # wait_for_state: the frame not answered yet
         self.counts = {"frames": 0, "bad_frames": 0, "nan_frames": 0, "out_of_order": 0, "stale_updates": 0,
                        "mode_rejected": 0}
         self.last_error = ""
@@ -127,6 +129,9 @@ class ControllerNode(Node):
             return
         self.state = last
         self.t_state = time.monotonic()
+        if self._waiting is not None and last["time_s"] >= self._waiting["time_s"]:
+            s, self._waiting = self._waiting, None
+            self._answer(s)
 
     def _stale(self, now: float, t_sample: float | None = None) -> bool:
         """Observer or DAQ silent for stale_timeout_s (wall clock), or the observer's newest state
@@ -156,9 +161,19 @@ class ControllerNode(Node):
             self.last_error = f"daq/frames: sample index {s['sample_index']:.0f} not after {self.last_index:.0f}"
             return
         self.last_index = s["sample_index"]
-        now = time.monotonic()
-        self.t_frame = now
+        self.t_frame = time.monotonic()
         self.counts["frames"] += 1
+        if self.cfg.wait_for_state and not self._stale(self.t_frame) and self.state["time_s"] < s["time_s"]:
+            # answered when the observer's state for this sample arrives (_on_state); a newer
+            # frame replaces a waiting one; an observer silent for stale_timeout_s is not waited
+            # for (the frame is answered at once, with the safe current)
+            self._waiting = s
+            return
+        self._answer(s)
+
+    def _answer(self, s: dict[str, float]) -> None:
+        """One control update for the DAQ sample s and the newest observer state; publish it."""
+        now = time.monotonic()
         if self._stale(now, s["time_s"]):
             self.counts["stale_updates"] += 1
             out = self.ctl.safe(s["time_s"])

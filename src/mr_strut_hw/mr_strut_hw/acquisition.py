@@ -42,13 +42,16 @@ class AcquisitionStats:
 
 class Acquisition:
     def __init__(self, backend: Backend, supervisor: SafetySupervisor, protocol: Protocol,
-                 current_source: str = "topic", clock: Callable[[], float] = time.monotonic):
+                 current_source: str = "topic", clock: Callable[[], float] = time.monotonic,
+                 hold_until_active: bool = False):
         if current_source not in CURRENT_SOURCES:
             raise ValueError(f"current_source '{current_source}' is not one of {', '.join(CURRENT_SOURCES)}")
         self.backend = backend
         self.supervisor = supervisor
         self.protocol = protocol
         self.current_source = current_source
+        # the protocol's clock starts at activation (as for a test that schedules its own current)
+        self.hold_until_active = hold_until_active or current_source == "protocol"
         self.clock = clock
         self.stats = AcquisitionStats()
         self.opened = False
@@ -62,9 +65,10 @@ class Acquisition:
         """Exchange one block of n samples (default: the backend's frame); returns (block, new faults)."""
         n = self.backend.frame_samples if n is None else int(n)
         now = self.clock()
-        if self.current_source == "protocol" and self.protocol.position == 0 and not self.supervisor.enabled:
-            # a test that schedules its own current starts when the node is activated; until then
-            # (inactive: acquiring, coil at 0 A) the actuator holds the test's start at rest
+        if self.hold_until_active and self.protocol.position == 0 and not self.supervisor.enabled:
+            # a test that schedules its own current (or any test in lockstep, whose frames are
+            # not paced by the clock) starts when the node is activated; until then (inactive:
+            # acquiring, coil at 0 A) the actuator holds the test's start at rest
             x, v, i_plan = self.protocol.rest(n)
         else:
             x, v, i_plan = self.protocol.take(n)

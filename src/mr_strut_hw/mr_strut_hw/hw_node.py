@@ -190,7 +190,8 @@ class HwNode(LifecycleNode):
             if self.backend is None:
                 self.backend = self._make_backend()
             protocol = by_name(self.cfg["protocol"], self.cfg["sample_rate_hz"], self.cfg["hold_x_m"])
-            self.acq = Acquisition(self.backend, self.supervisor, protocol, self.cfg["current_source"])
+            self.acq = Acquisition(self.backend, self.supervisor, protocol, self.cfg["current_source"],
+                                   hold_until_active=self.cfg["lockstep"])
             self.acq.open()
         except (HwConfigError, BackendError) as exc:
             self.last_error = str(exc)
@@ -301,10 +302,15 @@ class HwNode(LifecycleNode):
             self._answered.clear()
             self._publish_block(block, layout_dims, frame % every == 0)
             frame += 1
-            if c["lockstep"] and self.supervisor.enabled:
-                # the twin's clock stops until the loop has answered this frame; a silent
-                # controller costs one watchdog timeout, after which the watchdog has tripped
-                self._answered.wait(c["watchdog_timeout_s"])
+            if c["lockstep"]:
+                if self.supervisor.enabled:
+                    # the twin's clock stops until the loop has answered this frame; a silent
+                    # controller costs one watchdog timeout, after which the watchdog has tripped
+                    self._answered.wait(c["watchdog_timeout_s"])
+                else:
+                    # inactive (test held at rest): about real-time pace, not a flood of frames
+                    # the observer would then have to catch up with
+                    time.sleep(c["frame_samples"] / c["sample_rate_hz"])
             if faults:
                 self._report_faults(faults)
             if c["exit_when_done"] and acq.protocol.done:
