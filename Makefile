@@ -30,7 +30,7 @@ run: build
 	$(VENV)/bin/mr-strut demo $(ARGS)
 
 test: build
-	$(PY) -m pytest -q -p no:cacheprovider --durations=10 tests
+	$(PY) -m pytest -q -rR -p no:cacheprovider --durations=10 tests
 
 lint: build
 	$(VENV)/bin/ruff check src tests bench

@@ -18,6 +18,7 @@ compensation does not model -- bench/bench_latency.py measures that latency.
 from __future__ import annotations
 
 import os
+import time
 
 import numpy as np
 import pytest
@@ -34,6 +35,18 @@ REALTIME = pytest.mark.skipif(os.environ.get("MR_STRUT_LIVE_CLOSED_LOOP") != "1"
 
 STATUS = ("time_s", "sample_index", "dp_ref_pa", "dp_meas_pa", "tau_target_pa", "tau_cmd_pa",
           "current_cmd_a", "saturation", "cavitation_guard", "safe", "q_m3_s")
+
+
+def _wait_until_live(rec: Recorder, lockstep: bool, timeout_s: float = 20.0) -> None:
+    if not lockstep:
+        return
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        st = rec.frames("controller/status")
+        if st.size and np.any(st[STATUS.index("safe"), -5:] == 0.0):
+            return
+        time.sleep(0.05)
+    raise AssertionError("the controller never answered with a live observer state while the twin was inactive")
 
 
 def _run(tmp_path, offset: int, lag_comp: bool, lockstep: bool) -> dict[str, np.ndarray]:
@@ -67,7 +80,12 @@ def _run(tmp_path, offset: int, lag_comp: bool, lockstep: bool) -> dict[str, np.
         hw.wait_for("ready")
         wait_graph(rec, ["mr_strut_hw", "mr_strut_observer", "mr_strut_controller"],
                    {"/strut/daq/frames": 3, "/strut/current/command": 1, "/strut/model/state": 1})
-        lifecycle(rec, "/strut/mr_strut_hw", ["configure", "activate"])
+        lifecycle(rec, "/strut/mr_strut_hw", ["configure"])
+        # inactive: the twin rests and publishes; activate once the whole chain carries data
+        # (the controller answering with the observer's state, not stale), since a loop started
+        # before the state topic has matched runs at once in safe mode
+        _wait_until_live(rec, lockstep)
+        lifecycle(rec, "/strut/mr_strut_hw", ["activate"])
         hw.p.wait(60)
         assert hw.p.returncode == 0, hw.text()[-2000:]
     finally:
