@@ -9,9 +9,8 @@ By default the twin runs in lockstep (``lockstep: true``): it waits for the cont
 command after each frame, and the controller answers each frame with the observer's state for
 that same sample (``wait_for_state: true``), so the loop's transport delay is exactly one frame
 (2 ms) however busy the machine is, and the comparison measures the control design, not the
-scheduler.  In
-real time (``MR_STRUT_LIVE_CLOSED_LOOP=1``) the same loop also carries the DDS and Python
-latency of three nodes on two cores (several ms, varying from run to run), which the lag
+scheduler.  In real time (``MR_STRUT_LIVE_CLOSED_LOOP=1``) the same loop also carries the DDS and
+Python latency of three nodes on two cores (several ms, varying from run to run), which the lag
 compensation does not model -- bench/bench_latency.py measures that latency.
 """
 

@@ -66,9 +66,9 @@ class Acquisition:
         n = self.backend.frame_samples if n is None else int(n)
         now = self.clock()
         if self.hold_until_active and self.protocol.position == 0 and not self.supervisor.enabled:
-            # a test that schedules its own current (or any test in lockstep, whose frames are
-            # not paced by the clock) starts when the node is activated; until then (inactive:
-            # acquiring, coil at 0 A) the actuator holds the test's start at rest
+            # a test that schedules its own current (or any test in lockstep, whose time runs
+            # with the controller's answers) starts when the node is activated; until then
+            # (inactive: acquiring, coil at 0 A) the actuator holds the test's start at rest
             x, v, i_plan = self.protocol.rest(n)
         else:
             x, v, i_plan = self.protocol.take(n)

@@ -66,7 +66,7 @@ PARAMETERS: dict[str, tuple[Any, str, tuple[float, float] | None]] = {
     "realtime": (True, "sim: pace by the wall clock (false: as fast as possible)", None),
     "lockstep": (False, "sim, active: after each frame wait for the controller's command (up to "
                         "watchdog_timeout_s) before the next frame -- a one-frame command delay whatever "
-                        "the machine's load; implies realtime false", None),
+                        "the machine's load (with realtime, also never ahead of the clock)", None),
     "nidaq_config": ("nidaq.yaml", "nidaq: channel map and scaling (share/mr_strut_hw/config name or path)", None),
     "protocol": ("hold", "actuator demand: 'hold' or a campaign test name (mr_strut_hw.protocols)", None),
     "hold_x_m": (0.0, "position held by the 'hold' protocol [m]", (-0.1, 0.1)),
@@ -166,7 +166,7 @@ class HwNode(LifecycleNode):
         c = self.cfg
         if c["backend"] == "sim":
             return make_backend("sim", truth=c["truth_config"], sample_rate_hz=c["sample_rate_hz"],
-                                frame_samples=c["frame_samples"], realtime=c["realtime"] and not c["lockstep"],
+                                frame_samples=c["frame_samples"], realtime=c["realtime"],
                                 ideal_sensor=c["ideal_sensor"])
         return make_backend("nidaq", nidaq_config=c["nidaq_config"], sample_rate_hz=c["sample_rate_hz"],
                             frame_samples=c["frame_samples"])
@@ -302,15 +302,10 @@ class HwNode(LifecycleNode):
             self._answered.clear()
             self._publish_block(block, layout_dims, frame % every == 0)
             frame += 1
-            if c["lockstep"]:
-                if self.supervisor.enabled:
-                    # the twin's clock stops until the loop has answered this frame; a silent
-                    # controller costs one watchdog timeout, after which the watchdog has tripped
-                    self._answered.wait(c["watchdog_timeout_s"])
-                else:
-                    # inactive (test held at rest): about real-time pace, not a flood of frames
-                    # the observer would then have to catch up with
-                    time.sleep(c["frame_samples"] / c["sample_rate_hz"])
+            if c["lockstep"] and self.supervisor.enabled:
+                # the twin's clock stops until the loop has answered this frame; a silent
+                # controller costs one watchdog timeout, after which the watchdog has tripped
+                self._answered.wait(c["watchdog_timeout_s"])
             if faults:
                 self._report_faults(faults)
             if c["exit_when_done"] and acq.protocol.done:
