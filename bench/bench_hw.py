@@ -108,8 +108,8 @@ def bench_realtime(duration_s: float) -> None:
     shutil.rmtree(tmp, ignore_errors=True)
 
 
-def bench_campaign(truth_spec: str) -> float:
-    """Campaign generation with this truth; returns the best wall-clock real-time factor."""
+def bench_campaign(truth_spec: str) -> None:
+    """Campaign generation with this truth, beside its bare simulation."""
     from mr_strut_hw.campaign import run_fast
     from mr_strut_hw.protocols import campaign_protocols
     from mr_strut_hw.twin import load_truth, make_model
@@ -164,7 +164,6 @@ def bench_campaign(truth_spec: str) -> float:
     print(f"  fast path / bare model (1 process, CPU): {(rig_s / out[1][1]) / (rig_s / base_cpu):.2f}; "
           f"target >= 50x real time -> {'PASS' if best >= 50 else 'FAIL'} (best {best:.1f}x)")
     print(f"  machine load average during the run: {os.getloadavg()[0]:.2f} on {os.cpu_count()} cores")
-    return best
 
 
 def main() -> int:

@@ -113,39 +113,31 @@ def rig(duration_s: float, out: str) -> None:
 
 
 def echo() -> None:
-    """Baseline: answer every frame at once with a command and a status row (same messages)."""
+    """Baseline: answer every frame at once with a command and a status row (same messages),
+    in the nodes' own main loop (run_node: their executor, signals, shutdown) -- the floor the
+    observer + controller could reach."""
     import rclpy
     from std_msgs.msg import Float64, Float64MultiArray
 
     from mr_strut_controller.controller_node import STATUS_CHANNELS
     from mr_strut_model import frames
-    from mr_strut_model.observer_node import FRAMES_QOS, block_msg, msg_data, msg_dims
+    from mr_strut_model.observer_node import FRAMES_QOS, block_msg, msg_data, msg_dims, run_node
 
-    rclpy.init()
-    node = rclpy.create_node("bench_echo", namespace="/strut")
-    cmd = node.create_publisher(Float64, "current/command", 10)
-    st = node.create_publisher(Float64MultiArray, "controller/status", FRAMES_QOS)
+    def make_node():
+        node = rclpy.create_node("bench_echo", namespace="/strut")
+        cmd = node.create_publisher(Float64, "current/command", 10)
+        st = node.create_publisher(Float64MultiArray, "controller/status", FRAMES_QOS)
 
-    def cb(m):
-        b = frames.unpack(msg_dims(m), msg_data(m))
-        cmd.publish(Float64(data=0.5))
-        row = np.zeros((len(STATUS_CHANNELS), 1))
-        row[0, 0], row[1, 0] = b.data[0, -1], b.data[1, -1]
-        st.publish(block_msg(STATUS_CHANNELS, row))
-    node.create_subscription(Float64MultiArray, "daq/frames", cb, FRAMES_QOS)
-    import signal
+        def cb(m):
+            b = frames.unpack(msg_dims(m), msg_data(m))
+            cmd.publish(Float64(data=0.5))
+            row = np.zeros((len(STATUS_CHANNELS), 1))
+            row[0, 0], row[1, 0] = b.data[0, -1], b.data[1, -1]
+            st.publish(block_msg(STATUS_CHANNELS, row))
+        node.create_subscription(Float64MultiArray, "daq/frames", cb, FRAMES_QOS)
+        return node
 
-    from mr_strut_model.observer_node import make_executor
-
-    stop = threading.Event()
-    signal.signal(signal.SIGINT, lambda *_: stop.set())
-    signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    ex = make_executor()  # the nodes' executor: the floor they could reach
-    ex.add_node(node)
-    while not stop.is_set():
-        ex.spin_once(timeout_sec=0.05)
-    ex.shutdown()
-    rclpy.try_shutdown()
+    run_node(make_node, "bench_echo", [sys.argv[0]])
 
 
 def analyse(path: str) -> dict[str, float]:

@@ -73,10 +73,11 @@ def diagnostic(node: Node, name: str, level: int, message: str, values: dict[str
 def make_executor() -> Executor:
     """rclpy's EventsExecutor where this rclpy has it, else the SingleThreadedExecutor.
 
-    Measured with bench/bench_latency.py on this 2-core machine (20 s at 1 kHz frames): median
-    sample-to-command latency 2.15 -> 1.36 ms, p99 7.1 -> 4.2 ms, observer CPU 82 -> 65 %,
-    controller 43 -> 33 %: the SingleThreadedExecutor rebuilds its wait set in Python on every
-    spin.  The EventsExecutor takes no guard conditions (the nodes here use none).
+    Measured with bench/bench_latency.py on this 2-core machine (30 s at 1 kHz frames, one run
+    against four): median sample-to-command latency 2.15 -> 1.0-1.6 ms, p99 7.1 -> 4.2-8.8 ms,
+    observer CPU 82 -> 61-75 %, controller 43 -> 26-40 %: the SingleThreadedExecutor rebuilds its
+    wait set in Python on every spin.  The EventsExecutor takes no guard conditions (the nodes
+    here use none).
     """
     try:
         from rclpy.experimental import EventsExecutor
