@@ -125,11 +125,10 @@ def generate_source(effects: tuple[str, ...], form: str) -> str:
     kq = f"K_{hooks['inertance'][0][1]}" if inertia else "-1"
     # the baseline equation of state rho = rho0 exp((P - Patm) / beta) has a Taylor series the
     # gas-volume Newton iteration can use; an effect's equation of state is called as it is
+    # (solve_va's series solve needs it too; a gas constant that is a state, as with heat
+    # exchange, only rescales P1 at the kept root)
     base_eos = not any(h in hooks for h in ("eos_p", "eos_rho", "eos_beta"))
     gas_c_const = "gas_constant" not in hooks
-    # the series solve of the gas volume needs the baseline equation of state; a gas constant that
-    # is a state (heat exchange) only rescales P1 at the kept root
-    fast_va = base_eos
     if base_eos:
         inv_rho_body = """    irb = aux[A_IRB]
     z = (aux[A_PB] - p1) * kc[KC_IBETA]
@@ -489,7 +488,7 @@ def solve_va(m1, vt1, c, n, p, aux, kc):
     relative step <= 1e-8); any other case goes to solve_va_newton.
     """
     va = aux[A_VA]
-    if not {fast_va}:
+    if not {base_eos}:
         return solve_va_newton(m1, vt1, c, n, p, aux, kc, va)
     cnt = aux[A_NCH]
     if aux[A_P1L] > 0.0 and cnt < 32.0:
