@@ -8,6 +8,7 @@ is never waited for: the frame is then answered at once with the safe current.
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -19,7 +20,7 @@ rclpy = pytest.importorskip("rclpy")
 
 from mr_strut_model.observer_node import block_msg  # noqa: E402
 
-ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[1]
 SAFE_A = 0.3
 PASSIVE_A = 1.2
 
