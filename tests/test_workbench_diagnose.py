@@ -93,16 +93,27 @@ def test_score_test_size_with_autocorrelated_residuals():
 
 # -- hidden effects -------------------------------------------------------------------------------------------
 def test_null_campaign_via_cli_gives_empty_missing(tmp_path):
-    """Nothing hidden: the verdict is 'none'; the JSON has exactly DESIGN.md's keys."""
+    """Nothing hidden, written as another lab's DAQ would: the documented columns only (no
+    velocity), neutral file names, 5 um of LVDT noise on the displacement.  The verdict is 'none'
+    and no candidate comes near it (score-test p > 1e-6: fed the raw noisy displacement, the
+    model's predicted pressure carried ~15 kPa of input noise and a bias, and minor_loss and
+    seal_friction scored p ~ 1e-24 and 1e-31 here); the JSON has exactly DESIGN.md's keys."""
     from mr_strut_model.cli import main
+    from mr_strut_model.io_csv import write_columns
 
     _truth, runs = measured([], seed=21)
     d = tmp_path / "null"
-    demo._write_csv_campaign(runs, d)
+    d.mkdir()
+    rng = np.random.default_rng(21)
+    for j, r in enumerate(runs):
+        write_columns(d / f"run_{j:02d}.csv", {
+            "time_s": r.time_s, "displacement_m": r.displacement_m + rng.normal(0.0, 5e-6, r.n),
+            "current_a": r.current_a, "p_fluid_pa": r.p_fluid_pa, "p_gas_pa": r.p_gas_pa, "force_n": r.force_n})
     out = tmp_path / "diag.json"
     assert main(["diagnose", str(d), "--json", str(out), "--quiet"]) == 0
     res = json.loads(out.read_text())
     assert res["verdict"]["missing"] == []
+    assert min(c["p_value"] for c in res["candidates"]) > 1e-6, [(c["effect"], c["p_value"]) for c in res["candidates"]]
     assert set(res["verdict"]) == {"missing", "ambiguous"}
     assert {c["effect"] for c in res["candidates"]} == set(all_effects())
     for c in res["candidates"]:

@@ -95,11 +95,12 @@ def read_run(path: str | Path, kind: str | None = None) -> TestRun:
     check_pressure_units(path, cols)
     t = cols["time_s"]
     vel = cols.get("velocity_m_s")
+    meta: dict[str, object] = {"source": str(path)}
     if vel is None:
         vel = estimate_velocity(t, cols["displacement_m"])
+        meta["velocity_estimated"] = True
     return TestRun(path.stem, t, cols["displacement_m"], vel, cols["current_a"], cols["p_fluid_pa"],
-                   cols["p_gas_pa"], cols.get("force_n"), cols.get("current_cmd_a"), kind,
-                   {"source": str(path)})
+                   cols["p_gas_pa"], cols.get("force_n"), cols.get("current_cmd_a"), kind, meta)
 
 
 def read_excitation(path: str | Path) -> TestRun:

@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from ..dataset import TEST_KINDS, TestRun, estimate_velocity
+from ..displacement import denoise
 from ..io_csv import MIN_PLAUSIBLE_PEAK_PA, DataError, read_run
 from .segment import segment_run
 
@@ -153,6 +154,8 @@ def bagio_runs(bagio: Any, path: Path) -> list[TestRun]:
     t = t_abs - t_abs[0]
     x = np.array(fs["displacement_m"], dtype=float)
     vel = opt("velocity_m_s")
+    if vel is None:
+        meta["velocity_estimated"] = True
     kind = meta.get("test_kind")
     name = str(meta.get("test_name") or meta.get("name") or path.stem)
     return [TestRun(name, t, x, vel if vel is not None else estimate_velocity(t, x), np.array(fs["current_a"], float),
@@ -175,8 +178,21 @@ def load_source(path: Path) -> list[TestRun]:
         r.meta.setdefault("source", str(path))
         if r.velocity_m_s is None:
             r.velocity_m_s = estimate_velocity(r.time_s, r.displacement_m)
+            r.meta["velocity_estimated"] = True
         check_run(r, str(path))
+        denoise_input(r)
     return runs
+
+
+def denoise_input(run: TestRun) -> None:
+    """Drive the model with the denoised displacement (displacement.denoise: the stiff fluid turns
+    LVDT noise into predicted-pressure noise and bias); a measured velocity is kept.  The raw
+    noise estimate and the mean smoothing window go into the run's meta."""
+    measured_v = None if run.meta.get("velocity_estimated") else run.velocity_m_s
+    d = denoise(run.time_s, run.displacement_m, measured_v)
+    run.displacement_m, run.velocity_m_s = d.displacement_m, d.velocity_m_s
+    run.meta["displacement_noise_m"] = d.noise_std_m
+    run.meta["displacement_window_s"] = d.mean_window_s
 
 
 def load_campaign(paths: Iterable[str | Path]) -> list[TestRun]:
