@@ -3,6 +3,8 @@ edge-preserving smoother, and what it buys the model's predicted pressure."""
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -80,3 +82,23 @@ def test_the_loader_denoises_a_csv_and_says_so(tmp_path):
     assert r.meta["displacement_noise_m"] == pytest.approx(SIGMA_M, rel=0.1)
     assert r.meta["displacement_window_s"] > 0.02
     assert np.sqrt(np.mean((r.displacement_m - run.displacement_m[:r.n]) ** 2)) < 0.3 * SIGMA_M
+
+
+def test_validate_raw_displacement_flag_compares_as_the_live_observer_does(tmp_path, capsys):
+    """``--raw-displacement`` drives the model with the displacement as measured (the live
+    observer's input); by default the denoised one: the comparison is fairer by a wide margin."""
+    from mr_strut_model.cli import main
+    from mr_strut_model.io_csv import write_columns
+
+    run = excitation.constant_velocity(0.1, 1.0)
+    p = StrutModel(load_parameter_set("identified")).simulate(run.time_s, run.displacement_m, run.velocity_m_s,
+                                                              run.current_a)
+    write_columns(tmp_path / "a.csv", {"time_s": run.time_s, "displacement_m": _noisy(run),
+                                       "current_a": run.current_a, "p_fluid_pa": p.p_fluid_pa, "p_gas_pa": p.p_gas_pa})
+    nrmse = {}
+    for flag in ([], ["--raw-displacement"]):
+        out = tmp_path / f"v{len(flag)}.json"
+        assert main(["validate", str(tmp_path / "a.csv"), "--no-fit", "--quiet", "--json", str(out), *flag]) == 0
+        nrmse[bool(flag)] = json.loads(out.read_text())["overall"]["nrmse"]["p_fluid"]
+    capsys.readouterr()
+    assert nrmse[True] > 4 * nrmse[False], nrmse

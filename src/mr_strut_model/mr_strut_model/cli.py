@@ -120,6 +120,9 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("--json", default=None, help="write machine-readable results here")
         s.add_argument("--no-fit", action="store_true", help="compare with the given parameters, no fitting")
         s.add_argument("--quiet", action="store_true", help="no progress bars")
+        s.add_argument("--raw-displacement", action="store_true",
+                       help="drive the model with the displacement as measured (as the live observer does), "
+                            "not denoised")
         if name == "report":
             s.add_argument("--out", required=True, help="output directory for index.html and figures")
         s.set_defaults(func=_workbench(name))

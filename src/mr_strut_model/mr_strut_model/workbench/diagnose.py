@@ -640,17 +640,17 @@ def format_result(res: dict) -> str:
     return "\n".join(lines)
 
 
-def load_runs(paths: Sequence[str]) -> list[TestRun]:
+def load_runs(paths: Sequence[str], raw_displacement: bool = False) -> list[TestRun]:
     from .loading import load_campaign
 
-    return load_campaign(paths)
+    return load_campaign(paths, denoise_displacement=not raw_displacement)
 
 
 def main(args: argparse.Namespace) -> int:
     from ..cli import _effects_arg
     from ..io_csv import atomic_write_text
 
-    runs = load_runs(args.paths)
+    runs = load_runs(args.paths, bool(getattr(args, "raw_displacement", False)))
     start = load_parameter_set(args.params, _effects_arg(getattr(args, "effects", "")))
     quiet = bool(getattr(args, "quiet", False))
     t0 = time.perf_counter()

@@ -134,7 +134,15 @@ def model_inputs(run: TestRun) -> tuple[np.ndarray, np.ndarray]:
     integral of the velocity plus a 50 ms moving average of (measured x - that integral), which
     keeps x's absolute level and slow drift but not its noise.  For consistent noise-free inputs
     it returns x unchanged to within the trapezoid rule's error.
+
+    A run without a velocity channel (``meta["velocity_estimated"]``) is driven by its
+    displacement as it is: the loader has already denoised it (``loading.denoise_input``), and
+    the integral of a velocity estimated from that same displacement would only add the
+    estimate's errors (at the 3 Hz half-sine's corners a 1.7 kPa bias in the predicted pressure,
+    against 0.3 kPa for the denoised displacement itself).
     """
+    if run.meta.get("velocity_estimated"):
+        return run.displacement_m, run.velocity_m_s
     key = id(run.displacement_m)
     hit = _INPUT_CACHE.get(key)
     if hit is not None and hit[0] is run.displacement_m and hit[1] is run.velocity_m_s:

@@ -163,8 +163,8 @@ def bagio_runs(bagio: Any, path: Path) -> list[TestRun]:
                     opt("current_cmd_a"), kind if isinstance(kind, str) and kind in TEST_KINDS else None, meta)]
 
 
-def load_source(path: Path) -> list[TestRun]:
-    """Runs of one file or bag (not yet segmented)."""
+def load_source(path: Path, denoise_displacement: bool = True) -> list[TestRun]:
+    """Runs of one file or bag (not yet segmented); ``denoise_displacement``: see denoise_input."""
     suffix = path.suffix.lower()
     if _is_bag_dir(path) or suffix in BAG_SUFFIXES:
         runs = _read_bag(path)
@@ -180,7 +180,8 @@ def load_source(path: Path) -> list[TestRun]:
             r.velocity_m_s = estimate_velocity(r.time_s, r.displacement_m)
             r.meta["velocity_estimated"] = True
         check_run(r, str(path))
-        denoise_input(r)
+        if denoise_displacement:
+            denoise_input(r)
     return runs
 
 
@@ -195,8 +196,10 @@ def denoise_input(run: TestRun) -> None:
     run.meta["displacement_window_s"] = d.mean_window_s
 
 
-def load_campaign(paths: Iterable[str | Path]) -> list[TestRun]:
-    """All runs under ``paths``, checked and segmented into test kinds; names made unique."""
+def load_campaign(paths: Iterable[str | Path], denoise_displacement: bool = True) -> list[TestRun]:
+    """All runs under ``paths``, checked, their displacement denoised (unless told not to: the
+    live observer drives its model with the raw one) and segmented into test kinds; names made
+    unique."""
     sources: list[Path] = []
     for p in paths:
         sources.extend(_find(Path(p)))
@@ -205,7 +208,7 @@ def load_campaign(paths: Iterable[str | Path]) -> list[TestRun]:
     runs: list[TestRun] = []
     for src in sources:
         try:
-            loaded = load_source(src)
+            loaded = load_source(src, denoise_displacement)
         except (DataError, WorkbenchError):
             raise
         except (OSError, UnicodeDecodeError) as exc:

@@ -329,7 +329,7 @@ def main(args: argparse.Namespace) -> int:
     from ..cli import _effects_arg
     from .diagnose import load_runs
 
-    runs = load_runs(args.paths)
+    runs = load_runs(args.paths, bool(getattr(args, "raw_displacement", False)))
     effects = _effects_arg(getattr(args, "effects", ""))
     start = load_parameter_set(args.params)
     quiet = bool(getattr(args, "quiet", False))

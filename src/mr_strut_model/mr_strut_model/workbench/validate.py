@@ -146,15 +146,17 @@ def _ladder_step(label: str, params: ParameterSet, ev: Mapping[str, Any], res: I
 
 
 def run_validate(paths: Sequence[str], params_spec: str = "identified", effects: Sequence[str] = (),
-                 fit: bool = True, progress: bool = True) -> dict[str, Any]:
-    """Everything ``validate`` reports, as a JSON-ready dict (see the module docstring)."""
+                 fit: bool = True, progress: bool = True, raw_displacement: bool = False) -> dict[str, Any]:
+    """Everything ``validate`` reports, as a JSON-ready dict (see the module docstring).
+    ``raw_displacement``: drive the model with the displacement as measured (what the live
+    observer does), not the denoised one (loading.denoise_input)."""
     timing: dict[str, float] = {}
     from ..effects import get_effect
 
     for e in effects:
         get_effect(e)  # unknown names fail now (ConfigError), not after the baseline fit
     t0 = time.perf_counter()
-    runs = load_campaign(paths)
+    runs = load_campaign(paths, denoise_displacement=not raw_displacement)
     timing["load_s"] = time.perf_counter() - t0
     start = load_parameter_set(params_spec)
     notes: list[str] = rig_notes(runs, start)
@@ -302,7 +304,7 @@ def main(args: argparse.Namespace) -> int:
     quiet = bool(getattr(args, "quiet", False))
     out = run_validate(list(args.paths), getattr(args, "params", "identified") or "identified",
                        _effects(getattr(args, "effects", "")), fit=not getattr(args, "no_fit", False),
-                       progress=not quiet)
+                       progress=not quiet, raw_displacement=bool(getattr(args, "raw_displacement", False)))
     text = json.dumps(_clean(out), indent=1, allow_nan=False)
     if getattr(args, "json", None):
         atomic_write_text(args.json, text + "\n")
