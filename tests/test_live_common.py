@@ -127,18 +127,23 @@ class Recorder:
         self.rclpy.shutdown(context=self.ctx)
 
 
-def wait_graph(rec: Recorder, node_names: list[str], subscribed: dict[str, int], timeout_s: float = 30.0) -> None:
-    """Wait until these nodes are discovered and these topics have that many subscribers."""
+def wait_graph(rec: Recorder, node_names: list[str], subscribed: dict[str, int], timeout_s: float = 30.0,
+               published: dict[str, int] | None = None) -> None:
+    """Wait until these nodes are discovered and these topics have that many subscribers (and,
+    in ``published``, publishers)."""
+    published = published or {}
     t_end = time.monotonic() + timeout_s
     while time.monotonic() < t_end:
         names = set(rec.node.get_node_names())
-        if all(n in names for n in node_names) and all(
-                rec.node.count_subscribers(t) >= k for t, k in subscribed.items()):
+        if (all(n in names for n in node_names)
+                and all(rec.node.count_subscribers(t) >= k for t, k in subscribed.items())
+                and all(rec.node.count_publishers(t) >= k for t, k in published.items())):
             time.sleep(0.3)  # let the endpoint discovery settle
             return
         time.sleep(0.05)
     raise AssertionError(f"graph not ready: nodes {sorted(rec.node.get_node_names())}, "
-                         + ", ".join(f"{t}: {rec.node.count_subscribers(t)} subscribers" for t in subscribed))
+                         + ", ".join(f"{t}: {rec.node.count_subscribers(t)} subscribers" for t in subscribed)
+                         + ", ".join(f"{t}: {rec.node.count_publishers(t)} publishers" for t in published))
 
 
 def lifecycle(rec: Recorder, node: str, transitions: list[str], timeout_s: float = 20.0) -> None:

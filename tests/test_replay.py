@@ -7,7 +7,7 @@ import time
 
 import numpy as np
 import pytest
-from test_live_common import Recorder, domain_id, module_proc, ros_env
+from test_live_common import Recorder, domain_id, module_proc, ros_env, wait_graph
 
 from mr_strut_model import bagio, excitation, frames
 from mr_strut_model.params import load_parameter_set
@@ -68,6 +68,8 @@ def test_replayed_bag_through_observer_matches_offline_prediction(tmp_path):
     rep = None
     try:
         obs.wait_for("observer ready")
+        # the prediction must not go out before this test's subscription has matched it
+        wait_graph(rec, ["mr_strut_observer"], {}, published={"/strut/model/frames": 1})
         rep = module_proc("mr_strut_model.replay_node", ["-p", f"bag:={tmp_path / 'bag'}", "-p", "rate:=2.0",
                                                         "-p", "wait_for_subscribers:=1"], env, tmp_path / "rep.log")
         rep.p.wait(60)
