@@ -17,6 +17,13 @@ added so far):
    error on tests held out of the fit (every third test of each kind with three or more): where
    the held-out tests carry the effect's signature, their squared error must fall by more than
    two HAC standard errors (an improvement beyond the noise); otherwise it must not rise.
+   Evidence grows with the sample count, so a third condition asks for size: the refit must
+   remove at least MIN_SHARE of the residual power the model leaves above the noise floor
+   (``systematic_share``; the weighted residual's noise floor is 1 per sample, the channel
+   weights being the noise levels estimated from the data).  Over a 45 s campaign a 3 % fall
+   of the residual is "very strong" by the BIC; with a small misfit of any origin left (a noisy
+   input, a curve slightly off) every flexible effect would mop up a sliver of it.  The effect
+   the data need accounts for a material part of what the model gets wrong.
 3. **Greedy**: the significant effect with the lowest BIC is added, and the loop repeats
    until no effect is significant.  Effects whose refits the BIC cannot tell apart (|BIC
    difference| < 10, "very strong" on the Kass-Raftery scale) are reported as an ambiguous
@@ -48,6 +55,7 @@ ALPHA = 1e-3                 # family-wise level of the score tests (Bonferroni 
 BIC_MARGIN = 10.0            # "very strong" evidence (Kass & Raftery 1995)
 HELDOUT_Z = 2.0              # held-out squared error must fall by > 2 HAC standard errors
 HELD_SHARE = 0.05            # ... when the held-out tests carry > 5 % of the signature's energy
+MIN_SHARE = 0.25             # a named effect removes >= 1/4 of the residual power above the noise
 SCREEN_P = 1.0               # refit every effect (simulations are cheap); set < 1 to screen by score
 # No wall-clock cap on a candidate refit: the verdict must not depend on how busy the machine is
 # (max_nfev bounds the work instead; a diverging refit is still not evidence).
@@ -263,6 +271,7 @@ class Candidate:
     heldout_before: float | None = None
     heldout_after: float | None = None
     heldout_z: float | None = None
+    systematic_share: float | None = None
     fit: S.FitResult | None = None
 
     def to_json(self) -> dict:
@@ -283,10 +292,21 @@ class Candidate:
             "heldout_nrmse_before": _f(self.heldout_before),
             "heldout_nrmse_after": _f(self.heldout_after),
             "heldout_z": _f(self.heldout_z),
+            "systematic_share": _f(self.systematic_share),
             "refit": self.refit,
             "round": self.round,
             "rank_in_round": self.rank,
         }
+
+
+def systematic_share(ssr_before: float, ssr_after: float, n: int) -> float:
+    """Share of the residual power above the noise floor that a refit removed: (SSR_before -
+    SSR_after) / (SSR_before - n), for residuals weighted by the noise level (floor 1 per
+    sample); 0 when the model leaves nothing above the noise."""
+    above = ssr_before - float(n)
+    if above <= 1e-12 * max(ssr_before, 1.0):
+        return 0.0
+    return float((ssr_before - ssr_after) / above)
 
 
 def _f(v: float | None) -> float | None:
@@ -457,10 +477,13 @@ class Diagnoser:
                         ok_held = hz > HELDOUT_Z
                     else:
                         ok_held = hz > -HELDOUT_Z  # no signature held out: must not get worse
-                c.significant = bool(c.score.p_value < self.level and c.delta_bic < -BIC_MARGIN and ok_held)
+                c.systematic_share = systematic_share(model.ssr, f.ssr, int(tr.sum()))
+                material = c.systematic_share >= MIN_SHARE
+                c.significant = bool(c.score.p_value < self.level and c.delta_bic < -BIC_MARGIN and ok_held
+                                     and material)
                 if c.significant:
                     sig_fits.append((bic, e))
-                elif c.delta_bic < -BIC_MARGIN and ok_held:
+                elif c.delta_bic < -BIC_MARGIN and ok_held and material:
                     alt_fits.append((bic, e))  # explains the data by the BIC: a rival for ambiguity
             if not sig_fits:
                 break
@@ -621,7 +644,8 @@ def diagnose(runs: Sequence[TestRun], start: ParameterSet | None = None,
 
 # --- CLI ---------------------------------------------------------------------------------------------
 def format_result(res: dict) -> str:
-    lines = ["effect               signif  p-value    dBIC      nrmse p_fluid  p_gas   force   (before -> after)"]
+    lines = ["effect               signif  p-value    dBIC      share  "
+             "nrmse p_fluid  p_gas   force   (before -> after)"]
     for c in res["candidates"]:
         b, a = c["nrmse_before"], c["nrmse_after"]
 
@@ -631,7 +655,8 @@ def format_result(res: dict) -> str:
             return f"{b[ch]:.3f}->{a[ch]:.3f}"
         dbic = f"{c['delta_bic']:.4g}" if c["delta_bic"] is not None else "-"
         p = f"{c['p_value']:.2g}" if c["p_value"] is not None else "-"
-        lines.append(f"{c['effect']:<20} {'yes' if c['significant'] else 'no':<6} {p:<10} {dbic:<9} "
+        share = f"{c['systematic_share']:.2f}" if c.get("systematic_share") is not None else "-"
+        lines.append(f"{c['effect']:<20} {'yes' if c['significant'] else 'no':<6} {p:<10} {dbic:<9} {share:<6} "
                      f"{pair('p_fluid')}  {pair('p_gas')}  {pair('force')}")
     v = res["verdict"]
     lines.append("missing: " + (", ".join(v["missing"]) if v["missing"] else "none"))

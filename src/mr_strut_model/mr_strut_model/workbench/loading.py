@@ -186,11 +186,14 @@ def load_source(path: Path, denoise_displacement: bool = True) -> list[TestRun]:
 
 
 def denoise_input(run: TestRun) -> None:
-    """Drive the model with the denoised displacement (displacement.denoise: the stiff fluid turns
-    LVDT noise into predicted-pressure noise and bias); a measured velocity is kept.  The raw
-    noise estimate and the mean smoothing window go into the run's meta."""
-    measured_v = None if run.meta.get("velocity_estimated") else run.velocity_m_s
-    d = denoise(run.time_s, run.displacement_m, measured_v)
+    """Without a velocity channel, drive the model with the denoised displacement and its
+    derivative (displacement.denoise: the stiff fluid turns LVDT noise into predicted-pressure
+    noise and bias).  With one, x is left as measured: the model's input stage fuses it with the
+    velocity's integral (identify.model_inputs, sensitivity.clean_displacement), which is better
+    than any smoother of x alone.  The noise estimate and mean window go into the run's meta."""
+    if not run.meta.get("velocity_estimated"):
+        return
+    d = denoise(run.time_s, run.displacement_m)
     run.displacement_m, run.velocity_m_s = d.displacement_m, d.velocity_m_s
     run.meta["displacement_noise_m"] = d.noise_std_m
     run.meta["displacement_window_s"] = d.mean_window_s
