@@ -84,17 +84,22 @@ def test_the_loader_denoises_a_csv_and_says_so(tmp_path):
     assert np.sqrt(np.mean((r.displacement_m - run.displacement_m[:r.n]) ** 2)) < 0.3 * SIGMA_M
 
 
-def test_validate_raw_displacement_flag_compares_as_the_live_observer_does(tmp_path, capsys):
+@pytest.mark.parametrize("with_velocity", [False, True])
+def test_validate_raw_displacement_flag_compares_as_the_live_observer_does(tmp_path, capsys, with_velocity):
     """``--raw-displacement`` drives the model with the displacement as measured (the live
-    observer's input); by default the denoised one: the comparison is fairer by a wide margin."""
+    observer's input); by default the denoised one (no velocity channel) or x fused with the
+    velocity's integral (with one): the comparison is fairer by a wide margin either way."""
     from mr_strut_model.cli import main
     from mr_strut_model.io_csv import write_columns
 
     run = excitation.constant_velocity(0.1, 1.0)
     p = StrutModel(load_parameter_set("identified")).simulate(run.time_s, run.displacement_m, run.velocity_m_s,
                                                               run.current_a)
-    write_columns(tmp_path / "a.csv", {"time_s": run.time_s, "displacement_m": _noisy(run),
-                                       "current_a": run.current_a, "p_fluid_pa": p.p_fluid_pa, "p_gas_pa": p.p_gas_pa})
+    cols = {"time_s": run.time_s, "displacement_m": _noisy(run), "current_a": run.current_a,
+            "p_fluid_pa": p.p_fluid_pa, "p_gas_pa": p.p_gas_pa}
+    if with_velocity:
+        cols["velocity_m_s"] = run.velocity_m_s
+    write_columns(tmp_path / "a.csv", cols)
     nrmse = {}
     for flag in ([], ["--raw-displacement"]):
         out = tmp_path / f"v{len(flag)}.json"

@@ -139,9 +139,10 @@ def model_inputs(run: TestRun) -> tuple[np.ndarray, np.ndarray]:
     displacement as it is: the loader has already denoised it (``loading.denoise_input``), and
     the integral of a velocity estimated from that same displacement would only add the
     estimate's errors (at the 3 Hz half-sine's corners a 1.7 kPa bias in the predicted pressure,
-    against 0.3 kPa for the denoised displacement itself).
+    against 0.3 kPa for the denoised displacement itself).  ``meta["raw_displacement"]``
+    (``--raw-displacement``) also leaves x as it is.
     """
-    if run.meta.get("velocity_estimated"):
+    if run.meta.get("velocity_estimated") or run.meta.get("raw_displacement"):
         return run.displacement_m, run.velocity_m_s
     key = id(run.displacement_m)
     hit = _INPUT_CACHE.get(key)

@@ -164,7 +164,9 @@ def bagio_runs(bagio: Any, path: Path) -> list[TestRun]:
 
 
 def load_source(path: Path, denoise_displacement: bool = True) -> list[TestRun]:
-    """Runs of one file or bag (not yet segmented); ``denoise_displacement``: see denoise_input."""
+    """Runs of one file or bag (not yet segmented).  ``denoise_displacement=False``: x as
+    measured all the way into the model (no denoise_input here, no fusion with the velocity in
+    identify.model_inputs / sensitivity.clean_displacement): what the live observer does."""
     suffix = path.suffix.lower()
     if _is_bag_dir(path) or suffix in BAG_SUFFIXES:
         runs = _read_bag(path)
@@ -182,6 +184,8 @@ def load_source(path: Path, denoise_displacement: bool = True) -> list[TestRun]:
         check_run(r, str(path))
         if denoise_displacement:
             denoise_input(r)
+        else:
+            r.meta["raw_displacement"] = True  # the model input stage leaves x as measured too
     return runs
 
 

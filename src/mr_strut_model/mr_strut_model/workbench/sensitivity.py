@@ -122,6 +122,8 @@ def clean_displacement(run: TestRun) -> TestRun:
     the noise of x nor a bias of xdot is passed on.  Noise-free (planned or simulated) inputs
     are left untouched.
     """
+    if run.meta.get("raw_displacement"):  # --raw-displacement: x as measured
+        return run
     sx = noise_sigma(run.displacement_m)
     sp = noise_sigma(run.p_fluid_pa) if run.p_fluid_pa is not None else 0.0
     if sx * _DP_PER_M <= 0.25 * max(sp, 1.0) or run.n < 20:
