@@ -11,9 +11,10 @@ Two phases in one run, each ``--duration`` seconds, each on its own ROS domain:
 
 The rig process stands in for the hw node: it publishes ``daq/frames`` (10 samples at 10 kHz
 per frame, 1 kHz of frames; the samples are a 0.1 m/s compression from the strut model, time
-stamped with the wall clock) and records when each ``current/command`` and ``controller/status``
-row arrives.  Latency = receipt time of the status row (published right after the command, same
-path, naming the DAQ sample it answers) - time stamp of that newest DAQ sample.  A control period is
+stamped with the wall clock) and records when each ``current/command`` arrives and the
+``controller/status`` rows (one per command, in the same order, naming the DAQ sample the command
+answers; the controller sends them ten to a message).  Latency = receipt time of the k-th command -
+time stamp of the DAQ sample that the k-th status row names.  A control period is
 missed when a frame gets no command before the next frame is sent + one period.  CPU per
 process from /proc over the phase.  Targets (issue 5): p99 < 3 ms, no missed period.
 """
@@ -61,13 +62,13 @@ def rig(duration_s: float, out: str) -> None:
     rclpy.init()
     node = rclpy.create_node("bench_rig", namespace="/strut")
     pub = node.create_publisher(Float64MultiArray, "daq/frames", FRAMES_QOS)
-    cmd_t: list[float] = []
-    status: list[tuple[float, float, float]] = []
-    node.create_subscription(Float64, "current/command", lambda m: cmd_t.append(time.time()), 1000)
+    cmd_t: list[tuple[float, float]] = []  # (receipt time, current) per command
+    status: list[tuple[float, float, float]] = []  # (DAQ sample time, sample index, current) per command
+    node.create_subscription(Float64, "current/command", lambda m: cmd_t.append((time.time(), m.data)), 1000)
 
     def on_status(m):
         b = frames.unpack(msg_dims(m), msg_data(m))
-        status.append((time.time(), float(b.data[0, -1]), float(b.data[1, -1])))
+        status.extend(zip(b.data[0].tolist(), b.data[1].tolist(), b.data[6].tolist(), strict=True))
     node.create_subscription(Float64MultiArray, "controller/status", on_status, FRAMES_QOS)
     from mr_strut_model.observer_node import make_executor
 
@@ -113,9 +114,9 @@ def rig(duration_s: float, out: str) -> None:
 
 
 def echo() -> None:
-    """Baseline: answer every frame at once with a command and a status row (same messages),
-    in the nodes' own main loop (run_node: their executor, signals, shutdown) -- the floor the
-    observer + controller could reach."""
+    """Baseline: answer every frame at once with a command and a status row (the same messages:
+    status rows ten to a message), in the nodes' own main loop (run_node: their executor,
+    signals, shutdown) -- the floor the observer + controller could reach."""
     import rclpy
     from std_msgs.msg import Float64, Float64MultiArray
 
@@ -127,13 +128,18 @@ def echo() -> None:
         node = rclpy.create_node("bench_echo", namespace="/strut")
         cmd = node.create_publisher(Float64, "current/command", 10)
         st = node.create_publisher(Float64MultiArray, "controller/status", FRAMES_QOS)
+        rows: list[np.ndarray] = []
 
         def cb(m):
             b = frames.unpack(msg_dims(m), msg_data(m))
-            cmd.publish(Float64(data=0.5))
-            row = np.zeros((len(STATUS_CHANNELS), 1))
-            row[0, 0], row[1, 0] = b.data[0, -1], b.data[1, -1]
-            st.publish(block_msg(STATUS_CHANNELS, row))
+            i_a = float(b.data[1, -1] % 997) * 1e-3  # a current that names the frame (see analyse)
+            cmd.publish(Float64(data=i_a))
+            row = np.zeros(len(STATUS_CHANNELS))
+            row[0], row[1], row[6] = b.data[0, -1], b.data[1, -1], i_a
+            rows.append(row)
+            if len(rows) == 10:
+                st.publish(block_msg(STATUS_CHANNELS, np.column_stack(rows)))
+                rows.clear()
         node.create_subscription(Float64MultiArray, "daq/frames", cb, FRAMES_QOS)
         return node
 
@@ -143,12 +149,23 @@ def echo() -> None:
 def analyse(path: str) -> dict[str, float]:
     d = json.loads(Path(path).read_text())
     sent = np.array(d["sent"])
-    status = np.array(d["status"]) if d["status"] else np.zeros((0, 3))
-    answered = np.isfinite(status[:, 2])
-    # the status row is published right after the command, on the same path: its receipt
-    # time stands for the command's, and it names the sample the command answers
-    lat = status[answered, 0] - status[answered, 1]
-    idx_answer = dict(zip(status[answered, 2], status[answered, 0], strict=True))
+    # the k-th status row describes the k-th command (both published in order by one thread,
+    # both reliable) and names the DAQ sample (time, index) it answers; the two subscriptions
+    # may have matched a few messages apart, so align the lists on the commanded current
+    cmd = np.array(d["cmd_t"]).reshape(-1, 2)
+    status = np.array(d["status"]).reshape(-1, 3)
+    best = (-1, 0)
+    for k0 in range(-50, 51):  # cmd[k + k0] <-> status[k]
+        a, b = max(0, -k0), min(len(status), len(cmd) - k0)
+        if b - a > 0:
+            best = max(best, (int(np.sum(cmd[a + k0:b + k0, 1] == status[a:b, 2])), k0))
+    k0 = best[1]
+    a, b = max(0, -k0), min(len(status), len(cmd) - k0)
+    cmd_t, status = cmd[a + k0:b + k0, 0], status[a:b]
+    aligned = best[0] / max(b - a, 1)
+    answered = np.isfinite(status[:, 1])  # NaN index: a safe-current command from the watchdog timer
+    lat = cmd_t[answered] - status[answered, 0]
+    idx_answer = dict(zip(status[answered, 1], cmd_t[answered], strict=True))
     period = FRAME_N / FS
     missed = 0
     for t_sent, idx in sent:
@@ -156,7 +173,10 @@ def analyse(path: str) -> dict[str, float]:
         if t_cmd is None or t_cmd > t_sent + 2 * period:
             missed += 1
     gaps = np.diff(sent[:, 0])
-    return {"frames": int(len(sent)), "commands": len(d["cmd_t"]), "answered_frames": int(answered.sum()),
+    if aligned < 0.99:
+        raise SystemExit(f"{path}: commands and status rows do not pair up ({aligned:.1%} match)")
+    return {"frames": int(len(sent)), "commands": len(d["cmd_t"]), "status_rows": len(d["status"]),
+            "answered_frames": int(answered.sum()),
             "latency_median_ms": float(np.median(lat) * 1e3) if lat.size else float("nan"),
             "latency_p99_ms": float(np.percentile(lat, 99) * 1e3) if lat.size else float("nan"),
             "latency_max_ms": float(np.max(lat) * 1e3) if lat.size else float("nan"),

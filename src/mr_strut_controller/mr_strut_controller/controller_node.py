@@ -3,7 +3,9 @@
 One control update per ``daq/frames`` message (on its newest sample), using the newest
 ``model/state`` from the observer (Q, P1); publishes ``current/command`` (std_msgs/Float64 [A]),
 ``controller/status`` (a Float64MultiArray frame, STATUS_CHANNELS, one sample per update, so a
-command can be traced to the DAQ sample it answers) and ``/diagnostics`` at 1 Hz.
+command can be traced to the DAQ sample it answers) and ``/diagnostics`` at 1 Hz.  Status rows go
+out ``status_rows`` updates to a message (default 10, and at least every 10 ms): every DDS message
+costs a Python node ~0.1-0.25 ms of CPU here, and the status is for logging, not for the loop.
 
 Safety: if no ``daq/frames`` or no ``model/state`` arrived for ``stale_timeout_s`` (wall clock)
 the node commands the safe current (from a 200 Hz timer when the DAQ itself is silent); NaN or
@@ -39,6 +41,7 @@ from .valve_inverse import ValveInverse
 NAMESPACE = "/strut"
 STATUS_CHANNELS = ("time_s", "sample_index", "dp_ref_pa", "dp_meas_pa", "tau_target_pa", "tau_cmd_pa",
                    "current_cmd_a", "saturation", "cavitation_guard", "safe", "q_m3_s")
+STATUS_MAX_AGE_S = 0.01  # a status row waits at most this long (wall clock) for its message
 DAQ_NEEDED = ("time_s", "sample_index", "displacement_m", "velocity_m_s", "p_fluid_pa", "p_gas_pa")
 
 
@@ -61,6 +64,11 @@ class ControllerNode(Node):
         mode = self.declare_parameter("mode", self.cfg.mode,
                                       ParameterDescriptor(description=" | ".join(MODES))).value
         lagc = self.declare_parameter("lag_compensation", self.cfg.lag_compensation).value
+        self.status_rows = int(self.declare_parameter(
+            "status_rows", 10, ParameterDescriptor(description="control updates per controller/status message "
+                                                   "(1 = one message per update)")).value)
+        if self.status_rows < 1:
+            raise ControllerConfigError(f"parameter status_rows: {self.status_rows} must be >= 1")
         if mode not in MODES:
             raise ControllerConfigError(f"parameter mode: unknown mode '{mode}'; known: {', '.join(MODES)}")
         self.cfg.mode = mode
@@ -86,6 +94,8 @@ class ControllerNode(Node):
         self.t_frame = self.t_state = -math.inf      # wall-clock receipt times (monotonic)
         self.last_index: float | None = None
         self._waiting: dict[str, float] | None = None  # wait_for_state: the frame not answered yet
+        self._rows: list[np.ndarray] = []  # status rows not published yet
+        self._t_rows = time.monotonic()    # when the oldest of them was made
         self.counts = {"frames": 0, "bad_frames": 0, "nan_frames": 0, "out_of_order": 0, "stale_updates": 0,
                        "mode_rejected": 0}
         self.last_error = ""
@@ -190,13 +200,23 @@ class ControllerNode(Node):
     def _publish(self, out, t_s: float, index: float, dp_meas: float, q: float) -> None:
         self.cmd_pub.publish(Float64(data=float(out.current_a)))
         self.last_out = out
-        row = np.array([[t_s], [index], [out.dp_ref_pa], [dp_meas], [out.tau_target_pa], [out.tau_cmd_pa],
-                        [out.current_a], [out.saturation], [float(out.cavitation_guard)], [float(out.safe)], [q]])
-        self.status_pub.publish(block_msg(STATUS_CHANNELS, row))
+        if not self._rows:
+            self._t_rows = time.monotonic()
+        self._rows.append(np.array([t_s, index, out.dp_ref_pa, dp_meas, out.tau_target_pa, out.tau_cmd_pa,
+                                    out.current_a, out.saturation, float(out.cavitation_guard), float(out.safe), q]))
+        if len(self._rows) >= self.status_rows:
+            self._flush_status()
+
+    def _flush_status(self) -> None:
+        if self._rows:
+            rows, self._rows = self._rows, []
+            self.status_pub.publish(block_msg(STATUS_CHANNELS, np.column_stack(rows)))
 
     def _watch(self) -> None:
         """The DAQ went silent: keep commanding the safe current (time from the wall clock)."""
         now = time.monotonic()
+        if self._rows and now - self._t_rows > STATUS_MAX_AGE_S:
+            self._flush_status()
         if now - self.t_frame > self.cfg.stale_timeout_s:
             t_data = (self.ctl.t_last_s or 0.0) + 0.005
             out = self.ctl.safe(t_data)
@@ -226,6 +246,7 @@ class ControllerNode(Node):
         """Shutdown: leave the coil at the safe current (the hw node then times out to 0 A)."""
         try:
             self.cmd_pub.publish(Float64(data=float(self.cfg.safe_current_a)))
+            self._flush_status()
         except Exception:  # context already gone
             pass
 

@@ -2,12 +2,16 @@
 
 Subscribes ``daq/frames`` (std_msgs/Float64MultiArray, frames.DAQ_CHANNELS) and
 ``current/command`` (std_msgs/Float64); publishes ``model/frames`` (frames.MODEL_CHANNELS:
-prediction and residual aligned sample for sample with the DAQ frames; one message per
-batch of frames processed together when the node had fallen behind), ``model/state``
-(frames.STATE_CHANNELS: the EKF's tau_y, Q, P1, P2 per sample) and ``/diagnostics`` at 1 Hz
-with the live fit % per channel.  All logic is in :mod:`mr_strut_model.observer`; this file is
-the ROS shell.  Parameters: ``config_file`` (observer YAML, default the installed
-config/observer.yaml), and ``params`` / ``effects`` (comma-separated) to override the file.
+prediction and residual aligned sample for sample with the DAQ frames, gathered into messages of
+at least ``model_frames_samples`` samples, default 100, and sent at least every 20 ms),
+``model/state`` (frames.STATE_CHANNELS: the EKF's tau_y, Q, P1, P2, one message per batch of
+frames processed, published first: the controller waits on it) and ``/diagnostics`` at 1 Hz
+with the live fit % per channel.  The prediction is for display and recording, not for the loop,
+and every DDS message costs a Python node ~0.1-0.25 ms of CPU here.  All logic is in
+:mod:`mr_strut_model.observer`; this file is the ROS shell.  Parameters: ``config_file``
+(observer YAML, default the installed config/observer.yaml), ``params`` / ``effects``
+(comma-separated) to override the file, and ``model_frames_samples`` (1 = one ``model/frames``
+message per batch).
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import array
 import signal
 import sys
 import threading
+import time
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -33,6 +38,7 @@ from .observer import CONFIG_DIR, Observer, ObserverConfig
 from .params import ConfigError
 
 NAMESPACE = "/strut"
+MODEL_FRAMES_MAX_AGE_S = 0.02  # a prediction sample waits at most this long (wall clock) for its message
 FRAMES_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 
 
@@ -143,6 +149,9 @@ class ObserverNode(Node):
         path = self.declare_parameter("config_file", str(CONFIG_DIR / "observer.yaml")).value
         params = self.declare_parameter("params", "").value
         effects = self.declare_parameter("effects", "").value
+        self.model_samples = int(self.declare_parameter("model_frames_samples", 100).value)
+        if self.model_samples < 1:
+            raise ConfigError(f"parameter model_frames_samples: {self.model_samples} must be >= 1")
         self.cfg = ObserverConfig.from_yaml(path)
         if params:
             self.cfg.params = str(params)
@@ -166,6 +175,8 @@ class ObserverNode(Node):
         self._lock = threading.Lock()  # the Observer: worker vs diagnostics
         self._diag_snapshot: tuple[dict[str, float], dict[str, Any]] = ({}, dict(self.obs.counts))
         self._closing = False
+        self._model_blocks: list[np.ndarray] = []  # model/frames samples not published yet
+        self._t_model = 0.0                         # when the oldest of them was made (monotonic)
         self._worker = threading.Thread(target=self._work, name="observer_worker", daemon=True)
         self._worker.start()
         self.get_logger().info("observer ready")
@@ -182,8 +193,11 @@ class ObserverNode(Node):
         while True:
             with self._cv:
                 while not self._pending and not self._closing:
-                    self._cv.wait(0.1)
+                    self._cv.wait(MODEL_FRAMES_MAX_AGE_S / 2)
+                    if self._model_blocks and time.monotonic() - self._t_model > MODEL_FRAMES_MAX_AGE_S:
+                        self._flush_model()
                 if self._closing:
+                    self._flush_model()
                     return
                 batch, self._pending = self._pending, []
             with self._lock:
@@ -193,8 +207,18 @@ class ObserverNode(Node):
                     self.get_logger().warn(self.obs.last_error, throttle_duration_sec=1.0)
             if out is None:
                 continue
-            self.model_pub.publish(block_msg(frames.MODEL_CHANNELS, out.model))
             self.state_pub.publish(block_msg(frames.STATE_CHANNELS, out.state))
+            if not self._model_blocks:
+                self._t_model = time.monotonic()
+            self._model_blocks.append(out.model)
+            if sum(b.shape[1] for b in self._model_blocks) >= self.model_samples:
+                self._flush_model()
+
+    def _flush_model(self) -> None:
+        """Publish the gathered prediction samples as one model/frames message (worker thread)."""
+        if self._model_blocks:
+            blocks, self._model_blocks = self._model_blocks, []
+            self.model_pub.publish(block_msg(frames.MODEL_CHANNELS, np.concatenate(blocks, axis=1)))
 
     def close(self) -> None:
         """Stop the worker before the node goes (run_node calls this on shutdown)."""
