@@ -48,7 +48,7 @@ from scipy import stats
 
 from ..dataset import CHANNELS, TestRun
 from ..effects import all_effects, get_effect
-from ..params import ParameterSet, load_parameter_set
+from ..params import ParameterSet, all_declarations, load_parameter_set
 from . import sensitivity as S
 
 ALPHA = 1e-3                 # family-wise level of the score tests (Bonferroni over the effects)
@@ -552,6 +552,7 @@ class Diagnoser:
         if not names:
             return {}
         jobs = []
+        owner: list[str] = []
         for e in names:
             sig = sigs[e]
             cols = sig.columns
@@ -561,6 +562,13 @@ class Diagnoser:
             jac0 = np.hstack([x, cols])
             fr = tuple(free) + tuple(p for p in sig.names if p not in free)
             jobs.append((sig.probe, fr, sig.y_probe, jac0, self.train, self.refit_nfev))
+            owner.append(e)
+            reset = self._released(sig.probe, free)
+            if reset is not None:
+                # a baseline parameter sat at a bound: with the effect in, the compensation it
+                # made may be released -- refit from its start value too, keep the better
+                jobs.append((reset, fr, None, jac0, self.train, self.refit_nfev))
+                owner.append(e)
         pool = self.ev._get_pool() if len(jobs) > 1 else None
         if pool is not None:
             res = list(pool.map(lambda j: _refit_worker(self.camp, j), jobs))
@@ -568,9 +576,27 @@ class Diagnoser:
         else:
             res = [S.lm_fit(self.ev, *j[:2], y0=j[2], jac0=j[3], mask=j[4], max_nfev=j[5], max_seconds=REFIT_SECONDS)
                    for j in jobs]
-        for e, f in zip(names, res):
+        best: dict[str, S.FitResult] = {}
+        for e, f in zip(owner, res, strict=True):
             self.progress(f"  refit +{e}: {f.nfev} simulations, cost {f.history[0]:.5g} -> {f.ssr:.5g}")
-        return dict(zip(names, res))
+            if e not in best or f.ssr < best[e].ssr:
+                best[e] = f
+        return {e: best[e] for e in names}
+
+    def _released(self, ps: ParameterSet, free: Sequence[str]) -> ParameterSet | None:
+        """``ps`` with every free baseline parameter that sits at a declared bound put back to its
+        start value (None when none does).  A fit without the missing effect drives parameters
+        to their bounds to stand in for it (a lag at 1e-5 s for a leak), and from a bound the
+        refit's trust region grows only geometrically (~15 steps from 1e-5 s to 1.5 ms)."""
+        decls = all_declarations(ps.effects)
+        out = None
+        for n in free:
+            d, v = decls[n], ps.values[n]
+            span = d.upper - d.lower
+            if n in self.start.values and (v <= d.lower + 1e-9 * span or v >= d.upper - 1e-9 * span):
+                out = out or ps.copy()
+                out.values[n] = float(self.start.values[n])
+        return out
 
 
 def _mask_slices(camp: S.Campaign, mask: np.ndarray) -> list[slice]:
