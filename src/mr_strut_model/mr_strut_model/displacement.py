@@ -32,7 +32,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.signal import savgol_coeffs, savgol_filter
 
-WINDOWS_S = (0.5e-3, 1e-3, 2e-3, 4e-3, 8e-3, 16e-3, 32e-3, 64e-3)  # local-fit lengths after the raw sample [s]
+from .dataset import estimate_velocity
+
+WINDOWS_S = (0.5e-3, 1e-3, 2e-3, 4e-3, 8e-3, 16e-3, 32e-3, 64e-3)  # local-fit lengths [s]
 POLYORDER = 3        # cubic: constant jerk is fitted without bias
 GAMMA = 2.5          # ICI threshold (Katkovnik recommends ~2-3)
 CLEAN_STD_M = 1e-8   # below this displacement noise [m] the run is left as it is
@@ -80,14 +82,15 @@ def denoise(time_s: np.ndarray, displacement_m: np.ndarray, velocity_m_s: np.nda
     dt = float(np.median(np.diff(t))) if n > 1 else 0.0
     wins = _windows(dt, n) if dt > 0 else []
     if sigma < CLEAN_STD_M or not wins:
-        v = velocity_m_s if velocity_m_s is not None else _sg_velocity(t, x, dt)
+        v = velocity_m_s if velocity_m_s is not None else estimate_velocity(t, x)
         return Denoised(x, np.asarray(v, dtype=float), sigma, 0.0)
     est = [savgol_filter(x, w, POLYORDER, mode="interp") for w in wins]
     sd = [_fit_std(sigma, w, n) for w in wins]
     lo = np.maximum.accumulate(np.stack([e - GAMMA * s for e, s in zip(est, sd, strict=True)]), axis=0)
     hi = np.minimum.accumulate(np.stack([e + GAMMA * s for e, s in zip(est, sd, strict=True)]), axis=0)
     ok = lo <= hi                              # (K, n): the intervals up to k still intersect
-    k = np.maximum(np.argmin(np.vstack([ok, np.zeros((1, n), bool)]), axis=0) - 1, 0)  # last of the leading run
+    # the last k of the leading run of True (ok[0] always holds: an interval meets itself)
+    k = np.argmin(np.vstack([ok, np.zeros((1, n), bool)]), axis=0) - 1
     stack = np.stack(est)
     xs = stack[k, np.arange(n)]
     if velocity_m_s is not None:
@@ -109,8 +112,3 @@ def _fit_std(sigma: float, w: int, n: int) -> np.ndarray:
     sd[n - h:] = edge[::-1]
     return sd
 
-
-def _sg_velocity(t: np.ndarray, x: np.ndarray, dt: float) -> np.ndarray:
-    from .dataset import estimate_velocity
-
-    return estimate_velocity(t, x)
