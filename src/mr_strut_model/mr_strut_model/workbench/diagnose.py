@@ -17,6 +17,11 @@ added so far):
    error on tests held out of the fit (every third test of each kind with three or more): where
    the held-out tests carry the effect's signature, their squared error must fall by more than
    two HAC standard errors (an improvement beyond the noise); otherwise it must not rise.
+   The effect's presence may be shown either by the score test or, at the same Bonferroni
+   level, by that held-out improvement (z > the normal quantile of the level): against a
+   baseline that is badly wrong the residual is so autocorrelated (a HAC bandwidth of 2 s) that
+   the score test has little power -- a hidden gas heat transfer that the refit takes from
+   p_gas NRMSE 0.119 to 0.004 scored p 1.1e-4 against a level of 1.1e-4, held-out z 6.6.
    Evidence grows with the sample count, so a third condition asks for size: the refit must
    remove at least MIN_SHARE of the residual power the model leaves above the noise floor
    (``systematic_share``; the weighted residual's noise floor is 1 per sample, the channel
@@ -464,6 +469,7 @@ class Diagnoser:
                 c.heldout_before = held_before
                 c.heldout_after = _heldout_nrmse(y, f.yhat, camp, self.held)
                 ok_held = True
+                held_presence = False  # the held-out tests alone show the effect at the score test's level
                 if self.held:
                     # bandwidth from the refit's held-out residual: what is left is what correlates
                     hidx = np.nonzero(self.hmask)[0]
@@ -475,12 +481,13 @@ class Diagnoser:
                     if share > HELD_SHARE:
                         # the held-out tests carry the signature: they must improve beyond noise
                         ok_held = hz > HELDOUT_Z
+                        held_presence = hz > stats.norm.isf(self.level)
                     else:
                         ok_held = hz > -HELDOUT_Z  # no signature held out: must not get worse
                 c.systematic_share = systematic_share(model.ssr, f.ssr, int(tr.sum()))
                 material = c.systematic_share >= MIN_SHARE
-                c.significant = bool(c.score.p_value < self.level and c.delta_bic < -BIC_MARGIN and ok_held
-                                     and material)
+                present = c.score.p_value < self.level or held_presence
+                c.significant = bool(present and c.delta_bic < -BIC_MARGIN and ok_held and material)
                 if c.significant:
                     sig_fits.append((bic, e))
                 elif c.delta_bic < -BIC_MARGIN and ok_held and material:
