@@ -515,6 +515,10 @@ class Diagnoser:
             self.progress(f"round {rnd}: adding {best} (delta BIC {cands[best].delta_bic:.4g})"
                           + (f"; ambiguous with {', '.join(group[1:])}" if len(group) > 1 else ""))
             model = self._polish(best_fit)
+            # the named effect's figures are those of the converged model it is added in (a
+            # refit capped at refit_nfev may stop short: tau_th 1.0 s refit, 2.0 s polished)
+            cands[best].parameters = {p: float(model.params.values[p]) for p in get_effect(best).fitted}
+            cands[best].nrmse_after = nrmse_channels(y, model.yhat, camp)
             remaining.remove(best)
             ladder.append({"model": "+ " + " + ".join(missing), "effects": list(model.params.effects),
                            "nrmse": nrmse_channels(y, model.yhat, camp),
