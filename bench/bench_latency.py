@@ -163,6 +163,8 @@ def analyse(path: str) -> dict[str, float]:
     a, b = max(0, -k0), min(len(status), len(cmd) - k0)
     cmd_t, status = cmd[a + k0:b + k0, 0], status[a:b]
     aligned = best[0] / max(b - a, 1)
+    if aligned < 0.99:
+        raise SystemExit(f"{path}: commands and status rows do not pair up ({aligned:.1%} match)")
     answered = np.isfinite(status[:, 1])  # NaN index: a safe-current command from the watchdog timer
     lat = cmd_t[answered] - status[answered, 0]
     idx_answer = dict(zip(status[answered, 1], cmd_t[answered], strict=True))
@@ -173,8 +175,6 @@ def analyse(path: str) -> dict[str, float]:
         if t_cmd is None or t_cmd > t_sent + 2 * period:
             missed += 1
     gaps = np.diff(sent[:, 0])
-    if aligned < 0.99:
-        raise SystemExit(f"{path}: commands and status rows do not pair up ({aligned:.1%} match)")
     return {"frames": int(len(sent)), "commands": len(d["cmd_t"]), "status_rows": len(d["status"]),
             "answered_frames": int(answered.sum()),
             "latency_median_ms": float(np.median(lat) * 1e3) if lat.size else float("nan"),

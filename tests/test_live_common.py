@@ -141,9 +141,9 @@ def wait_graph(rec: Recorder, node_names: list[str], subscribed: dict[str, int],
             time.sleep(0.3)  # let the endpoint discovery settle
             return
         time.sleep(0.05)
-    raise AssertionError(f"graph not ready: nodes {sorted(rec.node.get_node_names())}, "
-                         + ", ".join(f"{t}: {rec.node.count_subscribers(t)} subscribers" for t in subscribed)
-                         + ", ".join(f"{t}: {rec.node.count_publishers(t)} publishers" for t in published))
+    counts = ([f"{t}: {rec.node.count_subscribers(t)} subscribers" for t in subscribed]
+              + [f"{t}: {rec.node.count_publishers(t)} publishers" for t in published])
+    raise AssertionError(f"graph not ready: nodes {sorted(rec.node.get_node_names())}, " + ", ".join(counts))
 
 
 def lifecycle(rec: Recorder, node: str, transitions: list[str], timeout_s: float = 20.0) -> None:

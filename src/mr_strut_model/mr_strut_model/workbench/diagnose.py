@@ -521,7 +521,7 @@ class Diagnoser:
             cands[best].nrmse_after = nrmse_channels(y, model.yhat, camp)
             remaining.remove(best)
             ladder.append({"model": "+ " + " + ".join(missing), "effects": list(model.params.effects),
-                           "nrmse": nrmse_channels(y, model.yhat, camp),
+                           "nrmse": cands[best].nrmse_after,
                            "parameters": {k: float(model.params.values[k]) for k in self.free_of(model.params)}})
         self.final = model
         level = self.level
