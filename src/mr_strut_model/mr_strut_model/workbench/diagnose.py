@@ -314,6 +314,19 @@ def systematic_share(ssr_before: float, ssr_after: float, n: int) -> float:
     return float((ssr_before - ssr_after) / above)
 
 
+def judge(p_value: float, level: float, held_presence: bool, delta_bic: float, ok_held: bool,
+          share: float) -> tuple[bool, bool]:
+    """The rules of step 2 for one refitted candidate: (significant, rival).
+
+    Significant: present (score p < level, or the held-out improvement at that level), better
+    by the BIC margin, the held-out rule met, and material (share >= MIN_SHARE).  A rival is not
+    shown present but fits as well by the other three rules: it may make the named effect's
+    group ambiguous, never be named itself."""
+    fits = bool(delta_bic < -BIC_MARGIN and ok_held and share >= MIN_SHARE)
+    present = bool(p_value < level or held_presence)
+    return fits and present, fits and not present
+
+
 def _f(v: float | None) -> float | None:
     if v is None or not math.isfinite(float(v)):
         return None
@@ -485,12 +498,11 @@ class Diagnoser:
                     else:
                         ok_held = hz > -HELDOUT_Z  # no signature held out: must not get worse
                 c.systematic_share = systematic_share(model.ssr, f.ssr, int(tr.sum()))
-                material = c.systematic_share >= MIN_SHARE
-                present = c.score.p_value < self.level or held_presence
-                c.significant = bool(present and c.delta_bic < -BIC_MARGIN and ok_held and material)
+                c.significant, rival = judge(c.score.p_value, self.level, held_presence, c.delta_bic, ok_held,
+                                             c.systematic_share)
                 if c.significant:
                     sig_fits.append((bic, e))
-                elif c.delta_bic < -BIC_MARGIN and ok_held and material:
+                elif rival:
                     alt_fits.append((bic, e))  # explains the data by the BIC: a rival for ambiguity
             if not sig_fits:
                 break
@@ -574,7 +586,7 @@ class Diagnoser:
             fr = tuple(free) + tuple(p for p in sig.names if p not in free)
             jobs.append((sig.probe, fr, sig.y_probe, jac0, self.train, self.refit_nfev))
             owner.append(e)
-            reset = self._released(sig.probe, free)
+            reset = released_at_bounds(sig.probe, self.start, free)
             if reset is not None:
                 # a baseline parameter sat at a bound: with the effect in, the compensation it
                 # made may be released -- refit from its start value too, keep the better
@@ -594,20 +606,20 @@ class Diagnoser:
                 best[e] = f
         return {e: best[e] for e in names}
 
-    def _released(self, ps: ParameterSet, free: Sequence[str]) -> ParameterSet | None:
-        """``ps`` with every free baseline parameter that sits at a declared bound put back to its
-        start value (None when none does).  A fit without the missing effect drives parameters
-        to their bounds to stand in for it (a lag at 1e-5 s for a leak), and from a bound the
-        refit's trust region grows only geometrically (~15 steps from 1e-5 s to 1.5 ms)."""
-        decls = all_declarations(ps.effects)
-        out = None
-        for n in free:
-            d, v = decls[n], ps.values[n]
-            span = d.upper - d.lower
-            if n in self.start.values and (v <= d.lower + 1e-9 * span or v >= d.upper - 1e-9 * span):
-                out = out or ps.copy()
-                out.values[n] = float(self.start.values[n])
-        return out
+def released_at_bounds(ps: ParameterSet, start: ParameterSet, free: Sequence[str]) -> ParameterSet | None:
+    """``ps`` with every free baseline parameter that sits at a declared bound put back to its
+    value in ``start`` (None when none does).  A fit without the missing effect drives parameters
+    to their bounds to stand in for it (a lag at 1e-5 s for a leak), and from a bound the
+    refit's trust region grows only geometrically (~15 steps from 1e-5 s to 1.5 ms)."""
+    decls = all_declarations(ps.effects)
+    out = None
+    for n in free:
+        d, v = decls[n], ps.values[n]
+        span = d.upper - d.lower
+        if n in start.values and (v <= d.lower + 1e-9 * span or v >= d.upper - 1e-9 * span):
+            out = out or ps.copy()
+            out.values[n] = float(start.values[n])
+    return out
 
 
 def _mask_slices(camp: S.Campaign, mask: np.ndarray) -> list[slice]:
