@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from mr_strut_model import excitation, frames
+from mr_strut_model.inputs import fuse
 from mr_strut_model.observer import Observer, ObserverConfig
 from mr_strut_model.params import ConfigError, load_parameter_set
 from mr_strut_model.strut import StrutModel
@@ -36,13 +37,15 @@ def _feed(obs, data, n=10):
         assert out is not None
         ms.append(out.model)
         ss.append(out.state)
+    ms.append(obs.finish_record())  # the samples waiting for the model input's look-ahead
     return np.hstack(ms), np.hstack(ss)
 
 
 def test_prediction_is_the_offline_simulation(case):
-    """Frames of 10 (and of 7) samples give the one-shot StrutModel.simulate prediction."""
+    """Frames of 10 (and of 7) samples give the one-shot offline prediction: the workbench's
+    model input (inputs.fuse) and StrutModel.simulate over the whole record."""
     ps, run, _, data = case
-    offline = StrutModel(ps).simulate(data[0], data[2], data[3], data[4])
+    offline = StrutModel(ps).simulate(data[0], fuse(data[0], data[2], data[3]), data[3], data[4])
     for n in (10, 7):
         model, _ = _feed(Observer(ps), data, n)
         assert model.shape[1] == run.n
@@ -63,7 +66,7 @@ def test_backlog_processed_as_one_batch_equals_frame_by_frame(case):
     msgs.insert(3, frames.pack(bad_labels, data[:, :10]))
     msgs.insert(5, frames.pack(frames.DAQ_CHANNELS, data[:, 10:20]))           # a repeat: out of order
     outs = [obs.process_messages(msgs[k:k + 37]) for k in range(0, len(msgs), 37)]
-    model = np.hstack([o.model for o in outs])
+    model = np.hstack([o.model for o in outs] + [obs.finish_record()])
     state = np.hstack([o.state for o in outs])
     assert obs.counts["bad_frames"] == 2 and obs.counts["out_of_order"] == 1
     assert obs.counts["frames"] == -(-run.n // 10)
@@ -119,14 +122,18 @@ def test_bad_frames_are_rejected_and_counted(case):
     blk = data[:, 30:40].copy()
     blk[2, 3] = np.nan
     out = obs.process_message(*frames.pack(frames.DAQ_CHANNELS, blk))
-    assert out is not None and out.model.shape[1] == 9 and np.all(np.isfinite(out.model[2]))
+    assert out is not None and out.state.shape[1] == 9 and obs.waiting_samples == 19
     assert obs.counts["nan_samples"] == 1 and obs.counts["lost_samples"] == 20
     assert obs.counts["bad_frames"] == 4
     # NaN in a measured pressure only: no EKF update there, prediction still finite
     blk = data[:, 40:50].copy()
     blk[6, :] = np.nan
     out = obs.process_message(*frames.pack(frames.DAQ_CHANNELS, blk))
-    assert out is not None and np.all(np.isfinite(out.state[2])) and np.all(np.isnan(out.model[5]))
+    assert out is not None and np.all(np.isfinite(out.state[2]))
+    model = obs.finish_record()  # the 29 good samples, predicted at the record's end
+    assert model.shape[1] == 29 and obs.waiting_samples == 0
+    assert np.array_equal(model[1], np.concatenate([data[1, :10], data[1, 30:33], data[1, 34:50]]))
+    assert np.all(np.isfinite(model[2])) and np.all(np.isnan(model[5, -10:])) and np.all(np.isfinite(model[5, :-10]))
 
 
 def test_effects_and_parameters_from_yaml(tmp_path):

@@ -13,6 +13,8 @@ from mr_strut_model import bagio, excitation, frames
 from mr_strut_model.params import load_parameter_set
 from mr_strut_model.replay import ReplayPlan
 from mr_strut_model.strut import StrutModel
+from mr_strut_model.workbench.identify import simulate_run
+from mr_strut_model.workbench.loading import load_campaign
 
 # Separate processes over DDS on a 2-core machine: discovery and scheduling jitter can starve a
 # run; a timing miss is retried, a wrong result fails every attempt.
@@ -28,9 +30,10 @@ def make_bag(path, seconds: float = 0.3):
     n = min(run.n, int(seconds * 1e4))
     pr = StrutModel(ps).simulate(run.time_s[:n], run.displacement_m[:n], run.velocity_m_s[:n], run.current_a[:n])
     rng = np.random.default_rng(4)
-    data = np.vstack([run.time_s[:n] + T0, np.arange(n), run.displacement_m[:n], run.velocity_m_s[:n],
+    x_lvdt = run.displacement_m[:n] + 5e-6 * rng.standard_normal(n)  # a real LVDT's noise
+    data = np.vstack([run.time_s[:n] + T0, np.arange(n), x_lvdt, run.velocity_m_s[:n],
                       run.current_a[:n], run.current_a[:n], pr.p_fluid_pa + 3e3 * rng.standard_normal(n),
-                      pr.p_gas_pa + 3e3 * rng.standard_normal(n), pr.force_n, run.displacement_m[:n]])
+                      pr.p_gas_pa + 3e3 * rng.standard_normal(n), pr.force_n, x_lvdt])
     with bagio.BagWriter(path, {"test_kind": "quasi_steady"}) as w:
         w.add_topic(TOPIC, bagio.FLOAT64_MULTIARRAY)
         for k in range(0, n, 10):
@@ -55,12 +58,15 @@ def test_replay_plan_offset_and_rate(tmp_path):
 
 def test_replayed_bag_through_observer_matches_offline_prediction(tmp_path):
     data = make_bag(tmp_path / "bag")
-    # offline: the whole bag, read back, through StrutModel.simulate (what mr-strut validate runs)
-    with bagio.read_bag(tmp_path / "bag") as bag:
-        fs = bag.frames(TOPIC, frames.DAQ_CHANNELS)
-    ps = load_parameter_set("identified")
-    offline = StrutModel(ps).simulate(fs["time_s"], fs["displacement_m"], fs["velocity_m_s"], fs["current_a"])
-    assert np.array_equal(fs["time_s"], data[0])
+    # offline: the bag loaded and predicted the way mr-strut validate does it (loader, the
+    # model-input fusion of the noisy displacement, the kernel over the whole record)
+    (run,) = load_campaign([tmp_path / "bag"])
+    offline = simulate_run(load_parameter_set("identified"), run)
+    assert run.n == data.shape[1] and np.array_equal(run.time_s, data[0] - data[0, 0])  # the loader starts at 0
+    # the fusion matters here: raw x (5 um noise) would move the prediction by ~10 kPa
+    raw = StrutModel(load_parameter_set("identified")).simulate(run.time_s, run.displacement_m, run.velocity_m_s,
+                                                                 run.current_a)
+    assert np.std(raw.p_fluid_pa - offline.p_fluid_pa) > 1e3
     offset = 31
     env = ros_env(offset)
     rec = Recorder(domain_id(offset), {"model/frames": "frames", "/clock": "clock"})
@@ -92,7 +98,7 @@ def test_replayed_bag_through_observer_matches_offline_prediction(tmp_path):
         err = np.max(np.abs(model[lab.index(ch)] - ref))
         assert err <= 1e-9 * np.max(np.abs(ref)), f"{ch}: {err}"
     resid = model[lab.index("p_fluid_resid_pa")]
-    assert np.allclose(resid, fs["p_fluid_pa"] - offline.p_fluid_pa, atol=1e-6)
+    assert np.allclose(resid, run.p_fluid_pa - offline.p_fluid_pa, atol=1e-6)
     # /clock carried the bag time
     _, clock = rec.values("/clock")
     assert clock.size > 10 and clock[0] >= data[0, 0] - 1e-6 and clock[-1] <= data[0, -1] + 1e-6

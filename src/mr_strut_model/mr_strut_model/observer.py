@@ -3,10 +3,13 @@
 Two parts, fed with the same ``daq/frames`` blocks:
 
 * **Prediction** (``model/frames``): the strut model (``strut.StrutModel`` with the configured
-  parameters and effects) driven by the measured displacement, velocity and coil current,
-  through ``strut.Simulator`` chunk by chunk.  That is the same code path as the offline
-  prediction (``StrutModel.simulate`` over the whole record, which ``mr-strut validate``
-  uses): a bag replayed through the observer gives the offline prediction to round-off.
+  parameters and effects) driven by the measured displacement (fused with the velocity
+  channel's integral by :mod:`mr_strut_model.inputs`, which needs 25 ms of look-ahead at
+  10 kHz, 50 ms at a record's start: the prediction comes that much after the data, and the
+  rest at ``finish_record``), velocity and coil current, through ``strut.Simulator`` chunk by
+  chunk.  That is the same code path as the offline prediction (``identify.model_inputs``
+  then ``StrutModel.simulate`` over the whole record, which ``mr-strut validate`` uses): a bag
+  replayed through the observer gives the offline prediction to round-off.
   The residual is measured minus model, sample for sample.
 * **State estimate** (``model/state``): an extended Kalman filter on a reduced model with the
   states P2, P1 (absolute) and tau_y, corrected with both measured pressures at every sample:
@@ -39,6 +42,7 @@ from numba import njit
 
 from . import frames
 from . import valve as _valve
+from .inputs import CentredFusion
 from .params import ConfigError, ParameterSet, load_parameter_set, read_yaml_mapping
 from .strut import Simulator, StrutModel
 
@@ -275,6 +279,8 @@ class Observer:
         self.patm = ps["p_atm_pa"]
         self.fit = FitWindow(c.fit_window_s)
         self.sim: Simulator | None = None
+        self.fusion = CentredFusion()  # the workbench's model input (identify.model_inputs)
+        self._pending: list[np.ndarray] = []  # (t, idx, xd, I, measured...) waiting for it
         self.z = np.zeros(3)
         self.P = np.zeros((3, 3))
         self.last: tuple[float, float, float, float] | None = None
@@ -303,6 +309,9 @@ class Observer:
         out = np.empty((1, 4))
         _ekf_run(z0, np.eye(3), self.e, self.qn, self.rn, 0.0, 0.0, 0.0, 0.0, t[1:], z[1:], z[1:], z[1:],
                  np.full((1, 2), np.nan), out)
+        f = CentredFusion(1e-4)  # compiled on a throw-away filter: this one's state is untouched
+        f.push(np.arange(12) * 1e-4, np.zeros(12), np.zeros(12))
+        f.finish()
 
     # -- frames ---------------------------------------------------------------------------
     def reject(self, why: str) -> None:
@@ -365,16 +374,41 @@ class Observer:
 
     def _run(self, t: np.ndarray, idx: np.ndarray, x: np.ndarray, xd: np.ndarray, cur: np.ndarray,
              y: np.ndarray) -> ObserverOutput:
-        pred = self._predict(t, x, xd, cur)
+        # the state estimate now, for the controller (the EKF's volumes are insensitive to um of
+        # x noise; its flow comes from xdot); the prediction once the model input is known
         state = self._estimate(t, x, xd, cur, y)
+        self._pending.append(np.vstack([t, idx, xd, cur, y]))
+        model = self._predict_ready(self.fusion.push(t, x, xd))
+        self.counts["samples"] += int(t.size)
+        sdata = np.vstack([t, idx, state[:, 0], state[:, 1], state[:, 2], state[:, 3], x, xd,
+                           state[:, 3] - state[:, 2]])
+        return ObserverOutput(model, sdata)
+
+    def finish_record(self) -> np.ndarray:
+        """The record ended (or paused): predict the samples still waiting for the model input's
+        look-ahead (inputs.CentredFusion.finish, the end padding offline uses too) and return
+        them as model/frames columns; the next frame starts the input filter afresh."""
+        return self._predict_ready(self.fusion.finish())
+
+    @property
+    def waiting_samples(self) -> int:
+        """Samples whose prediction waits for the model input's look-ahead."""
+        return sum(p.shape[1] for p in self._pending)
+
+    def _predict_ready(self, xm: np.ndarray) -> np.ndarray:
+        """model/frames columns for the oldest len(xm) pending samples, driven by model input xm."""
+        n = xm.size
+        if n == 0:
+            return np.empty((len(frames.MODEL_CHANNELS), 0))
+        rows = np.hstack(self._pending)
+        now, rest = rows[:, :n], rows[:, n:]
+        self._pending = [rest] if rest.shape[1] else []
+        t, idx, xd, cur, y = now[0], now[1], now[2], now[3], now[4:]
+        pred = self._predict(t, xm, xd, cur)
         model = np.vstack([pred.p_fluid_pa, pred.p_gas_pa, pred.force_n])
         resid = y - model
         self.fit.add(float(t[-1]), y, resid)
-        self.counts["samples"] += int(t.size)
-        mdata = np.vstack([t, idx, model, resid])
-        sdata = np.vstack([t, idx, state[:, 0], state[:, 1], state[:, 2], state[:, 3], x, xd,
-                           state[:, 3] - state[:, 2]])
-        return ObserverOutput(mdata, sdata)
+        return np.vstack([t, idx, model, resid])
 
     def _predict(self, t, x, xd, cur):
         if self.sim is None:

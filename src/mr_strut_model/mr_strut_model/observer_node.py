@@ -5,8 +5,10 @@ Subscribes ``daq/frames`` (std_msgs/Float64MultiArray, frames.DAQ_CHANNELS) and
 prediction and residual aligned sample for sample with the DAQ frames, gathered into messages of
 at least ``model_frames_samples`` samples, default 100, and sent at least every 20 ms),
 ``model/state`` (frames.STATE_CHANNELS: the EKF's tau_y, Q, P1, P2, one message per batch of
-frames processed, published first: the controller waits on it) and ``/diagnostics`` at 1 Hz
-with the live fit % per channel.  The prediction is for display and recording, not for the loop,
+frames processed, published first: the controller waits on it).  The prediction trails the
+data by the model input's look-ahead (25 ms at 10 kHz; 50 ms at a record's start); when no
+frame has come for RECORD_END_S the record is taken as ended and its last samples predicted.
+``/diagnostics`` at 1 Hz carries the live fit % per channel.  The prediction is for display and recording, not for the loop,
 and every DDS message costs a Python node ~0.1-0.25 ms of CPU here.  All logic is in
 :mod:`mr_strut_model.observer`; this file is the ROS shell.  Parameters: ``config_file``
 (observer YAML, default the installed config/observer.yaml), ``params`` / ``effects``
@@ -39,6 +41,7 @@ from .params import ConfigError
 
 NAMESPACE = "/strut"
 MODEL_FRAMES_MAX_AGE_S = 0.02  # a prediction sample waits at most this long (wall clock) for its message
+RECORD_END_S = 0.2             # no frame for this long (wall clock): the record ended, predict its tail
 FRAMES_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 
 
@@ -190,16 +193,27 @@ class ObserverNode(Node):
             self._cv.notify()
 
     def _work(self) -> None:
+        t_frame = time.monotonic()
         while True:
             with self._cv:
                 while not self._pending and not self._closing:
                     self._cv.wait(MODEL_FRAMES_MAX_AGE_S / 2)
-                    if self._model_blocks and time.monotonic() - self._t_model > MODEL_FRAMES_MAX_AGE_S:
+                    now = time.monotonic()
+                    if now - t_frame > RECORD_END_S and self.obs.waiting_samples:
+                        # the data stopped: the record ended (a bag replayed, a test done) -- the
+                        # samples waiting for the model input's look-ahead get the end padding
+                        with self._lock:
+                            self._add_model(self.obs.finish_record())
+                        self._flush_model()
+                    if self._model_blocks and now - self._t_model > MODEL_FRAMES_MAX_AGE_S:
                         self._flush_model()
                 if self._closing:
+                    with self._lock:
+                        self._add_model(self.obs.finish_record())
                     self._flush_model()
                     return
                 batch, self._pending = self._pending, []
+                t_frame = time.monotonic()
             with self._lock:
                 before = self.obs.counts["bad_frames"]
                 out = self.obs.process_messages([(msg_dims(m), msg_data(m)) for m in batch], "daq/frames")
@@ -208,11 +222,15 @@ class ObserverNode(Node):
             if out is None:
                 continue
             self.state_pub.publish(block_msg(frames.STATE_CHANNELS, out.state))
-            if not self._model_blocks:
-                self._t_model = time.monotonic()
-            self._model_blocks.append(out.model)
+            self._add_model(out.model)
             if sum(b.shape[1] for b in self._model_blocks) >= self.model_samples:
                 self._flush_model()
+
+    def _add_model(self, block: np.ndarray) -> None:
+        if block.shape[1]:
+            if not self._model_blocks:
+                self._t_model = time.monotonic()
+            self._model_blocks.append(block)
 
     def _flush_model(self) -> None:
         """Publish the gathered prediction samples as one model/frames message (worker thread)."""

@@ -45,6 +45,7 @@ from scipy.optimize import least_squares, minimize_scalar
 
 from ..dataset import CHANNELS, TestRun
 from ..effects import get_effect
+from ..inputs import fuse
 from ..params import MODEL_PARAMETERS, ParameterSet, all_declarations
 from ..strut import MAX_STEP_S, Prediction, StrutModel
 from ..valve import dp_of_q, yield_dp
@@ -122,49 +123,35 @@ def decimated(run: TestRun, k: int) -> TestRun:
 
 
 _INPUT_CACHE: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-INPUT_LOWPASS_S = 0.05
 
 
 def model_inputs(run: TestRun) -> tuple[np.ndarray, np.ndarray]:
     """(x, xdot) to drive the model with: a displacement consistent with the velocity channel.
 
-    The kernel interpolates x between samples with xdot as its derivative, so sample-to-sample
-    LVDT noise on x (a few um) would act as a velocity of 0.05 m/s and pump the chambers
-    (a2i dx / v2 * beta ~ 15 kPa at 0.3 GPa).  The displacement is therefore rebuilt as the
-    integral of the velocity plus a 50 ms moving average of (measured x - that integral), which
-    keeps x's absolute level and slow drift but not its noise.  For consistent noise-free inputs
-    it returns x unchanged to within the trapezoid rule's error.
+    With a velocity channel, x is the complementary fusion of :mod:`mr_strut_model.inputs`
+    (fast motion from the velocity's integral, level and slow drift from x, causal): the same
+    filter the live observer runs frame by frame, so a replayed bag gives this prediction.
 
     A run without a velocity channel (``meta["velocity_estimated"]``) is driven by its
     displacement as it is: the loader has already denoised it (``loading.denoise_input``), and
     the integral of a velocity estimated from that same displacement would only add the
     estimate's errors (at the 3 Hz half-sine's corners a 1.7 kPa bias in the predicted pressure,
     against 0.3 kPa for the denoised displacement itself).  ``meta["raw_displacement"]``
-    (``--raw-displacement``) also leaves x as it is.
+    (``--raw-displacement``) also leaves x as it is, and a run already fused
+    (``meta["displacement_fused"]``) is not fused twice.
     """
-    if run.meta.get("velocity_estimated") or run.meta.get("raw_displacement"):
+    m = run.meta
+    if m.get("velocity_estimated") or m.get("raw_displacement") or m.get("displacement_fused") or run.n < 2:
         return run.displacement_m, run.velocity_m_s
     key = id(run.displacement_m)
     hit = _INPUT_CACHE.get(key)
     if hit is not None and hit[0] is run.displacement_m and hit[1] is run.velocity_m_s:
         return hit[2], run.velocity_m_s
-    t, x, v = run.time_s, run.displacement_m, run.velocity_m_s
-    if run.n < 3:
-        return x, v
-    xi = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
-    d = x - xi
-    dt = float(np.median(np.diff(t)))
-    k = max(1, int(round(INPUT_LOWPASS_S / dt)))
-    if k > 1 and run.n > k:
-        pad = k // 2
-        dp = np.concatenate([np.full(pad, d[:k].mean()), d, np.full(k - 1 - pad, d[-k:].mean())])
-        c = np.concatenate([[0.0], np.cumsum(dp)])
-        d = (c[k:] - c[:-k]) / k
-    xm = np.ascontiguousarray(xi + d)
+    xm = fuse(run.time_s, run.displacement_m, run.velocity_m_s)
     if len(_INPUT_CACHE) > 256:
         _INPUT_CACHE.clear()
     _INPUT_CACHE[key] = (run.displacement_m, run.velocity_m_s, xm)
-    return xm, v
+    return xm, run.velocity_m_s
 
 
 def simulate_run(params: ParameterSet, run: TestRun, max_step_s: float = MAX_STEP_S) -> Prediction:

@@ -34,6 +34,7 @@ from ..dataset import CHANNELS, TestRun
 from ..effects import all_effects, get_effect
 from ..params import ParameterSet, all_declarations
 from ..strut import StrutModel
+from .identify import model_inputs
 
 BASE_FREE = ("mu_pa_s", "tau_y_1a_pa", "i_sat_a", "beta_pa", "va0_m3", "m_poly", "tau_m_s")
 EVAL_RATE_HZ = 1000.0
@@ -105,39 +106,15 @@ def noise_sigma(y: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6.0))
 
 
-# Pressure that displacement noise induces through compressibility, per metre of noise:
-# beta a2i / v2 at the identified beta (0.3 GPa), a2i = 1.1e-3 m^2 and v2 ~ 1e-4 m^3 [Pa/m].
-_DP_PER_M = 0.3e9 * 1.1e-3 / 1.0e-4
-FUSION_WINDOW_S = 0.05
-
-
 def clean_displacement(run: TestRun) -> TestRun:
-    """The run with its displacement made consistent with its velocity when x is noisy.
-
-    The model is driven by x and xdot; a noisy LVDT x (5 um) would inject beta a2i dx / v2
-    (~15 kPa) of pressure error that is no model error at all (errors in variables).  When the
-    displacement's own noise (second-difference MAD) would induce more than a quarter of the
-    pressure noise, x is replaced by a complementary fusion: the integral of the velocity for
-    fast changes plus a 50 ms moving average of (x - integral) for the slow part, so neither
-    the noise of x nor a bias of xdot is passed on.  Noise-free (planned or simulated) inputs
-    are left untouched.
-    """
-    if run.meta.get("raw_displacement"):  # --raw-displacement: x as measured
+    """The run with the displacement the model is driven by (``identify.model_inputs``: x fused
+    with the velocity channel's integral, see :mod:`mr_strut_model.inputs`), computed once for
+    every simulation of a fit.  A noisy LVDT x (5 um) fed raw would inject beta a2i dx / v2
+    (~15 kPa) of pressure error that is no model error at all (errors in variables)."""
+    x, _ = model_inputs(run)
+    if x is run.displacement_m:
         return run
-    sx = noise_sigma(run.displacement_m)
-    sp = noise_sigma(run.p_fluid_pa) if run.p_fluid_pa is not None else 0.0
-    if sx * _DP_PER_M <= 0.25 * max(sp, 1.0) or run.n < 20:
-        return run
-    t = run.time_s
-    v = run.velocity_m_s
-    xi = np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) * np.diff(t))])
-    d = run.displacement_m - xi
-    dt = float(np.median(np.diff(t)))
-    w = max(1, min(run.n, int(round(FUSION_WINDOW_S / dt))))
-    k = np.ones(w) / w
-    pad = np.concatenate([np.full(w, d[0]), d, np.full(w, d[-1])])
-    d_s = np.convolve(pad, k, mode="same")[w:-w]
-    new = TestRun(run.name, run.time_s, xi + d_s, run.velocity_m_s, run.current_a, run.p_fluid_pa, run.p_gas_pa,
+    new = TestRun(run.name, run.time_s, x, run.velocity_m_s, run.current_a, run.p_fluid_pa, run.p_gas_pa,
                   run.force_n, run.current_cmd_a, run.kind, dict(run.meta))
     new.meta["displacement_fused"] = True
     return new
