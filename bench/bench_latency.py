@@ -44,8 +44,9 @@ def cpu_s(pid: int) -> float:
     return (int(parts[11]) + int(parts[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def rig(duration_s: float, out: str) -> None:
-    """The hw-node stand-in: publish frames at 1 kHz, record commands and status."""
+def rig(duration_s: float, out: str, rt_priority: int = 0) -> None:
+    """The hw-node stand-in: publish frames at 1 kHz, record commands and status (``rt_priority``:
+    under SCHED_FIFO as the hw node's ``rt_priority`` parameter puts it)."""
     import rclpy
     from std_msgs.msg import Float64, Float64MultiArray
 
@@ -74,6 +75,11 @@ def rig(duration_s: float, out: str) -> None:
 
     ex = make_executor()  # the nodes' executor, so that the stand-in costs what the hw node does
     ex.add_node(node)
+    from mr_strut_model.observer_node import apply_rt_priority
+
+    why = apply_rt_priority(rt_priority)
+    if why:
+        raise SystemExit(f"bench_rig: {why}")
     stop = threading.Event()
     th = threading.Thread(target=lambda: [ex.spin_once(timeout_sec=0.05) for _ in iter(stop.is_set, True)])
     th.start()
@@ -183,7 +189,7 @@ def analyse(path: str) -> dict[str, float]:
             "missed_periods": int(missed), "rig_late_frames": int(np.sum(gaps > 1.5 * period))}
 
 
-def phase(name: str, duration: float, domain: int, procs: list[list[str]], tmp: Path) -> dict:
+def phase(name: str, duration: float, domain: int, procs: list[list[str]], tmp: Path, rt_priority: int = 0) -> dict:
     env = dict(os.environ, ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST",
                PYTHONPATH=os.pathsep.join(SRC))
     logs = [open(tmp / f"{name}_{i}.log", "w") for i in range(len(procs))]  # noqa: SIM115
@@ -192,7 +198,7 @@ def phase(name: str, duration: float, domain: int, procs: list[list[str]], tmp: 
     time.sleep(8.0)  # start-up (the observer compiles / loads its kernels)
     out = tmp / f"{name}.json"
     rig_p = subprocess.Popen([sys.executable, __file__, "--role", "rig", "--duration", str(duration), "--out",
-                              str(out)], env=env, cwd=ROOT)
+                              str(out), "--rt-priority", str(rt_priority)], env=env, cwd=ROOT)
     time.sleep(1.5)
     c0 = {p.pid: cpu_s(p.pid) for p in [*ps, rig_p]}
     t0 = time.time()
@@ -215,9 +221,12 @@ def main() -> int:
     ap.add_argument("--duration", type=float, default=60.0, help="seconds per phase (default 60)")
     ap.add_argument("--role", choices=["bench", "rig", "echo"], default="bench")
     ap.add_argument("--out", default="")
+    ap.add_argument("--rt-priority", type=int, default=50,
+                    help="SCHED_FIFO priority of the controller and the rig stand-in in the third phase "
+                         "(0: skip that phase)")
     a = ap.parse_args()
     if a.role == "rig":
-        rig(a.duration, a.out)
+        rig(a.duration, a.out, a.rt_priority)
         return 0
     if a.role == "echo":
         echo()
@@ -226,17 +235,27 @@ def main() -> int:
     tmp.mkdir(parents=True, exist_ok=True)
     dom = 200 + os.getpid() % 30
     base = phase("baseline", a.duration, dom, [[sys.executable, __file__, "--role", "echo"]], tmp)
-    system = phase("system", a.duration, dom + 1,
-                   [[sys.executable, "-m", "mr_strut_model.observer_node"],
-                    [sys.executable, "-m", "mr_strut_controller.controller_node", "--ros-args", "-p",
-                     "mode:=dp_tracking"]], tmp)
+    def nodes(rt: int) -> list[list[str]]:
+        return [[sys.executable, "-m", "mr_strut_model.observer_node"],
+                [sys.executable, "-m", "mr_strut_controller.controller_node", "--ros-args", "-p",
+                 "mode:=dp_tracking", "-p", f"rt_priority:={rt}"]]
+
+    system = phase("system", a.duration, dom + 1, nodes(0), tmp)
     print(f"baseline (echo node): {json.dumps(base)}")
     print(f"system (observer + controller): {json.dumps(system)}")
-    for key in ("latency_median_ms", "latency_p99_ms"):
-        print(f"{key}: system {system[key]:.2f} ms, baseline {base[key]:.2f} ms, "
-              f"ratio {system[key] / base[key]:.2f}")
-    ok = system["latency_p99_ms"] < 3.0 and system["missed_periods"] == 0
-    print(f"targets (p99 < 3 ms, no missed period): {'met' if ok else 'NOT met'}")
+    results = {"system": system}
+    if a.rt_priority > 0:
+        # the loop's processes (rig stand-in = hw node, controller) under SCHED_FIFO, the observer
+        # (off the loop's path: the controller takes its newest state) at normal priority
+        results["system_rt"] = phase("system_rt", a.duration, dom + 2, nodes(a.rt_priority), tmp, a.rt_priority)
+        print(f"system, loop under SCHED_FIFO {a.rt_priority}: {json.dumps(results['system_rt'])}")
+    for name, res in results.items():
+        for key in ("latency_median_ms", "latency_p99_ms"):
+            print(f"{name} {key}: {res[key]:.2f} ms, baseline {base[key]:.2f} ms, ratio {res[key] / base[key]:.2f}")
+        print(f"{name} missed periods: {res['missed_periods']} of {res['frames']} "
+              f"({100 * res['missed_periods'] / max(res['frames'], 1):.2f} %), baseline {base['missed_periods']}")
+        ok = res["latency_p99_ms"] < 3.0 and res["missed_periods"] == 0
+        print(f"{name} targets (p99 < 3 ms, no missed period): {'met' if ok else 'NOT met'}")
     return 0
 
 

@@ -98,6 +98,7 @@ def test_bad_start_parameters_exit_2(install, tmp_path):
             ("mr_strut_controller", "controller_node", ["-p", "mode:=turbo"], "unknown mode 'turbo'"),
             ("mr_strut_model", "replay_node", [], "parameter bag"),
             ("mr_strut_controller", "controller_node", ["-p", "status_rows:=0"], "status_rows"),
+            ("mr_strut_controller", "controller_node", ["-p", "rt_priority:=120"], "rt_priority"),
             ("mr_strut_model", "observer_node", ["-p", "model_frames_samples:=0"], "model_frames_samples"),
             ("mr_strut_model", "observer_node", ["-p", "effects:=warp_drive"], "warp_drive")):
         r = subprocess.run([str(_lookup(env, pkg, exe)), "--ros-args", *args], env=env, capture_output=True,

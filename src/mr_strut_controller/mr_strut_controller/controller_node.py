@@ -32,7 +32,15 @@ from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64, Float64MultiArray
 
 from mr_strut_model import frames
-from mr_strut_model.observer_node import FRAMES_QOS, block_msg, diagnostic, msg_data, msg_dims, run_node
+from mr_strut_model.observer_node import (
+    FRAMES_QOS,
+    apply_rt_priority,
+    block_msg,
+    diagnostic,
+    msg_data,
+    msg_dims,
+    run_node,
+)
 from mr_strut_model.params import ConfigError, load_parameter_set
 
 from .control_law import MODES, ControllerConfig, ControllerConfigError, CurrentController, Measurement
@@ -69,6 +77,9 @@ class ControllerNode(Node):
                                                    "(1 = one message per update)")).value)
         if self.status_rows < 1:
             raise ControllerConfigError(f"parameter status_rows: {self.status_rows} must be >= 1")
+        rt = int(self.declare_parameter(
+            "rt_priority", 0, ParameterDescriptor(description="SCHED_FIFO priority of the node's threads, 1-99 "
+                                                  "(0: normal scheduling); needs CAP_SYS_NICE or root")).value)
         if mode not in MODES:
             raise ControllerConfigError(f"parameter mode: unknown mode '{mode}'; known: {', '.join(MODES)}")
         self.cfg.mode = mode
@@ -100,6 +111,9 @@ class ControllerNode(Node):
                        "mode_rejected": 0}
         self.last_error = ""
         self.last_out = None
+        why = apply_rt_priority(rt)  # after the publishers and subscriptions: DDS threads exist now
+        if why:
+            self.get_logger().warn(why)
         self.get_logger().info(f"controller ready: mode {self.cfg.mode}, lag compensation "
                                f"{'on' if self.cfg.lag_compensation else 'off'}")
 

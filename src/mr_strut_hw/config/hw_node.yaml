@@ -23,3 +23,4 @@
     x_max_m: 0.058                    # over-travel fault above [m]
     force_max_n: 25000.0              # actuator limit [N] (paper section 4)
     velocity_max_m_s: 1.0             # actuator limit [m/s] (paper section 4)
+    rt_priority: 0                    # SCHED_FIFO priority 1-99 of the node's threads (0: normal; needs root/CAP_SYS_NICE)

@@ -36,6 +36,7 @@ from std_srvs.srv import Trigger
 
 from mr_strut_model.frames import DAQ_CHANNELS, pack
 from mr_strut_model.io_csv import DataError
+from mr_strut_model.observer_node import apply_rt_priority
 from mr_strut_model.observer_node import run_node as _run_node
 
 from .acquisition import CH, CURRENT_SOURCES, Acquisition
@@ -80,6 +81,8 @@ PARAMETERS: dict[str, tuple[Any, str, tuple[float, float] | None]] = {
     "x_max_m": (0.058, "over-travel fault above this displacement [m]", (-1.0, 1.0)),
     "force_max_n": (25000.0, "actuator force limit [N]", (1.0, 1e6)),
     "velocity_max_m_s": (1.0, "actuator velocity limit [m/s]", (1e-3, 100.0)),
+    "rt_priority": (0, "SCHED_FIFO priority of the node's threads, 1-99 (0: normal scheduling); "
+                       "needs CAP_SYS_NICE or root", (0, 99)),
 }
 
 
@@ -133,6 +136,9 @@ class HwNode(LifecycleNode):
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
         self.create_timer(1.0, self._publish_diagnostics)
         self.create_service(Trigger, "~/reset_fault", self._on_reset_fault)
+        why = apply_rt_priority(int(self.cfg["rt_priority"]))  # the acquisition thread inherits it
+        if why:
+            self.get_logger().warn(why)
         if self.cfg["autostart"]:
             self._autostart_timer = self.create_timer(0.05, self._autostart)
         self.get_logger().info(f"ready: backend {self.cfg['backend']}, {self.cfg['sample_rate_hz']:g} Hz, "

@@ -8,8 +8,8 @@ at least ``model_frames_samples`` samples, default 100, and sent at least every 
 frames processed, published first: the controller waits on it).  The prediction trails the
 data by the model input's look-ahead (25 ms at 10 kHz; 50 ms at a record's start); when no
 frame has come for RECORD_END_S the record is taken as ended and its last samples predicted.
-``/diagnostics`` at 1 Hz carries the live fit % per channel.  The prediction is for display and recording, not for the loop,
-and every DDS message costs a Python node ~0.1-0.25 ms of CPU here.  All logic is in
+``/diagnostics`` at 1 Hz carries the live fit % per channel.  The prediction is for display
+and recording, not for the loop, and every DDS message costs a Python node ~0.1-0.25 ms of CPU here.  All logic is in
 :mod:`mr_strut_model.observer`; this file is the ROS shell.  Parameters: ``config_file``
 (observer YAML, default the installed config/observer.yaml), ``params`` / ``effects``
 (comma-separated) to override the file, and ``model_frames_samples`` (1 = one ``model/frames``
@@ -19,6 +19,7 @@ message per batch).
 from __future__ import annotations
 
 import array
+import os
 import signal
 import sys
 import threading
@@ -93,6 +94,27 @@ def make_executor() -> Executor:
     except ImportError:
         return SingleThreadedExecutor()
     return EventsExecutor()
+
+
+def apply_rt_priority(priority: int) -> str:
+    """Put every thread of this process (the executor's and the DDS receive threads; threads
+    started later inherit it) under SCHED_FIFO at ``priority`` (1-99), as ros2_control's
+    controller manager does for its loop.  On a shared 2-core PC the loop's processes then
+    preempt the observer and everything else instead of waiting their turn.  Returns "" when
+    done, else why not (no permission: the caller warns and runs at normal priority)."""
+    if priority <= 0:
+        return ""
+    if not 1 <= priority <= 99:
+        raise ConfigError(f"parameter rt_priority: {priority} must be 0 (off) or 1-99 (SCHED_FIFO)")
+    if not hasattr(os, "sched_setscheduler"):
+        return "SCHED_FIFO is not available on this system"
+    param = os.sched_param(priority)
+    try:
+        for tid in os.listdir("/proc/self/task"):
+            os.sched_setscheduler(int(tid), os.SCHED_FIFO, param)
+    except (PermissionError, OSError) as exc:
+        return f"SCHED_FIFO priority {priority} refused ({exc.strerror or exc}); running at normal priority"
+    return ""
 
 
 def run_node(factory: Callable[[], Node], prog: str, argv: Sequence[str] | None = None,
