@@ -15,8 +15,11 @@ stamped with the wall clock) and records when each ``current/command`` arrives a
 ``controller/status`` rows (one per command, in the same order, naming the DAQ sample the command
 answers; the controller sends them ten to a message).  Latency = receipt time of the k-th command -
 time stamp of the DAQ sample that the k-th status row names.  A control period is
-missed when a frame gets no command before the next frame is sent + one period.  CPU per
-process from /proc over the phase.  Targets (issue 5): p99 < 3 ms, no missed period.
+missed when a frame gets no command before the next frame is sent + one period.  The first
+second of frames (WARMUP_S) is sent but not counted.  CPU per process from /proc over the
+phase.  A third phase runs the loop's processes (the rig stand-in, as the hw node's
+``rt_priority`` would, and the controller) under SCHED_FIFO (``--rt-priority``, default 50),
+the observer at normal priority.  Targets (issue 5): p99 < 3 ms, no missed period.
 """
 
 from __future__ import annotations
@@ -37,6 +40,7 @@ SRC = [str(ROOT / "src" / p) for p in ("mr_strut_model", "mr_strut_hw", "mr_stru
 sys.path[:0] = SRC
 FRAME_N = 10
 FS = 10_000.0
+WARMUP_S = 1.0  # the rig stand-in's first second (its own first-publish stalls of up to 70 ms) is not counted
 
 
 def cpu_s(pid: int) -> float:
@@ -91,7 +95,8 @@ def rig(duration_s: float, out: str, rt_priority: int = 0) -> None:
     t_next = time.time()
     k = 0
     idx0 = 0
-    t_end = time.time() + duration_s
+    t_measure = time.time() + WARMUP_S  # frames before this are sent but not counted
+    t_end = t_measure + duration_s
     while time.time() < t_end:
         while True:
             now = time.time()
@@ -114,7 +119,7 @@ def rig(duration_s: float, out: str, rt_priority: int = 0) -> None:
     time.sleep(0.5)
     stop.set()
     th.join()
-    Path(out).write_text(json.dumps({"sent": sent, "cmd_t": cmd_t, "status": status}))
+    Path(out).write_text(json.dumps({"sent": sent, "cmd_t": cmd_t, "status": status, "t_measure": t_measure}))
     node.destroy_node()
     rclpy.shutdown()
 
@@ -171,6 +176,10 @@ def analyse(path: str) -> dict[str, float]:
     aligned = best[0] / max(b - a, 1)
     if aligned < 0.99:
         raise SystemExit(f"{path}: commands and status rows do not pair up ({aligned:.1%} match)")
+    t_measure = float(d.get("t_measure", -np.inf))
+    keep = status[:, 0] >= t_measure  # rows answering the warm-up's frames (or watchdog rows before it) go
+    cmd_t, status = cmd_t[keep], status[keep]
+    sent = sent[sent[:, 0] >= t_measure]
     answered = np.isfinite(status[:, 1])  # NaN index: a safe-current command from the watchdog timer
     lat = cmd_t[answered] - status[answered, 0]
     idx_answer = dict(zip(status[answered, 1], cmd_t[answered], strict=True))
