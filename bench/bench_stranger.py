@@ -18,7 +18,7 @@ For each case it prints what ``diagnose`` names, and for the hidden effect its e
 the NRMSE before -> after on every channel.  The null campaign (nothing hidden) is the baseline:
 it must name nothing.  About 2-4 minutes per case on 2 cores.
 
-Usage: python bench/bench_stranger.py [--cases null,minor_loss,...] [--seed 101] [--out DIR]
+Usage: python bench/bench_stranger.py [--cases null,minor_loss,...] [--seed 101] [--rate-hz 10000] [--out DIR]
 """
 
 from __future__ import annotations
@@ -52,8 +52,9 @@ MAGNITUDE = {"minor_loss": {"k_minor": 1.6}, "herschel_bulkley": {"n_hb": 1.3},
 NOISE = {"displacement_m": 5e-6, "current_a": 2e-3, "p_fluid_pa": 3e3, "p_gas_pa": 1.5e3, "force_n": 12.0}
 
 
-def write_campaign(hidden: list[str], seed: int, out: Path):
-    """The truth and the CSV directory of one case."""
+def write_campaign(hidden: list[str], seed: int, out: Path, every: int = 1):
+    """The truth and the CSV directory of one case (``every``: keep every n-th sample, a DAQ
+    slower than 10 kHz)."""
     truth = demo.truth_parameters(hidden, {e: MAGNITUDE[e] for e in hidden}, shift=SHIFT)
     runs = paper_campaign()
     preds = S.simulate(truth, runs, max_step_s=MAX_STEP_S)  # the twin's step
@@ -63,8 +64,8 @@ def write_campaign(hidden: list[str], seed: int, out: Path):
         r, p = runs[k], preds[runs[k].name]
         clean = {"displacement_m": r.displacement_m, "current_a": r.current_a, "p_fluid_pa": p.p_fluid_pa,
                  "p_gas_pa": p.p_gas_pa, "force_n": p.force_n}
-        cols = {"time_s": r.time_s + 100.0 * j}
-        cols.update({c: v + rng.normal(0.0, NOISE[c], r.n) for c, v in clean.items()})
+        cols = {"time_s": (r.time_s + 100.0 * j)[::every]}
+        cols.update({c: v[::every] + rng.normal(0.0, NOISE[c], v[::every].size) for c, v in clean.items()})
         write_columns(out / f"run_{j:02d}.csv", cols)
     return truth
 
@@ -74,14 +75,19 @@ def main() -> int:
     ap.add_argument("--cases", default=",".join(["null", *all_effects()]))
     ap.add_argument("--seed", type=int, default=101)
     ap.add_argument("--out", default=None, help="keep the campaigns and JSON here (default: a temp dir)")
+    ap.add_argument("--rate-hz", type=float, default=10_000.0,
+                    help="DAQ rate of the CSV files: 10 kHz (default) or a divisor of it, e.g. 5000")
     a = ap.parse_args()
+    every = int(round(10_000.0 / a.rate_hz))
+    if every < 1 or abs(10_000.0 / every - a.rate_hz) > 1e-6:
+        raise SystemExit(f"--rate-hz {a.rate_hz}: must be 10000 / n for an integer n")
     base = Path(a.out) if a.out else Path(tempfile.mkdtemp(prefix="bench_stranger_"))
     exe = Path(sys.executable).parent / "mr-strut"
     rows = []
     for case in [c.strip() for c in a.cases.split(",") if c.strip()]:
         hidden = [] if case == "null" else case.split("+")
-        d = base / f"{case}_{a.seed}"
-        truth = write_campaign(hidden, a.seed, d / "csv")
+        d = base / f"{case}_{a.seed}" if every == 1 else base / f"{case}_{a.seed}_{a.rate_hz:g}hz"
+        truth = write_campaign(hidden, a.seed, d / "csv", every)
         t0 = time.perf_counter()
         proc = subprocess.run([str(exe), "diagnose", str(d / "csv"), "--json", str(d / "diag.json"), "--quiet"],
                               capture_output=True, text=True)
