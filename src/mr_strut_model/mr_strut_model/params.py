@@ -65,7 +65,10 @@ MODEL_PARAMETERS: tuple[Parameter, ...] = (
     Parameter("beta_pa", "Pa", 0.3e9, 1e7, 5e9, "paper", "effective bulk modulus of the MR fluid"),
     Parameter("va0_m3", "m^3", 66e-6, 5e-6, 3e-4, "paper", "gas volume at x = 0"),
     Parameter("m_poly", "1", 1.33, 1.0, 1.67, "paper", "polytropic exponent of the gas (Eq 2)"),
-    Parameter("tau_m_s", "s", 1.8e-3, 1e-5, 0.1, "paper", "yield-stress lag time constant (Eq 7)"),
+    # lower bound 0.1 ms: a lag shorter than one sample of the 10 kHz campaign cannot be told
+    # from none, and a fit that drives tau_m toward zero (standing in for a missing effect, e.g.
+    # a leak) makes every simulation 10x dearer (the kernel resolves the lag's time constant)
+    Parameter("tau_m_s", "s", 1.8e-3, 1e-4, 0.1, "paper", "yield-stress lag time constant (Eq 7)"),
 )
 
 # Rig geometry and constants: known, never refitted (physics.md section 2).

@@ -14,7 +14,9 @@ added so far):
 2. **Refit** with the effect's parameters plus the free baseline parameters on the training
    tests (``sensitivity.lm_fit``), judged by the BIC with an effective sample size
    n_eff = n / tau_int (tau_int: integrated autocorrelation time of the residual), and by the
-   error on tests held out of the fit (every third test of each kind with three or more): where
+   error on tests held out of the fit (every third test of each kind with three or more), each
+   against the current model refitted *without* a new effect with the same budget (so that what
+   a refit gains by carrying on the baseline's own parameters is not credited to the effect): where
    the held-out tests carry the effect's signature, their squared error must fall by more than
    two HAC standard errors (an improvement beyond the noise); otherwise it must not rise.
    The effect's presence may be shown either by the score test or, at the same Bonferroni
@@ -61,6 +63,7 @@ BIC_MARGIN = 10.0            # "very strong" evidence (Kass & Raftery 1995)
 HELDOUT_Z = 2.0              # held-out squared error must fall by > 2 HAC standard errors
 HELD_SHARE = 0.05            # ... when the held-out tests carry > 5 % of the signature's energy
 MIN_SHARE = 0.25             # a named effect removes >= 1/4 of the residual power above the noise
+NULL = "(none)"               # _refits key of the refit without a new effect
 SCREEN_P = 1.0               # refit every effect (simulations are cheap); set < 1 to screen by score
 # No wall-clock cap on a candidate refit: the verdict must not depend on how busy the machine is
 # (max_nfev bounds the work instead; a diverging refit is still not evidence).
@@ -461,8 +464,20 @@ class Diagnoser:
             # nonlinear refits of the significant ones (best scores first), in parallel
             t0 = time.perf_counter()
             to_fit = [e for e in order if scores[e].p_value < SCREEN_P][:self.max_refits]
-            fits = self._refits(ps, free, x, sigs, to_fit)
+            fits = self._refits(ps, free, x, sigs, to_fit, yhat)
             self._tick("refits", t0)
+            # the reference each candidate is judged against: the model refitted without any new
+            # effect, with the same budget (when that fits better).  A candidate's refit also
+            # carries on the baseline's own parameters; what it gains by that alone (a lag still
+            # on its way back from a bound: tau_m 0.38 -> 1.55 ms after a leak was added) is no
+            # evidence for the effect -- it would name herschel_bulkley at n 1.017.
+            null = fits.pop(NULL)
+            ref = null if null.ssr < model.ssr else model
+            if ref is null:
+                base_bic, n_eff0 = self._stats_model(null, len(free), lag_tau)
+                held_before = _heldout_nrmse(y, null.yhat, camp, self.held)
+                self.progress(f"  refit without a new effect: cost {model.ssr:.5g} -> {null.ssr:.5g} "
+                              "(the reference for this round's candidates)")
             sig_fits: list[tuple[float, str]] = []
             alt_fits: list[tuple[float, str]] = []
             for e in to_fit:
@@ -487,7 +502,7 @@ class Diagnoser:
                     # bandwidth from the refit's held-out residual: what is left is what correlates
                     hidx = np.nonzero(self.hmask)[0]
                     h_lag = residual_lag((y - f.yhat)[hidx], _mask_slices(camp, self.hmask))[0]
-                    hz = _heldout_z(y, yhat, f.yhat, camp, self.hmask, h_lag)
+                    hz = _heldout_z(y, ref.yhat, f.yhat, camp, self.hmask, h_lag)
                     c.heldout_z = hz
                     col = sigs[e].columns[:, 0]
                     share = float(np.sum(col[self.hmask] ** 2) / max(np.sum(col ** 2), 1e-300))
@@ -497,7 +512,7 @@ class Diagnoser:
                         held_presence = hz > stats.norm.isf(self.level)
                     else:
                         ok_held = hz > -HELDOUT_Z  # no signature held out: must not get worse
-                c.systematic_share = systematic_share(model.ssr, f.ssr, int(tr.sum()))
+                c.systematic_share = systematic_share(ref.ssr, f.ssr, int(tr.sum()))
                 c.significant, rival = judge(c.score.p_value, self.level, held_presence, c.delta_bic, ok_held,
                                              c.systematic_share)
                 if c.significant:
@@ -505,6 +520,7 @@ class Diagnoser:
                 elif rival:
                     alt_fits.append((bic, e))  # explains the data by the BIC: a rival for ambiguity
             if not sig_fits:
+                model = ref  # the model as far as it converged
                 break
             sig_fits.sort()
             best_bic, best = sig_fits[0]
@@ -571,11 +587,15 @@ class Diagnoser:
         return f if f.ssr < fit.ssr else fit
 
     def _refits(self, ps: ParameterSet, free: tuple[str, ...], x: np.ndarray, sigs: dict,
-                names: list[str]) -> dict[str, S.FitResult]:
-        if not names:
-            return {}
-        jobs = []
-        owner: list[str] = []
+                names: list[str], yhat: np.ndarray) -> dict[str, S.FitResult]:
+        """Refits with each named effect, and (key NULL) without any new effect, all from the
+        current model ``ps`` with the same budget, in parallel."""
+        jobs: list[tuple] = [(ps, tuple(free), yhat, x, self.train, self.refit_nfev)]
+        owner: list[str] = [NULL]
+        reset = released_at_bounds(ps, self.start, free)
+        if reset is not None:
+            jobs.append((reset, tuple(free), None, x, self.train, self.refit_nfev))
+            owner.append(NULL)
         for e in names:
             sig = sigs[e]
             cols = sig.columns
@@ -604,13 +624,13 @@ class Diagnoser:
             self.progress(f"  refit +{e}: {f.nfev} simulations, cost {f.history[0]:.5g} -> {f.ssr:.5g}")
             if e not in best or f.ssr < best[e].ssr:
                 best[e] = f
-        return {e: best[e] for e in names}
+        return {e: best[e] for e in [NULL, *names]}
 
 def released_at_bounds(ps: ParameterSet, start: ParameterSet, free: Sequence[str]) -> ParameterSet | None:
     """``ps`` with every free baseline parameter that sits at a declared bound put back to its
     value in ``start`` (None when none does).  A fit without the missing effect drives parameters
-    to their bounds to stand in for it (a lag at 1e-5 s for a leak), and from a bound the
-    refit's trust region grows only geometrically (~15 steps from 1e-5 s to 1.5 ms)."""
+    to their bounds to stand in for it (a lag at its 0.1 ms floor for a leak), and from a bound
+    the refit's trust region grows only geometrically (~10 steps from 0.1 ms to 1.5 ms)."""
     decls = all_declarations(ps.effects)
     out = None
     for n in free:
