@@ -258,10 +258,12 @@ def test_refit_reaches_a_leak_eight_times_its_probe():
         base = S.lm_fit(d.ev, d.start, S.BASE_FREE, mask=d.train, max_nfev=40)
         x = S.jacobian(d.ev, base.params, S.BASE_FREE, base.yhat)
         sigs = S.effect_signatures(d.ev, base.params, ["bypass_leakage"], base.yhat)
-        fit = d._refits(base.params, S.BASE_FREE, x, sigs, ["bypass_leakage"])["bypass_leakage"]
+        fits = d._refits(base.params, S.BASE_FREE, x, sigs, ["bypass_leakage"], base.yhat)
+        fit = fits["bypass_leakage"]
     finally:
         d.ev.close()
     assert fit.nfev <= d.refit_nfev
+    assert fits[D.NULL].ssr > 10 * truth_cost    # refitted without the effect: still far off
     assert base.ssr > 10 * truth_cost            # the baseline cannot explain the leak
     assert fit.ssr < 1.3 * truth_cost, (fit.ssr, truth_cost)
     assert fit.params.values["g_leak_m3_s_pa"] == pytest.approx(4.0e-11, rel=0.05)

@@ -3,7 +3,8 @@
 Conventions (MATLAB ``compare`` / ``resid``):
 
 * ``nrmse(y, yhat) = ||y - yhat|| / ||y - mean(y)||`` and ``fit_percent = 100 (1 - nrmse)``
-  (100 % is a perfect fit, 0 % is no better than the mean, negative is worse).
+  (100 % is a perfect fit, 0 % is no better than the mean, negative is worse).  Samples where
+  a transducer sat at the end of its range are censored (``residual``).
 * Residual whiteness: the normalised autocorrelation r_ee(k) / r_ee(0), k = 0..25, with the 99 %
   band +-2.576 / sqrt(N) of a white sequence.  Residual-input cross-correlation r_eu(k), k = -25..25,
   normalised by sqrt(r_ee(0) r_uu(0)), with the 99 % band +-2.576 sqrt(sum_|j|<=25 r_ee(j) r_uu(j) / N)
@@ -25,6 +26,7 @@ from scipy.signal import savgol_filter
 
 from ..dataset import CHANNELS, TestRun
 from .segment import smoothed_velocity
+from .sensitivity import clipped
 
 Z99 = 2.5758293035489  # two-sided 99 % normal quantile
 VELOCITY_BANDS_M_S = (0.0, 0.005, 0.02, 0.05, 0.15, 0.3, math.inf)
@@ -51,12 +53,40 @@ def fit_percent(y: np.ndarray, yhat: np.ndarray) -> float:
     return 100.0 * (1.0 - nrmse(y, yhat))
 
 
+def residual(y: np.ndarray, yhat: np.ndarray) -> np.ndarray:
+    """Measured minus model [unit of the channel], censored where the transducer sat at the end
+    of its range (``sensitivity.clipped``): there the reading only says "at or beyond the
+    limit", so a model beyond it agrees (0) and a model short of it is off by its distance to the
+    limit.  A twin's fluid transducer floored at 0 Pa gauge through half of a 3 Hz half-sine's
+    extension would otherwise count the model's sub-atmospheric prediction as its error."""
+    y = np.asarray(y, dtype=float)
+    yhat = np.asarray(yhat, dtype=float)
+    e = y - yhat
+    clip = clipped(y)
+    if clip.any():
+        lo = clip & (y == y.min())
+        hi = clip & (y == y.max())
+        e[lo] = np.minimum(0.0, e[lo])
+        e[hi] = np.maximum(0.0, e[hi])
+    return e
+
+
+def censored_nrmse(y: np.ndarray, yhat: np.ndarray) -> float:
+    """||residual(y, yhat)|| / ||y - mean(y)||: ``nrmse`` with saturated samples censored."""
+    y = np.asarray(y, dtype=float)
+    den = float(np.linalg.norm(y - y.mean()))
+    if den == 0.0 or not math.isfinite(den):
+        return math.nan
+    return float(np.linalg.norm(residual(y, yhat))) / den
+
+
 def run_metrics(run: TestRun, pred: object) -> dict[str, dict[str, float]]:
-    """{"nrmse": {ch: ...}, "fit_percent": {ch: ...}} for the channels the run measured."""
+    """{"nrmse": {ch: ...}, "fit_percent": {ch: ...}} for the channels the run measured (saturated
+    samples censored, see ``residual``)."""
     out: dict[str, dict[str, float]] = {"nrmse": {}, "fit_percent": {}}
     for ch in run.measured_channels():
         y = run.channel(ch)
-        e = nrmse(y, pred.channel(ch))  # type: ignore[attr-defined]
+        e = censored_nrmse(y, pred.channel(ch))  # type: ignore[attr-defined]
         out["nrmse"][ch] = e
         out["fit_percent"][ch] = 100.0 * (1.0 - e)
     return out
@@ -146,7 +176,7 @@ def breakdown(runs: Sequence[TestRun], preds: Mapping[str, object]) -> dict[str,
         classes["kind"] = {str(r.kind or "unknown"): np.ones(r.n, bool)}
         for ch in r.measured_channels():
             y = r.channel(ch)
-            e = y - pred.channel(ch)  # type: ignore[attr-defined]
+            e = residual(y, pred.channel(ch))  # type: ignore[attr-defined]
             chan_all.setdefault(ch, []).append(y)
             for group, masks in classes.items():
                 for label, m in masks.items():
@@ -245,7 +275,7 @@ def run_resid(run: TestRun, pred: object, max_lag: int = MAX_LAG) -> dict[str, d
     inputs = {n: u for n, u in inputs.items() if np.std(u) > 0}
     out: dict[str, dict[str, object]] = {}
     for ch in run.measured_channels():
-        e = (run.channel(ch) - pred.channel(ch))[::k]  # type: ignore[attr-defined]
+        e = residual(run.channel(ch), pred.channel(ch))[::k]  # type: ignore[attr-defined]
         out[ch] = resid_analysis(e, inputs, max_lag)
         out[ch]["rate_hz"] = run.rate_hz / k
     return out

@@ -145,6 +145,8 @@ def fig12_14(axs, runs, models, kind) -> bool:
 
 
 def residual_maps(axs, runs, preds) -> None:
+    from .metrics import residual
+
     for ax, ch, unit in ((axs[0], "p_fluid", 1e3), (axs[1], "force", 1.0)):
         xs, ys, cs = [], [], []
         for r in runs:
@@ -152,7 +154,7 @@ def residual_maps(axs, runs, preds) -> None:
                 continue
             s = slice(None, None, max(1, r.n // 400))
             xs.append(r.velocity_m_s[s])
-            ys.append((r.channel(ch) - preds[r.name].channel(ch))[s] / unit)
+            ys.append(residual(r.channel(ch), preds[r.name].channel(ch))[s] / unit)
             cs.append(r.current_a[s])
         if not xs:
             continue
@@ -165,7 +167,7 @@ def residual_maps(axs, runs, preds) -> None:
 
 
 def resid_panels(axs, runs, preds) -> None:
-    from .metrics import resid_analysis
+    from .metrics import resid_analysis, residual
 
     for col, ch in enumerate(("p_fluid", "force")):
         es, us = [], []
@@ -173,7 +175,7 @@ def resid_panels(axs, runs, preds) -> None:
             if r.channel(ch) is None or _kind(r) not in ("sinusoid", "half_sine", "quasi_steady"):
                 continue
             k = max(1, int(round(r.rate_hz / 1000.0)))
-            es.append((r.channel(ch) - preds[r.name].channel(ch))[::k])
+            es.append(residual(r.channel(ch), preds[r.name].channel(ch))[::k])
             us.append(r.velocity_m_s[::k])
         if not es:
             continue
