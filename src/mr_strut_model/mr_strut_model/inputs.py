@@ -67,8 +67,8 @@ def _push(t, x, v, state, d_ring, xi_ring, x_ring, k, out) -> int:
                 s += d_ring[q]
             out[m] = xi_ring[0] + s / k
             m += 1
-            for jj in range(1, pad + 1):  # outputs 1..pad: the window slides over d[lead+1..k-1]
-                s += d_ring[jj + lead] - (m0 if jj - 1 < pad else d_ring[jj - 1 - pad])
+            for jj in range(1, pad + 1):  # outputs 1..pad: the window slides over d[lead+1..k-1],
+                s += d_ring[jj + lead] - m0  # dropping the start padding
                 out[m] = xi_ring[jj] + s / k
                 m += 1
             state[S_SUM] = s
@@ -96,8 +96,8 @@ def _finish(state, d_ring, xi_ring, x_ring, k, out) -> int:
     m_end = s_end / k
     s = state[S_SUM]
     m = 0
-    for j in range(n - lead, n):
-        s += m_end - (state[S_M0] if j - 1 < pad else d_ring[(j - 1 - pad) % k])
+    for j in range(n - lead, n):  # j - 1 >= pad here (n >= k): the window drops d[j - 1 - pad]
+        s += m_end - d_ring[(j - 1 - pad) % k]
         out[m] = xi_ring[j % k] + s / k
         m += 1
     return m

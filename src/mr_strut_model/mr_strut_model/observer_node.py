@@ -222,17 +222,12 @@ class ObserverNode(Node):
                     self._cv.wait(MODEL_FRAMES_MAX_AGE_S / 2)
                     now = time.monotonic()
                     if now - t_frame > RECORD_END_S and self.obs.waiting_samples:
-                        # the data stopped: the record ended (a bag replayed, a test done) -- the
-                        # samples waiting for the model input's look-ahead get the end padding
-                        with self._lock:
-                            self._add_model(self.obs.finish_record())
-                        self._flush_model()
+                        # the data stopped: the record ended (a bag replayed, a test done)
+                        self._end_record()
                     if self._model_blocks and now - self._t_model > MODEL_FRAMES_MAX_AGE_S:
                         self._flush_model()
                 if self._closing:
-                    with self._lock:
-                        self._add_model(self.obs.finish_record())
-                    self._flush_model()
+                    self._end_record()
                     return
                 batch, self._pending = self._pending, []
                 t_frame = time.monotonic()
@@ -247,6 +242,13 @@ class ObserverNode(Node):
             self._add_model(out.model)
             if sum(b.shape[1] for b in self._model_blocks) >= self.model_samples:
                 self._flush_model()
+
+    def _end_record(self) -> None:
+        """Predict and publish the samples waiting for the model input's look-ahead (the end
+        padding the workbench uses at a record's end)."""
+        with self._lock:
+            self._add_model(self.obs.finish_record())
+        self._flush_model()
 
     def _add_model(self, block: np.ndarray) -> None:
         if block.shape[1]:

@@ -440,8 +440,6 @@ class Diagnoser:
             r_t = r[idx]
             lag_tau = residual_lag(r_t, slices)
             before_all = nrmse_channels(y, yhat, camp)
-            held_before = _heldout_nrmse(y, yhat, camp, self.held)
-            base_bic, n_eff0 = self._stats_model(model, len(free), lag_tau)
             scores: dict[str, ScoreResult] = {}
             for e in remaining:
                 scores[e] = score_test(r_t, x[idx], sigs[e].columns[idx], slices, lag_tau[0], S.one_sided(e)
@@ -474,10 +472,10 @@ class Diagnoser:
             null = fits.pop(NULL)
             ref = null if null.ssr < model.ssr else model
             if ref is null:
-                base_bic, n_eff0 = self._stats_model(null, len(free), lag_tau)
-                held_before = _heldout_nrmse(y, null.yhat, camp, self.held)
                 self.progress(f"  refit without a new effect: cost {model.ssr:.5g} -> {null.ssr:.5g} "
                               "(the reference for this round's candidates)")
+            base_bic, _ = self._stats_model(ref, len(free), lag_tau)
+            held_before = _heldout_nrmse(y, ref.yhat, camp, self.held)
             sig_fits: list[tuple[float, str]] = []
             alt_fits: list[tuple[float, str]] = []
             for e in to_fit:
@@ -590,12 +588,20 @@ class Diagnoser:
                 names: list[str], yhat: np.ndarray) -> dict[str, S.FitResult]:
         """Refits with each named effect, and (key NULL) without any new effect, all from the
         current model ``ps`` with the same budget, in parallel."""
-        jobs: list[tuple] = [(ps, tuple(free), yhat, x, self.train, self.refit_nfev)]
-        owner: list[str] = [NULL]
-        reset = released_at_bounds(ps, self.start, free)
-        if reset is not None:
-            jobs.append((reset, tuple(free), None, x, self.train, self.refit_nfev))
-            owner.append(NULL)
+        jobs: list[tuple] = []
+        owner: list[str] = []
+
+        def add(name: str, start: ParameterSet, fr: tuple[str, ...], y0: np.ndarray, jac0: np.ndarray) -> None:
+            jobs.append((start, fr, y0, jac0, self.train, self.refit_nfev))
+            owner.append(name)
+            reset = released_at_bounds(start, self.start, free)
+            if reset is not None:
+                # a baseline parameter sat at a bound: with the effect in, the compensation it
+                # made may be released -- refit from its start value too, keep the better
+                jobs.append((reset, fr, None, jac0, self.train, self.refit_nfev))
+                owner.append(name)
+
+        add(NULL, ps, tuple(free), yhat, x)
         for e in names:
             sig = sigs[e]
             cols = sig.columns
@@ -604,14 +610,7 @@ class Diagnoser:
                 cols[:, 0] = S.jacobian(self.ev, sig.probe, [get_effect(e).strength], sig.y_probe, rel_step=0.05)[:, 0]
             jac0 = np.hstack([x, cols])
             fr = tuple(free) + tuple(p for p in sig.names if p not in free)
-            jobs.append((sig.probe, fr, sig.y_probe, jac0, self.train, self.refit_nfev))
-            owner.append(e)
-            reset = released_at_bounds(sig.probe, self.start, free)
-            if reset is not None:
-                # a baseline parameter sat at a bound: with the effect in, the compensation it
-                # made may be released -- refit from its start value too, keep the better
-                jobs.append((reset, fr, None, jac0, self.train, self.refit_nfev))
-                owner.append(e)
+            add(e, sig.probe, fr, sig.y_probe, jac0)
         pool = self.ev._get_pool() if len(jobs) > 1 else None
         if pool is not None:
             res = list(pool.map(lambda j: _refit_worker(self.camp, j), jobs))
@@ -625,6 +624,7 @@ class Diagnoser:
             if e not in best or f.ssr < best[e].ssr:
                 best[e] = f
         return {e: best[e] for e in [NULL, *names]}
+
 
 def released_at_bounds(ps: ParameterSet, start: ParameterSet, free: Sequence[str]) -> ParameterSet | None:
     """``ps`` with every free baseline parameter that sits at a declared bound put back to its

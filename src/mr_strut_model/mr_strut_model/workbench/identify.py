@@ -129,7 +129,7 @@ def model_inputs(run: TestRun) -> tuple[np.ndarray, np.ndarray]:
     """(x, xdot) to drive the model with: a displacement consistent with the velocity channel.
 
     With a velocity channel, x is the complementary fusion of :mod:`mr_strut_model.inputs`
-    (fast motion from the velocity's integral, level and slow drift from x, causal): the same
+    (fast motion from the velocity's integral, level and slow drift from x's centred mean): the same
     filter the live observer runs frame by frame, so a replayed bag gives this prediction.
 
     A run without a velocity channel (``meta["velocity_estimated"]``) is driven by its

@@ -38,14 +38,18 @@ RESID_RATE_HZ = 1000.0
 MAX_LAG = 25
 
 
-def nrmse(y: np.ndarray, yhat: np.ndarray) -> float:
-    """||y - yhat|| / ||y - mean(y)|| (nan when y is constant)."""
-    y = np.asarray(y, dtype=float)
-    yhat = np.asarray(yhat, dtype=float)
+def _relative_norm(e: np.ndarray, y: np.ndarray) -> float:
+    """||e|| / ||y - mean(y)|| (nan when y is constant)."""
     den = float(np.linalg.norm(y - y.mean()))
     if den == 0.0 or not math.isfinite(den):
         return math.nan
-    return float(np.linalg.norm(y - yhat)) / den
+    return float(np.linalg.norm(e)) / den
+
+
+def nrmse(y: np.ndarray, yhat: np.ndarray) -> float:
+    """||y - yhat|| / ||y - mean(y)|| (nan when y is constant)."""
+    y = np.asarray(y, dtype=float)
+    return _relative_norm(y - np.asarray(yhat, dtype=float), y)
 
 
 def fit_percent(y: np.ndarray, yhat: np.ndarray) -> float:
@@ -74,10 +78,7 @@ def residual(y: np.ndarray, yhat: np.ndarray) -> np.ndarray:
 def censored_nrmse(y: np.ndarray, yhat: np.ndarray) -> float:
     """||residual(y, yhat)|| / ||y - mean(y)||: ``nrmse`` with saturated samples censored."""
     y = np.asarray(y, dtype=float)
-    den = float(np.linalg.norm(y - y.mean()))
-    if den == 0.0 or not math.isfinite(den):
-        return math.nan
-    return float(np.linalg.norm(residual(y, yhat))) / den
+    return _relative_norm(residual(y, yhat), y)
 
 
 def run_metrics(run: TestRun, pred: object) -> dict[str, dict[str, float]]:
