@@ -163,6 +163,71 @@ def test_minor_loss_adds_k_rho_q2_over_2bh2_at_0a():
     assert np.mean(extra) / np.mean(extra3) == pytest.approx(9.0, rel=0.02)
 
 
+@pytest.mark.parametrize("analytic", [True, False], ids=["analytic_derivative", "finite_difference"])
+def test_minor_loss_valve_solve_matches_a_bracketed_root(analytic: bool, monkeypatch):
+    """The kernel's general valve solve (Bingham active section in series with the inactive
+    section, minor loss and an extra linear resistance, as fluid inertia's implicit step uses it)
+    against brentq on dP = dPa(Q) + Ri Q + K rho Q|Q| / (2 (b h)^2) + r Q, to 1e-9 relative: both
+    flow directions, from the yield point to 20 MPa, warm-started from the last root and cold.
+    ``finite_difference``: the same effect without its ``series_ddp_dq`` hook (a plug-in that
+    gives only its drop), so the solve differentiates the drop numerically."""
+    import dataclasses
+
+    from mr_strut_model import effects as effects_pkg
+    from mr_strut_model import kernel as kernel_mod
+
+    ml = get_effect("minor_loss")
+    if not analytic:
+        registry = dict(effects_pkg.all_effects())
+        registry["minor_loss"] = dataclasses.replace(ml, hooks={"series_dp": ml.hooks["series_dp"]})
+        monkeypatch.setattr(effects_pkg, "all_effects", lambda: registry)
+        monkeypatch.setattr(kernel_mod, "get_effect", lambda n: registry[n])
+    src = kernel_mod.generate_source(("minor_loss",), "mass")
+    assert f"if {analytic}:\n                ds = series_ddp(qm, rho, p)" in src
+    mod = kernel_mod.load_kernel.__wrapped__(("minor_loss",), "mass")
+    k_minor, rho = 2.5, 2371.0
+    ps = with_effect("minor_loss", k_minor=k_minor)
+    pv = parameter_vector(ps)
+    mu = V["mu_pa_s"]
+    ca = B * H**3 / (12 * mu * LA)
+    ri = 12 * mu * LI / (B * H**3)
+    km = k_minor * rho / (2 * (B * H) ** 2)
+    if analytic:  # the hook is the drop's derivative (central difference, both directions)
+        drop, slope = ml.hooks["series_dp"], ml.hooks["series_ddp_dq"]
+        for q in (-2e-3, -1e-5, 3e-6, 4e-4):
+            d = 1e-6 * abs(q)
+            fd = (drop(q + d, rho, pv, N_BASE) - drop(q - d, rho, pv, N_BASE)) / (2 * d)
+            assert slope(q, rho, pv, N_BASE) == pytest.approx(fd, rel=1e-7)
+
+    def q_active(w: float, tau: float) -> float:
+        """Eq 6's active-section flow at w = dPa - 2 y0 >= 0, the drop above the yield pressure."""
+        y0 = tau * LA / H
+        return 0.0 if w <= 0 else ca * w * w * (w + 3 * y0) / (w + 2 * y0) ** 2
+
+    worst = 0.0
+    for tau in (0.0, 4.3e4):
+        yield_pa = 2 * (tau * LA / H)
+        for r_extra in (0.0, 1.4e11):
+            aux = np.zeros(mod.N_AUX)
+            # from below the yield pressure to 1e-6 above it (w ~ 1 Pa) and on to 20 MPa
+            for mag in np.concatenate([yield_pa * np.array([0.5, 1.0, 1.0 + 1e-6, 1.001, 1.1]),
+                                       np.geomspace(max(yield_pa, 1e3) * 1.2, 2e7, 25)]):
+                ex = mag - yield_pa
+                def total(w: float, tau: float, r: float, ex: float) -> float:
+                    q = q_active(w, tau)
+                    return w + (ri + r) * q + km * q * q - ex
+                w_root = 0.0 if ex <= 0 else brentq(total, 0.0, ex, args=(tau, r_extra, ex),
+                                                    xtol=1e-15 * ex, rtol=1e-15)
+                for sign in (1.0, -1.0):
+                    want = sign * q_active(w_root, tau)
+                    for cold in (False, True):
+                        if cold:
+                            aux[:] = 0.0
+                        got = mod.q_of_dp_general(sign * mag, r_extra, tau, rho, pv, aux, mod.A_DPB)
+                        worst = max(worst, abs(got - want) / abs(want) if want != 0.0 else abs(got))
+    assert worst <= 1e-9
+
+
 def _hb_dpa_reference(q: float, tau_y: float, mu: float, gamma_ref: float, n: float) -> float:
     """Active-gap dP for flow q from the brief's closed form, q/b = 2/(G^2 K'^(1/n)) [...], by brentq."""
     kp = mu * gamma_ref ** (1 - n)

@@ -120,6 +120,8 @@ def generate_source(effects: tuple[str, ...], form: str) -> str:
     gas_deriv = "".join(f"    {alias}(p1, va, y, K_{i}, p, O_{i}, dy)\n" for alias, i in hooks.get("gas_deriv", []))
     closed_valve = not any(h in hooks for h in ("active_q", "series_dp"))
     bingham_active = "active_q" not in hooks
+    # every series drop gives its derivative: the valve's Newton step is analytic
+    analytic_series = all("series_ddp_dq" in get_effect(effects[i]).hooks for _, i in hooks.get("series_dp", []))
     inertia = "inertance" in hooks
     gas_c_args = f"y, K_{hooks['gas_constant'][0][1]}, p" if "gas_constant" in hooks else ""
     kq = f"K_{hooks['inertance'][0][1]}" if inertia else "-1"
@@ -250,6 +252,13 @@ def series_dp(q, rho, p):
     return ri * q + {summed("series_dp", "q, rho, p")}
 
 
+@njit(cache=True, error_model="numpy")
+def series_ddp(q, rho, p):
+    """d series_dp / dq [Pa s/m^3] (generated only for effects that give their derivative)."""
+    ri = 12.0 * p[P_MU] * p[P_LI] / (p[P_B] * p[P_H] ** 3)
+    return ri + {summed("series_ddp_dq", "q, rho, p")}
+
+
 @njit(cache=True, error_model="numpy", inline="always")
 def q_of_dp(dp, tau, rho, p, aux):
     """Valve flow at total pressure drop dp (forward map) [m^3/s]."""
@@ -287,9 +296,12 @@ def q_of_dp_general(dp, r_extra, tau, rho, p, aux, slot):
 
     The general valve (an effect's active-section law or series drop) is solved for its
     active-section drop dpa: F(dpa) = dpa + series(Q(dpa)) - |dp| is increasing, F(0) = -|dp|,
-    F(|dp|) >= 0.  The drive changes little between evaluations, so the root is bracketed at
-    +-0.1 % about the last one (aux[slot]; widened 8x until it holds the root) and refined by
-    Illinois: a few iterations where the whole range [0, |dp|] takes dozens."""
+    F(|dp|) >= 0.  With the Bingham active section, Newton (series drops that give their
+    derivative, ``series_ddp_dq``, make it analytic: minor loss costs ~25 % over the closed-form
+    valve, where a finite-difference Newton cost 120 %); otherwise, or if Newton fails, the drive
+    changes little between evaluations, so the root is bracketed at +-0.1 % about the last one
+    (aux[slot]; widened 8x until it holds the root) and refined by Illinois: a few iterations
+    where the whole range [0, |dp|] takes dozens."""
     s = 1.0 if dp >= 0.0 else -1.0
     e = abs(dp)
     if e == 0.0:
@@ -298,37 +310,41 @@ def q_of_dp_general(dp, r_extra, tau, rho, p, aux, slot):
     if not (0.0 < g0 < e):
         g0 = 0.5 * e  # no usable last root: start mid-range (the bracket reaches 0 and e in 3 widenings)
     if {bingham_active} and p[P_LA] > 0.0:
-        # Bingham active section (Eq 6): dQ/dw is explicit, so Newton from the last root converges
-        # in two or three steps inside the bracket [0, e] (F(0) = -e < 0 <= F(e)); a step that
-        # leaves the bracket or stalls hands over to the bracketed Illinois below
+        # Bingham active section (Eq 6), solved for w = dpa - 2 y0, the drop above the yield
+        # pressure: Q(w) = ca w^2 (w + 3 y0) / (w + 2 y0)^2 and dQ/dw are explicit, and
+        # F(w) = w + series(Q(w)) + r_extra Q(w) - (e - 2 y0) is increasing with F' >= 1 (and
+        # convex for a convex series drop such as minor loss's), so Newton from the last root
+        # stays in (0, e - 2 y0] and converges in two or three steps.  The accepted step is
+        # applied to w and, to first order, to Q (its error is then ~1e-16 relative); a step
+        # that leaves the range hands over to the bracketed Illinois below.
         hh = p[P_H]
         y0 = tau * p[P_LA] / hh
+        ex = e - 2.0 * y0
+        if ex <= 0.0:
+            return 0.0  # the plug holds (|dp| <= 2 tau_y la / h): no flow, so no series drop either
         ca = p[P_B] * hh * hh * hh / (12.0 * p[P_MU] * p[P_LA])
-        nlo, nhi = 0.0, e
-        xn = g0
+        w = g0 - 2.0 * y0
+        if not (0.0 < w <= ex):
+            w = 0.5 * ex
         for _ in range(12):
-            x = xn
-            fx, qm, sq = valve_residual(x, s, e, r_extra, tau, rho, p)
-            if fx == 0.0:
-                aux[slot] = x
-                return qm
-            if fx > 0.0:
-                nhi = x
+            u = 1.0 / (w + 2.0 * y0)
+            qm = ca * w * w * (w + 3.0 * y0) * u * u
+            dq = ca * w * (w * w + 6.0 * w * y0 + 12.0 * y0 * y0) * u * u * u
+            sq = series_dp(qm, rho, p)
+            if {analytic_series}:
+                ds = series_ddp(qm, rho, p)
             else:
-                nlo = x
-            w = x - 2.0 * y0
-            fp = 1.0
-            if w > 0.0:
-                dq = ca * w * (w * w + 6.0 * w * y0 + 12.0 * y0 * y0) / (w + 2.0 * y0) ** 3
-                dd = 1e-7 * abs(qm) + 1e-15
-                fp += ((series_dp(qm + dd, rho, p) - sq) / dd + r_extra) * dq
-            xn = x - fx / fp
-            if not (nlo <= xn <= nhi):
+                dd = 1e-7 * qm + 1e-15
+                ds = (series_dp(qm + dd, rho, p) - sq) / dd
+            dw = (w + sq + r_extra * qm - ex) / (1.0 + (ds + r_extra) * dq)
+            wn = w - dw
+            if not (0.0 < wn <= ex):
                 break
-            if abs(xn - x) <= 1e-13 * e:
-                aux[slot] = xn
-                return active_q(s * xn, tau, p)
-        g0 = min(max(xn, nlo), nhi) if nlo < nhi else g0
+            if abs(dw) <= 1e-8 * wn:
+                aux[slot] = wn + 2.0 * y0
+                return s * (qm - dq * dw)
+            w = wn
+        g0 = min(max(w + 2.0 * y0, 0.0), e)
     d = 1e-3 * g0
     lo = max(0.0, g0 - d)
     hi = min(e, g0 + d)

@@ -22,6 +22,8 @@ hook               signature                                      meaning
 ``active_q``       (dpa, tau_y, p, o) -> Q                        active-gap law, forward (one only)
 ``active_dpa``     (q, tau_y, p, o) -> dpa                        its inverse
 ``series_dp``      (q, rho, p, o) -> dP                           extra series pressure drop
+``series_ddp_dq``  (q, rho, p, o) -> d(dP)/dQ                     its derivative (optional: the
+                                                                  valve solve is then analytic)
 ``parallel_q``     (dp, p, o) -> Q                                parallel flow path 2 -> 1
 ``inertance``      (p, o) -> I_h [kg/m^4]                         valve flow becomes a state
 ``force``          (x, xdot, p, o) -> F [N]                       extra strut force
@@ -43,7 +45,7 @@ from ..params import Parameter
 
 HOOKS = (
     "eos_p", "eos_rho", "eos_beta", "pressure_floor", "gas_exponent", "gas_constant", "gas_deriv",
-    "active_q", "active_dpa", "series_dp", "parallel_q", "inertance", "force", "offset_fluid",
+    "active_q", "active_dpa", "series_dp", "series_ddp_dq", "parallel_q", "inertance", "force", "offset_fluid",
     "offset_gas",
 )
 # Hooks of which at most one enabled effect may provide an implementation.
@@ -86,6 +88,8 @@ class Effect:
         unknown = set(self.hooks) - set(HOOKS)
         if unknown:
             raise ValueError(f"effect {self.name}: unknown hooks {sorted(unknown)}")
+        if "series_ddp_dq" in self.hooks and "series_dp" not in self.hooks:
+            raise ValueError(f"effect {self.name}: series_ddp_dq without series_dp")
         bad = set(self.channels) - set(CHANNELS)
         if bad:
             raise ValueError(f"effect {self.name}: unknown channels {sorted(bad)}")

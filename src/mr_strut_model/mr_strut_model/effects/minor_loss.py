@@ -32,6 +32,13 @@ def series_dp(q: float, rho: float, p: np.ndarray, o: int) -> float:
     return p[o + I_K] * rho * q * abs(q) / (2.0 * area * area)
 
 
+@njit(cache=True)
+def series_ddp_dq(q: float, rho: float, p: np.ndarray, o: int) -> float:
+    """d(dP_minor)/dQ [Pa s/m^3]: K rho |Q| / (b h)^2 (M1), for the valve's Newton step."""
+    area = p[P_B] * p[P_H]
+    return p[o + I_K] * rho * abs(q) / (area * area)
+
+
 EFFECT = Effect(
     name="minor_loss",
     physics=("Entry, exit and spider losses of the annular gap: a fraction K of the dynamic pressure "
@@ -47,7 +54,7 @@ EFFECT = Effect(
                   "minor-loss coefficient on the gap dynamic pressure; physics.md gives K ~ 1-3; "
                   "default = sharp entry (0.5) + full exit loss (1.0); 0 switches the effect off"),
     ),
-    hooks={"series_dp": series_dp},
+    hooks={"series_dp": series_dp, "series_ddp_dq": series_ddp_dq},
     strength="k_minor",
     neutral=0.0,
     fit=("k_minor",),
