@@ -461,6 +461,29 @@ def test_writer_round_trip_rosbags_and_mcap(tmp_path: Path) -> None:
     np.testing.assert_array_equal(arrays["/strut/current/command"].timestamps_ns, js_b.stamp_ns)
 
 
+def test_writer_topics_are_byte_identical_to_rosbags_own_writer(tmp_path: Path) -> None:
+    """The bag writer emits the topics' QoS YAML with libyaml instead of rosbags' ruamel (a
+    speed-up of the campaign's ~4 ms per bag): the MCAP records and metadata.yaml are still byte
+    for byte what rosbags' own Writer gives for the same connections."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+
+    from mr_strut_model.bagio import _RosbagsWriter, qos_profiles
+
+    ts = get_typestore(Stores.ROS2_JAZZY)
+    files = []
+    for cls, name in ((Writer, "rosbags"), (_RosbagsWriter, "ours")):
+        w = cls(tmp_path / name / "bag", version=9, storage_plugin=StoragePlugin.MCAP)
+        w.open()
+        w.add_connection("/strut/daq/frames", "std_msgs/msg/Float64MultiArray", typestore=ts,
+                         offered_qos_profiles=qos_profiles("reliable"))
+        w.add_connection("/strut/joint_states", "sensor_msgs/msg/JointState", typestore=ts,
+                         offered_qos_profiles=qos_profiles("sensor_data"))
+        Writer.close(w)  # rosbags' close (ruamel) for both: only add_connection differs
+        files.append([(tmp_path / name / "bag" / f).read_bytes() for f in ("bag.mcap", "metadata.yaml")])
+    assert files[0] == files[1]
+    assert b"best_effort" in files[1][1] and b"reliable" in files[1][1]
+
+
 def test_writer_refuses_existing_paths(tmp_path: Path) -> None:
     target = tmp_path / "bag"
     target.mkdir()

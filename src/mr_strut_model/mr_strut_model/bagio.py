@@ -65,7 +65,7 @@ import tempfile
 import threading
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
-from contextlib import ExitStack, suppress
+from contextlib import ExitStack, contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path, PurePath
 from types import FrameType
@@ -1611,29 +1611,50 @@ class _LibyamlSafeDump:
     emitter took ~35 ms a bag for our custom_data (rig and truth configs as JSON text) -- half
     of what a campaign test costs beside its simulation."""
 
+    sort_keys = False
+
     def __init__(self, *args: Any, **kwargs: Any) -> None:
         self.default_flow_style = False
 
     def dump(self, data: Any, stream: Any) -> None:
-        stream.write(yaml.dump(data, Dumper=_YAML_DUMPER, default_flow_style=False, sort_keys=False,
+        stream.write(yaml.dump(data, Dumper=_YAML_DUMPER, default_flow_style=False, sort_keys=self.sort_keys,
                                allow_unicode=True, width=1 << 30))
+
+
+class _LibyamlSortedDump(_LibyamlSafeDump):
+    """The same for a topic's offered QoS profiles, which rosbags' ``add_connection`` dumps with
+    ruamel (~4 ms a bag, more than the bag's other set-up): keys sorted, as ruamel writes them,
+    so the MCAP channel records and metadata are byte for byte what ruamel gives."""
+
+    sort_keys = True
 
 
 _YAML_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
 
 
+@contextmanager
+def _rosbags_yaml(stand_in: type) -> Iterator[None]:
+    """Let rosbags' writer emit its YAML through ``stand_in`` (a libyaml emitter) meanwhile."""
+    import rosbags.rosbag2.writer as rosbags_writer
+
+    saved = rosbags_writer.YAML
+    rosbags_writer.YAML = stand_in  # type: ignore[misc,assignment]
+    try:
+        yield
+    finally:
+        rosbags_writer.YAML = saved
+
+
 class _RosbagsWriter(Writer):
     STORAGE_PLUGINS = {**Writer.STORAGE_PLUGINS, StoragePlugin.MCAP: _ChunkFlushingMcapWriter}
 
-    def close(self) -> None:
-        import rosbags.rosbag2.writer as rosbags_writer
+    def add_connection(self, *args: Any, **kwargs: Any) -> Any:
+        with _rosbags_yaml(_LibyamlSortedDump):
+            return super().add_connection(*args, **kwargs)
 
-        saved = rosbags_writer.YAML
-        rosbags_writer.YAML = _LibyamlSafeDump  # type: ignore[misc,assignment]
-        try:
+    def close(self) -> None:
+        with _rosbags_yaml(_LibyamlSafeDump):
             super().close()
-        finally:
-            rosbags_writer.YAML = saved
 
     def write_many(self, connection: Any, timestamps: Sequence[int], payloads: Sequence[bytes]) -> None:
         """rosbags' ``Writer.write`` for many messages of one connection (storage compression only)."""
