@@ -143,14 +143,18 @@ def test_sensor_quantisation_saturation_and_seed():
 
 
 # -- one physics, two users ----------------------------------------------------------------------
-@pytest.mark.parametrize("k", [0, 13, 23, 26, 29])
-def test_twin_reproduces_strut_model_simulate(k):
-    """All effects off, noise off: the twin equals StrutModel.simulate (what `mr-strut simulate` runs)."""
+@pytest.mark.parametrize("k, method", [(0, "rk4"), (13, "rk4"), (23, "rk4"), (26, "rk4"), (29, "rk4"),
+                                       (23, "ab2"), (26, "ab2")])
+def test_twin_reproduces_strut_model_simulate(k, method):
+    """All effects off, noise off: the twin equals StrutModel.simulate (what `mr-strut simulate` runs),
+    with either integrator (a truth config's ``method``)."""
+    import dataclasses
+
     run = paper_campaign()[k]
-    truth = load_truth("truth_ideal")
+    truth = dataclasses.replace(load_truth("truth_ideal"), method=method)
     assert truth.params.effects == () and truth.sensor.ideal
-    pred = StrutModel(truth.params, max_step_s=truth.max_step_s).simulate(run.time_s, run.displacement_m,
-                                                                         run.velocity_m_s, run.current_a)
+    pred = StrutModel(truth.params, max_step_s=truth.max_step_s, method=method).simulate(
+        run.time_s, run.displacement_m, run.velocity_m_s, run.current_a)
     be = SimBackend(truth, realtime=False, t0_s=0.0)
     sup = SafetySupervisor()
     sup.set_enabled(True)
@@ -228,6 +232,9 @@ def test_truth_yaml_wrong_type_and_unknown_parameter(tmp_path):
         load_truth(f)
     f.write_text("truth:\n  effects: [not_an_effect]\n")
     with pytest.raises(HwConfigError, match="unknown effect 'not_an_effect'"):
+        load_truth(f)
+    f.write_text("truth:\n  method: euler\n")
+    with pytest.raises(HwConfigError, match=r"t.yaml: truth.method 'euler' is not one of rk4, ab2"):
         load_truth(f)
 
 

@@ -6,6 +6,7 @@ truth:
   parameters: {}              # overrides / effect parameters, e.g. {k_minor: {value: 2.5, provenance: paper}}
   form: mass                  # mass-conserving continuity
   max_step_s: 2.5e-5          # RK4 step: the model default (stable at 1.7 GPa, and for fluid inertia at the plug)
+  method: rk4                 # integrator: rk4, or ab2 (one evaluation per step, ~3x faster, ~1e-4 NRMSE from rk4)
 sensor:
   seed: 1
   channels:                   # noise_std in the channel's unit; 16-bit ADC over the transducer range

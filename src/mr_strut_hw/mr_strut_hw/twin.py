@@ -21,7 +21,7 @@ import numpy as np
 
 from mr_strut_model.frames import DAQ_CHANNELS
 from mr_strut_model.params import ConfigError, ParameterSet, load_parameter_set
-from mr_strut_model.strut import Simulator, StrutModel
+from mr_strut_model.strut import METHODS, Simulator, StrutModel
 
 from .config import find_config, number, read_yaml, section, string
 from .errors import HwConfigError
@@ -38,11 +38,13 @@ class TruthConfig:
     sensor: SensorModel
     source: str
     raw: dict[str, Any] = field(default_factory=dict)
+    method: str = "rk4"  # the kernel's integrator (mr_strut_model.strut.METHODS)
 
     def describe(self) -> dict[str, Any]:
         """What goes into a bag's custom_data: the file's content plus the resolved truth values."""
         return {"source": self.source, "config": self.raw, "effects": list(self.params.effects),
-                "values": dict(self.params.values), "form": self.form, "max_step_s": self.max_step_s}
+                "values": dict(self.params.values), "form": self.form, "max_step_s": self.max_step_s,
+                "method": self.method}
 
     def describe_json(self) -> str:
         return json.dumps(self.describe(), sort_keys=True)
@@ -79,14 +81,17 @@ def load_truth(spec: str | Path = "truth_default.yaml", ideal_sensor: bool = Fal
     if form not in ("mass", "constant_density"):
         raise HwConfigError(f"{where}: truth.form '{form}' is not 'mass' or 'constant_density'")
     step = number(truth, "max_step_s", f"{where}: truth", default=25e-6, lower=1e-7, upper=1e-3)
+    method = string(truth, "method", f"{where}: truth", default="rk4")
+    if method not in METHODS:
+        raise HwConfigError(f"{where}: truth.method '{method}' is not one of {', '.join(METHODS)}")
     sensor = SensorModel.ideal_model() if ideal_sensor else SensorModel.from_mapping(
         section(data, "sensor", where, required=False), f"{where}: sensor")
-    return TruthConfig(params, form, step, sensor, where, json.loads(json.dumps(dict(data))))
+    return TruthConfig(params, form, step, sensor, where, json.loads(json.dumps(dict(data))), method)
 
 
 def make_model(truth: TruthConfig) -> StrutModel:
     """The truth's strut model (compiles the kernel of its effect combination on first use)."""
-    return StrutModel(truth.params, form=truth.form, max_step_s=truth.max_step_s)
+    return StrutModel(truth.params, form=truth.form, max_step_s=truth.max_step_s, method=truth.method)
 
 
 class Twin:

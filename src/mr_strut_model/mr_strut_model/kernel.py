@@ -183,7 +183,11 @@ A_RHO2 = A_W + 9    # chamber-2 density of the last evaluation [kg/m^3] (fluid i
 A_DPA = A_W + 10    # active-section pressure drop of fluid inertia's last valve solve [Pa] (warm start)
 A_DPB = A_W + 11    # ... of the algebraic valve law's last solve [Pa] (warm start)
 A_CL = A_W + 12     # gas constant C at the last root aux[A_VA] (when C is a state) [Pa m^(3n)]
-N_AUX = A_W + 13
+# Adams-Bashforth 2 (run_ab2): 1 once aux[A_FP:] holds the last step's derivative, that step [s]
+A_AB = A_W + 13
+A_HP = A_W + 14
+A_FP = A_W + 15
+N_AUX = A_FP + N_STATE
 # run-time constants (computed once per run): gas constant C (of P va^n = C, unless an effect
 # makes it a state), exponent n, 1 / beta, and the binomial series of (1 + d)^-n to d^6
 KC_C = 0
@@ -658,6 +662,58 @@ def rhs_cold(y, x, xd, cur, p, dy, aux, kc):
     rhs(y, x, xd, cur, p, dy, aux, kc)
 
 
+@njit(cache=True, error_model="numpy", inline="always")
+def hermite_row(hw, j, u):
+    """Row j of hw: the cubic Hermite weights at u in [0, 1] of x0, v0, x1, v1 for x and (times
+    dt) for xdot, and u itself (linear interpolation of the current)."""
+    u2 = u * u
+    u3 = u2 * u
+    hw[j, 0] = 2 * u3 - 3 * u2 + 1
+    hw[j, 1] = u3 - 2 * u2 + u
+    hw[j, 2] = -2 * u3 + 3 * u2
+    hw[j, 3] = u3 - u2
+    hw[j, 4] = 6 * u2 - 6 * u
+    hw[j, 5] = 3 * u2 - 4 * u + 1
+    hw[j, 6] = -6 * u2 + 6 * u
+    hw[j, 7] = 3 * u2 - 2 * u
+    hw[j, 8] = u
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def inputs_at(hw, j, x0, v0, x1, v1, c0, c1, dt):
+    """(x [m], xdot [m/s], current [A]) at hw's row j between two samples (v0, v1 = xdot dt)."""
+    xs = hw[j, 0] * x0 + hw[j, 1] * v0 + hw[j, 2] * x1 + hw[j, 3] * v1
+    xds = (hw[j, 4] * x0 + hw[j, 5] * v0 + hw[j, 6] * x1 + hw[j, 7] * v1) / dt
+    return xs, xds, c0 + (c1 - c0) * hw[j, 8]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def sample_outputs(out, i, x0, xd0, p, aux):
+    """out[i] from the evaluation at sample i.  The force (Eq 1 and any effect's extra force) is
+    an output only: the rig prescribes x, so it is computed here, not in every evaluation."""
+    p1o = aux[A_OUT + O_P1]
+    aux[A_OUT + O_FORCE] = ((aux[A_OUT + O_P2] - p1o) * p[P_A2I] + (p1o - p[P_PATM]) * p[P_A1O]
+                           + extra_force(x0, xd0, p))
+    for j in range(N_OUT):
+        out[i, j] = aux[A_OUT + j]
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def flow_half_step(y, xs, xds, cs, p, dy, aux, kc, hstep):
+    """Fluid inertia: the flow's half step with the pressures of the evaluation at the substep
+    start (dy, aux), and dy updated to the new flow."""
+    q_old = y[KQ]
+    inertial_flow_step(y, p, aux, hstep)
+    if CONSTANT_DENSITY:
+        rhs_cold(y, xs, xds, cs, p, dy, aux, kc)
+    else:
+        # the chambers' pressures do not depend on Q: only the mass flow changes
+        dq = y[KQ] - q_old
+        dy[S_M1] += aux[A_RHO2] * dq
+        dy[S_M2] -= aux[A_RHO2] * dq
+        aux[A_OUT + O_Q] += dq
+
+
 @njit(cache=True, error_model="numpy", nogil=True)
 def run(p, t, x, xd, cur, n_sub, y, aux, out):
     """Integrate from sample 0 to the last sample; out[i] gets the outputs at sample i.
@@ -676,22 +732,10 @@ def run(p, t, x, xd, cur, n_sub, y, aux, out):
     kc = np.empty(N_KC)
     constants(y, p, kc)
     invalidate(aux)
-    # cubic Hermite weights of x0, v0, x1, v1 for x and (times dt) for xdot, and u itself, at
     # the stage points u = j / (2 n_sub), j = 0 .. 2 n_sub
     hw = np.empty((2 * n_sub + 1, 9))
     for j in range(2 * n_sub + 1):
-        u = (j // 2) / n_sub if j % 2 == 0 else (j // 2 + 0.5) / n_sub
-        u2 = u * u
-        u3 = u2 * u
-        hw[j, 0] = 2 * u3 - 3 * u2 + 1
-        hw[j, 1] = u3 - 2 * u2 + u
-        hw[j, 2] = -2 * u3 + 3 * u2
-        hw[j, 3] = u3 - u2
-        hw[j, 4] = 6 * u2 - 6 * u
-        hw[j, 5] = 3 * u2 - 4 * u + 1
-        hw[j, 6] = -6 * u2 + 6 * u
-        hw[j, 7] = 3 * u2 - 2 * u
-        hw[j, 8] = u
+        hermite_row(hw, j, (j // 2) / n_sub if j % 2 == 0 else (j // 2 + 0.5) / n_sub)
     for i in range(n):
         last = i == n - 1
         x0 = x[i]
@@ -722,32 +766,14 @@ def run(p, t, x, xd, cur, n_sub, y, aux, out):
                     cs = c0
                 else:
                     ju = 2 * s + (0 if stage == 0 else (2 if stage == 3 else 1))
-                    xs = hw[ju, 0] * x0 + hw[ju, 1] * v0 + hw[ju, 2] * x1 + hw[ju, 3] * v1
-                    xds = (hw[ju, 4] * x0 + hw[ju, 5] * v0 + hw[ju, 6] * x1 + hw[ju, 7] * v1) / dt
-                    cs = c0 + (c1 - c0) * hw[ju, 8]
+                    xs, xds, cs = inputs_at(hw, ju, x0, v0, x1, v1, c0, c1, dt)
                 rhs(ys, xs, xds, cs, p, dy, aux, kc)
                 if s == 0 and stage == 0:
-                    # the force (Eq 1 and any effect's extra force) is an output only: the rig
-                    # prescribes x, so it is computed here, not in each of the 4 n_sub evaluations
-                    p1o = aux[A_OUT + O_P1]
-                    aux[A_OUT + O_FORCE] = ((aux[A_OUT + O_P2] - p1o) * p[P_A2I] + (p1o - p[P_PATM]) * p[P_A1O]
-                                           + extra_force(x0, xd[i], p))
-                    for j in range(N_OUT):
-                        out[i, j] = aux[A_OUT + j]
+                    sample_outputs(out, i, x0, xd[i], p, aux)
                     if last:
                         break
                 if stage == 0 and INERTIA and inertance(p) > 0.0:
-                    # the flow's half step, with the pressures of this evaluation (substep start)
-                    q_old = y[KQ]
-                    inertial_flow_step(y, p, aux, hstep)
-                    if CONSTANT_DENSITY:
-                        rhs_cold(y, xs, xds, cs, p, dy, aux, kc)
-                    else:
-                        # the chambers' pressures do not depend on Q: only the mass flow changes
-                        dq = y[KQ] - q_old
-                        dy[S_M1] += aux[A_RHO2] * dq
-                        dy[S_M2] -= aux[A_RHO2] * dq
-                        aux[A_OUT + O_Q] += dq
+                    flow_half_step(y, xs, xds, cs, p, dy, aux, kc, hstep)
                 if stage < 3:
                     a = hstep if stage == 2 else 0.5 * hstep
                     for j in range(ns):
@@ -756,6 +782,87 @@ def run(p, t, x, xd, cur, n_sub, y, aux, out):
                 else:
                     for j in range(ns):
                         y[j] = y[j] + hstep / 6.0 * (kk[j] + 2.0 * kk[ns + j] + 2.0 * kk[2 * ns + j] + dy[j])
+
+
+@njit(cache=True, error_model="numpy", nogil=True)
+def run_ab2(p, t, x, xd, cur, n_sub, y, aux, out):
+    """:func:`run` with the two-step Adams-Bashforth method instead of RK4: one evaluation per
+    internal step (RK4 takes four), second order.
+
+        y(n+1) = y(n) + h (1 + w/2) f(n) - h (w/2) f(n-1),   w = h / h_prev
+
+    (the variable-step form: samples need not be evenly spaced).  Linear, so m1 + m2 stays a
+    round-off invariant.  Its stability interval on the real axis is h lambda in (-1, 0), against
+    RK4's (-2.79, 0): ``StrutModel`` keeps h below half the fastest chamber pole.  The first
+    step of a run is forward Euler (one O(h^2) local error, so the method stays second order);
+    aux carries f(n-1) and h_prev, so a run continued in chunks (``Simulator``) is the same run.
+    """
+    n = t.shape[0]
+    ns = N_STATE
+    dy = np.empty(ns)
+    kc = np.empty(N_KC)
+    constants(y, p, kc)
+    invalidate(aux)
+    hw = np.empty((n_sub + 1, 9))
+    for j in range(n_sub + 1):
+        hermite_row(hw, j, j / n_sub)
+    for i in range(n):
+        last = i == n - 1
+        x0 = x[i]
+        c0 = cur[i]
+        if last:  # only the output evaluation at the last sample
+            dt = 1.0
+            x1 = x0
+            v0 = 0.0
+            v1 = 0.0
+            c1 = c0
+            n_sub_i = 1
+        else:
+            dt = t[i + 1] - t[i]
+            x1 = x[i + 1]
+            v0 = xd[i] * dt
+            v1 = xd[i + 1] * dt
+            c1 = cur[i + 1]
+            n_sub_i = n_sub
+        hstep = dt / n_sub
+        for s in range(n_sub_i):
+            if s == 0:  # the sample itself: its inputs exactly
+                xs = x0
+                xds = xd[i]
+                cs = c0
+            else:
+                xs, xds, cs = inputs_at(hw, s, x0, v0, x1, v1, c0, c1, dt)
+            rhs(y, xs, xds, cs, p, dy, aux, kc)
+            if s == 0:
+                sample_outputs(out, i, x0, xd[i], p, aux)
+                if last:
+                    break
+            fl = 0.0
+            if INERTIA and inertance(p) > 0.0:
+                flow_half_step(y, xs, xds, cs, p, dy, aux, kc, hstep)
+                # the valve's mass flow with the flow of the half step, held over this step (the
+                # staggered leapfrog of inertial_flow_step, second order): not extrapolated, which
+                # would make the scheme first order; AB2 takes the rest of the derivative
+                # (mass form only: StrutModel refuses ab2 with inertia in the constant-density form)
+                if not CONSTANT_DENSITY:
+                    fl = aux[A_RHO2] * y[KQ]
+                    dy[S_M1] -= fl
+                    dy[S_M2] += fl
+            if aux[A_AB] > 0.0:
+                w = 0.5 * hstep / aux[A_HP]
+                a = hstep * (1.0 + w)
+                b = hstep * w
+                for j in range(ns):
+                    y[j] = y[j] + a * dy[j] - b * aux[A_FP + j]
+                    aux[A_FP + j] = dy[j]
+            else:
+                for j in range(ns):
+                    y[j] = y[j] + hstep * dy[j]
+                    aux[A_FP + j] = dy[j]
+                aux[A_AB] = 1.0
+            aux[A_HP] = hstep
+            y[S_M1] += hstep * fl
+            y[S_M2] -= hstep * fl
 '''
     return src
 

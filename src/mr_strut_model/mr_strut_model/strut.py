@@ -21,6 +21,37 @@ from .kernel import load_kernel
 from .params import ConfigError, ParameterSet
 
 MAX_STEP_S = 25e-6  # internal RK4 step limit: stable at beta = 1.7 GPa (physics.md section 1)
+# integrators of the kernel: classical RK4 (four evaluations per step, the default) and the
+# two-step Adams-Bashforth method (one evaluation per step, ~3x faster at the same step)
+METHODS = ("rk4", "ab2")
+
+
+def chamber_pole_s(ps: ParameterSet, x_max_m: float | None = None) -> float:
+    """The fastest pole tau_c = v2 R_N / beta [s] (physics.md section 1), R_N = 12 mu l / (b h^3),
+    at the smallest chamber-2 volume: at x_max_m (default: full stroke), never below 0.2 v20."""
+    v = ps.values
+    x_max = v["stroke_m"] if x_max_m is None else x_max_m
+    v2 = max(v["v20_m3"] - v["a2i_m2"] * x_max, 0.2 * v["v20_m3"])
+    r_n = 12.0 * v["mu_pa_s"] * v["l_m"] / (v["b_m"] * v["h_m"] ** 3)
+    return float(v2 * r_n / v["beta_pa"])
+
+
+def lc_period_s(ps: ParameterSet) -> float:
+    """1 / omega [s] of fluid inertia's valve-flow / compressibility oscillation,
+    omega = sqrt(beta / (I_h v2)) at full stroke (inf without the effect)."""
+    v = ps.values
+    inertance = v.get("inertance_kg_m4", 0.0) if "fluid_inertia" in ps.effects else 0.0
+    if inertance <= 0.0:
+        return math.inf
+    v2 = max(v["v20_m3"] - v["a2i_m2"] * v["stroke_m"], 0.2 * v["v20_m3"])
+    return math.sqrt(inertance * v2 / v["beta_pa"])
+
+
+def ab2_max_step_s(ps: ParameterSet) -> float:
+    """Longest Adams-Bashforth 2 step [s] for these parameters: half the fastest chamber pole
+    (AB2 is stable for h lambda in (-1, 0)), half the yield-stress lag (Eq 7), and 0.3 / omega of
+    the inertia oscillation (AB2 does not damp a lightly damped ringing)."""
+    return min(0.5 * chamber_pole_s(ps), 0.5 * ps["tau_m_s"], 0.3 * lc_period_s(ps))
 
 
 @dataclass
@@ -75,11 +106,20 @@ def parameter_vector(ps: ParameterSet) -> np.ndarray:
 class StrutModel:
     """The MR strut (baseline + effects) for one parameter set."""
 
-    def __init__(self, params: ParameterSet, form: str = "mass", max_step_s: float = MAX_STEP_S):
+    def __init__(self, params: ParameterSet, form: str = "mass", max_step_s: float = MAX_STEP_S,
+                 method: str = "rk4"):
+        """``max_step_s``: the internal step limit [s]; ``method``: the integrator, ``rk4`` or
+        ``ab2`` (then also at most :func:`ab2_max_step_s`, its stability limit)."""
+        if method not in METHODS:
+            raise ConfigError(f"unknown integrator '{method}'; use one of {', '.join(METHODS)}")
+        if method == "ab2" and form == "constant_density" and "fluid_inertia" in params.effects:
+            raise ConfigError("integrator 'ab2' does not take fluid_inertia in the constant-density form; use 'rk4'")
         self.params = params
         self.form = form
-        self.max_step_s = float(max_step_s)
+        self.method = method
+        self.max_step_s = float(max_step_s) if method == "rk4" else min(float(max_step_s), ab2_max_step_s(params))
         self.kernel = load_kernel(tuple(params.effects), form)
+        self._run = self.kernel.run if method == "rk4" else self.kernel.run_ab2
         self.p = parameter_vector(params)
 
     # -- initial state -----------------------------------------------------------------
@@ -156,7 +196,7 @@ class StrutModel:
         _check_increasing(t, "simulate")
         y, aux = state if state is not None else self.initial_state(float(x[0]), float(current[0]))
         out = np.empty((t.size, L.N_OUT))
-        self.kernel.run(self.p, t, x, xdot, current, self.n_sub(t), y, aux, out)
+        self._run(self.p, t, x, xdot, current, self.n_sub(t), y, aux, out)
         return self._prediction(t, out)
 
     def simulate_many(self, runs: list, workers: int | None = None) -> list[Prediction]:
@@ -213,6 +253,6 @@ class Simulator:
         cc = np.concatenate([[c0], np.asarray(current, float)])
         _check_increasing(tt, "Simulator.step")
         out = np.empty((tt.size, L.N_OUT))
-        self.model.kernel.run(self.model.p, tt, xx, vv, cc, self.model.n_sub(tt), self.y, self.aux, out)
+        self.model._run(self.model.p, tt, xx, vv, cc, self.model.n_sub(tt), self.y, self.aux, out)
         self.last = (tt[-1], xx[-1], vv[-1], cc[-1])
         return self.model._prediction(tt[1:], out[1:])

@@ -47,7 +47,7 @@ from ..dataset import CHANNELS, TestRun
 from ..effects import get_effect
 from ..inputs import fuse
 from ..params import MODEL_PARAMETERS, ParameterSet, all_declarations
-from ..strut import MAX_STEP_S, Prediction, StrutModel
+from ..strut import MAX_STEP_S, Prediction, StrutModel, chamber_pole_s
 from ..valve import dp_of_q, yield_dp
 from .progress import Progress
 from .segment import smoothed_velocity, velocity_noise_m_s
@@ -105,11 +105,7 @@ def fit_step_s(params: ParameterSet, runs: Sequence[TestRun], margin: float = 1.
 
 def fastest_pole_s(params: ParameterSet, runs: Sequence[TestRun]) -> float:
     """tau_c = v2 R_N / beta [s] at the smallest chamber-2 volume the runs reach (physics.md section 1)."""
-    v = params.values
-    x_max = max((float(np.max(r.displacement_m)) for r in runs), default=0.0)
-    v2 = max(v["v20_m3"] - v["a2i_m2"] * x_max, 0.2 * v["v20_m3"])
-    r_n = 12.0 * v["mu_pa_s"] * v["l_m"] / (v["b_m"] * v["h_m"] ** 3)
-    return float(v2 * r_n / v["beta_pa"])
+    return chamber_pole_s(params, max((float(np.max(r.displacement_m)) for r in runs), default=0.0))
 
 
 def decimated(run: TestRun, k: int) -> TestRun:

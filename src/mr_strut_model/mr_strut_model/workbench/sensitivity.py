@@ -33,7 +33,7 @@ import numpy as np
 from ..dataset import CHANNELS, TestRun
 from ..effects import all_effects, get_effect
 from ..params import ParameterSet, all_declarations
-from ..strut import StrutModel
+from ..strut import StrutModel, chamber_pole_s, lc_period_s
 from .identify import model_inputs
 
 BASE_FREE = ("mu_pa_s", "tau_y_1a_pa", "i_sat_a", "beta_pa", "va0_m3", "m_poly", "tau_m_s")
@@ -77,14 +77,8 @@ def stable_step_s(ps: ParameterSet) -> float:
     R_N = 12 mu l / (b h^3); the smallest v2 is at full stroke.  Capped at 100 us, which keeps the
     step error far below transducer noise (checked against the 25 us reference step).
     """
-    v = ps.values
-    r_n = 12.0 * v["mu_pa_s"] * v["l_m"] / (v["b_m"] * v["h_m"] ** 3)
-    v2_min = max(v["v20_m3"] - v["a2i_m2"] * v["stroke_m"], 0.2 * v["v20_m3"])
-    tau_c = v2_min * r_n / v["beta_pa"]
-    h = min(MAX_STEP_CAP_S, 0.5 * tau_c, 0.5 * v["tau_m_s"])  # Eq 7 lag is a pole too
-    inertance = v.get("inertance_kg_m4", 0.0) if "fluid_inertia" in ps.effects else 0.0
-    if inertance > 0:  # valve-flow / compressibility oscillation, omega = sqrt(beta / (I_h v2))
-        h = min(h, 0.3 * math.sqrt(inertance * v2_min / v["beta_pa"]))
+    h = min(MAX_STEP_CAP_S, 0.5 * chamber_pole_s(ps), 0.5 * ps["tau_m_s"])  # Eq 7 lag is a pole too
+    h = min(h, 0.3 * lc_period_s(ps))  # fluid inertia's valve-flow / compressibility oscillation
     return float(max(5e-6, h))
 
 
