@@ -183,10 +183,15 @@ A_RHO2 = A_W + 9    # chamber-2 density of the last evaluation [kg/m^3] (fluid i
 A_DPA = A_W + 10    # active-section pressure drop of fluid inertia's last valve solve [Pa] (warm start)
 A_DPB = A_W + 11    # ... of the algebraic valve law's last solve [Pa] (warm start)
 A_CL = A_W + 12     # gas constant C at the last root aux[A_VA] (when C is a state) [Pa m^(3n)]
+# the steady yield stress tau_ss(I) [Pa] at the last evaluation's current aux[A_IC] [A] (A_TSV = 0:
+# none): the current is constant over most of a test, and the tanh costs ~6 % of an evaluation
+A_IC = A_W + 13
+A_TSS = A_W + 14
+A_TSV = A_W + 15
 # Adams-Bashforth 2 (run_ab2): 1 once aux[A_FP:] holds the last step's derivative, that step [s]
-A_AB = A_W + 13
-A_HP = A_W + 14
-A_FP = A_W + 15
+A_AB = A_W + 16
+A_HP = A_W + 17
+A_FP = A_W + 18
 N_AUX = A_FP + N_STATE
 # run-time constants (computed once per run): gas constant C (of P va^n = C, unless an effect
 # makes it a state), exponent n, 1 / beta, and the binomial series of (1 + d)^-n to d^6
@@ -436,6 +441,7 @@ def invalidate(aux):
     aux[A_VB] = 0.0
     aux[A_IRB] = 0.0
     aux[A_P1L] = 0.0
+    aux[A_TSV] = 0.0
 
 
 @njit(cache=True, error_model="numpy", inline="always")
@@ -647,7 +653,11 @@ def rhs(y, x, xd, cur, p, dy, aux, kc):
         dy[S_M1] = mdot
         dy[S_M2] = -mdot
         mass = m1 + m2
-    dy[S_TAU] = _ys.dtau_dt(tau, cur, p)
+    if cur != aux[A_IC] or aux[A_TSV] == 0.0:
+        aux[A_IC] = cur
+        aux[A_TSS] = _ys.tau_ss(cur, p)
+        aux[A_TSV] = 1.0
+    dy[S_TAU] = (aux[A_TSS] - tau) / p[P_TAU_M]  # Eq 7 (yield_stress.dtau_dt, its tau_ss cached)
 {gas_deriv}    aux[A_OUT + O_P2] = p2
     aux[A_OUT + O_P1] = p1
     aux[A_OUT + O_TAU] = tau
