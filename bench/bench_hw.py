@@ -29,7 +29,8 @@ ROOT = Path(__file__).resolve().parents[1]
 for p in ("mr_strut_model", "mr_strut_hw"):
     sys.path.insert(0, str(ROOT / "src" / p))
 
-from mr_strut_hw.testing import Proc, RosClient, ros_env  # noqa: E402
+from mr_strut_hw.hw_client import HwClient  # noqa: E402
+from mr_strut_hw.testing import Proc, ros_env  # noqa: E402
 
 BASELINE_PUB = r'''
 import array, time, rclpy, numpy as np
@@ -61,7 +62,7 @@ def cpu_s(pid: int) -> float:
     return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def measure_publisher(proc: Proc, client: RosClient, duration_s: float, settle_s: float = 2.0) -> dict[str, float]:
+def measure_publisher(proc: Proc, client: HwClient, duration_s: float, settle_s: float = 2.0) -> dict[str, float]:
     client.wait(lambda: len(client.blocks) > 100, 60, "frames")
     time.sleep(settle_s)
     c0, w0 = cpu_s(proc.p.pid), time.monotonic()
@@ -90,7 +91,7 @@ def bench_realtime(duration_s: float) -> None:
             proc = Proc([sys.executable, "-c", BASELINE_PUB], env, tmp / "base.log")
         else:
             proc = Proc.module("mr_strut_hw.hw_node", args, env, tmp / "hw.log")
-        client = RosClient(dom)
+        client = HwClient(dom)
         try:
             results[name] = measure_publisher(proc, client, duration_s)
         finally:

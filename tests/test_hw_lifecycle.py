@@ -8,7 +8,8 @@ import time
 import numpy as np
 import pytest
 
-from mr_strut_hw.testing import Proc, RosClient, domain_id, ros_env
+from mr_strut_hw.hw_client import HwClient
+from mr_strut_hw.testing import Proc, domain_id, ros_env
 
 # Separate processes over DDS on a 2-core machine: discovery and scheduling jitter can starve a
 # run; a timing miss is retried, a wrong result fails every attempt.
@@ -19,7 +20,7 @@ def _start(tmp_path, offset, *ros_args):
     dom = domain_id(offset)
     env = ros_env(dom)
     hw = Proc.module("mr_strut_hw.hw_node", ["-p", "watchdog_timeout_s:=0.1", *ros_args], env, tmp_path / "hw.log")
-    client = RosClient(dom)
+    client = HwClient(dom)
     return hw, client
 
 

@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 import yaml
 
-from mr_strut_hw.testing import Proc, RosClient, domain_id, ros_env
+from mr_strut_hw.hw_client import HwClient
+from mr_strut_hw.testing import Proc, domain_id, ros_env
 
 # Separate processes over DDS on a 2-core machine: discovery and scheduling jitter can starve a
 # run; a timing miss is retried, a wrong result fails every attempt.
@@ -70,7 +71,7 @@ def test_record_10khz_realtime_zero_gaps_and_sigterm(tmp_path):
                                                       "-p", "topics:=['/strut/daq/frames']"], env,
                         tmp_path / "rec_cut.log")
     hw = Proc.module("mr_strut_hw.hw_node", [], env, tmp_path / "hw.log")
-    c = RosClient(dom, frames=False)
+    c = HwClient(dom, frames=False)
     try:
         for p in (rec_a, rec_b):
             p.wait_for("recording")

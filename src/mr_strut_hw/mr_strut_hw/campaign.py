@@ -188,13 +188,13 @@ def run_ros(tests: list[str], truth_spec: str, out_dir: Path, fs_hz: float, fram
     the protocol), on the domain in ROS_DOMAIN_ID.  The hw node starts unconfigured; once the
     recorder's subscription is matched this process configures and activates it through the
     lifecycle services (no sleep-and-hope), and the node exits when its protocol is done."""
-    from .testing import RosClient
+    from .hw_client import ClientTimeout, HwClient
 
     truth = load_truth(truth_spec)
     py = sys.executable
     env = dict(os.environ)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-    client = RosClient(int(env.get("ROS_DOMAIN_ID", "0")), frames=False)
+    client = HwClient(int(env.get("ROS_DOMAIN_ID", "0")), frames=False)
     results = []
     try:
         for name in tests:
@@ -219,7 +219,7 @@ def run_ros(tests: list[str], truth_spec: str, out_dir: Path, fs_hz: float, fram
                 time.sleep(0.5)  # the last frames reach the recorder
                 rec.send_signal(signal.SIGINT)
                 rc_rec = rec.wait(timeout=60)
-            except AssertionError as exc:  # a wait of the client timed out
+            except ClientTimeout as exc:
                 raise DataError(f"{bag}: {exc}") from None
             finally:
                 for p in (hw, rec):
