@@ -59,9 +59,9 @@ class Recorder:
     def __init__(self, domain: int, topics: dict[str, str]):
         import rclpy
         from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from std_msgs.msg import Float64, Float64MultiArray
 
+        from mr_strut_hw.hw_client import SpinThread
         from mr_strut_model import frames
         from mr_strut_model.observer_node import FRAMES_QOS, msg_data, msg_dims
 
@@ -97,15 +97,7 @@ class Recorder:
                         self.data[key].append(float(m.data))
                         self.stamps[key].append(time.time())
                 self.node.create_subscription(Float64, key, cb2, 100)
-        self.ex = SingleThreadedExecutor(context=self.ctx)
-        self.ex.add_node(self.node)
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        while not self._stop.is_set() and self.ctx.ok():
-            self.ex.spin_once(timeout_sec=0.05)
+        self.spin = SpinThread(self.node, self.ctx)
 
     def frames(self, key: str) -> np.ndarray:
         with self.lock:
@@ -119,11 +111,8 @@ class Recorder:
             return np.asarray(self.stamps[key]), np.asarray(self.data[key])
 
     def close(self) -> None:
-        self._stop.set()
-        self.thread.join(5)
-        self.ex.remove_node(self.node)
+        self.spin.close()
         self.node.destroy_node()
-        self.ex.shutdown()
         self.rclpy.shutdown(context=self.ctx)
 
 

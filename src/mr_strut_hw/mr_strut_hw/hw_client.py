@@ -10,6 +10,35 @@ from typing import Any
 import numpy as np
 
 
+class SpinThread:
+    """A single-threaded executor spinning one node on a daemon thread until :meth:`close`
+    (which stops it, joins the thread and shuts the executor down: before ``rclpy.shutdown``)."""
+
+    def __init__(self, node: Any, ctx: Any):
+        from rclpy.executors import SingleThreadedExecutor
+
+        self.node = node
+        self.ctx = ctx
+        self.ex = SingleThreadedExecutor(context=ctx)
+        self.ex.add_node(node)
+        self._stop = threading.Event()
+        self.thread = threading.Thread(target=self._spin, daemon=True)
+        self.thread.start()
+
+    def _spin(self) -> None:
+        while not self._stop.is_set() and self.ctx.ok():
+            try:
+                self.ex.spin_once(timeout_sec=0.05)
+            except Exception:  # the context shut down under us
+                return
+
+    def close(self) -> None:
+        self._stop.set()
+        self.thread.join(5)
+        self.ex.remove_node(self.node)
+        self.ex.shutdown()
+
+
 class ClientTimeout(TimeoutError):
     """The hw node did not answer (a service, a topic match, a condition) in time."""
 
@@ -25,7 +54,6 @@ class HwClient:
         from diagnostic_msgs.msg import DiagnosticArray
         from lifecycle_msgs.srv import ChangeState, GetState
         from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import QoSProfile, ReliabilityPolicy
         from std_msgs.msg import Float64, Float64MultiArray
         from std_srvs.srv import Trigger
@@ -49,18 +77,7 @@ class HwClient:
         self.get = self.node.create_client(GetState, "/strut/mr_strut_hw/get_state")
         self.reset = self.node.create_client(Trigger, "/strut/mr_strut_hw/reset_fault")
         self._types = (ChangeState, GetState, Trigger, Float64)
-        self.ex = SingleThreadedExecutor(context=self.ctx)
-        self.ex.add_node(self.node)
-        self._stop = threading.Event()
-        self.thread = threading.Thread(target=self._spin, daemon=True)
-        self.thread.start()
-
-    def _spin(self) -> None:
-        while not self._stop.is_set():
-            try:
-                self.ex.spin_once(timeout_sec=0.05)
-            except Exception:  # context shut down under us
-                return
+        self.spin = SpinThread(self.node, self.ctx)
 
     def _on_frame(self, msg: Any) -> None:
         from mr_strut_model.frames import unpack
@@ -137,8 +154,6 @@ class HwClient:
         self.cmd_pub.publish(self._types[3](data=float(current_a)))
 
     def close(self) -> None:
-        self._stop.set()
-        self.thread.join(5)
-        self.ex.shutdown()
+        self.spin.close()
         self.node.destroy_node()
         self.rclpy.shutdown(context=self.ctx)

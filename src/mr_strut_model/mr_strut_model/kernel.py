@@ -690,6 +690,17 @@ def hermite_row(hw, j, u):
 
 
 @njit(cache=True, error_model="numpy", inline="always")
+def sample_interval(i, t, x, xd, cur, n_sub):
+    """The interval from sample i to i + 1: (dt [s], x1 [m], v0 = xdot0 dt and v1 = xdot1 dt [m],
+    current c1 [A], steps); at the last sample a still interval of one step, of which only the
+    output evaluation runs."""
+    if i == t.shape[0] - 1:
+        return 1.0, x[i], 0.0, 0.0, cur[i], 1
+    dt = t[i + 1] - t[i]
+    return dt, x[i + 1], xd[i] * dt, xd[i + 1] * dt, cur[i + 1], n_sub
+
+
+@njit(cache=True, error_model="numpy", inline="always")
 def inputs_at(hw, j, x0, v0, x1, v1, c0, c1, dt):
     """(x [m], xdot [m/s], current [A]) at hw's row j between two samples (v0, v1 = xdot dt)."""
     xs = hw[j, 0] * x0 + hw[j, 1] * v0 + hw[j, 2] * x1 + hw[j, 3] * v1
@@ -750,20 +761,7 @@ def run(p, t, x, xd, cur, n_sub, y, aux, out):
         last = i == n - 1
         x0 = x[i]
         c0 = cur[i]
-        if last:  # only the output evaluation at the last sample
-            dt = 1.0
-            x1 = x0
-            v0 = 0.0
-            v1 = 0.0
-            c1 = c0
-            n_sub_i = 1
-        else:
-            dt = t[i + 1] - t[i]
-            x1 = x[i + 1]
-            v0 = xd[i] * dt
-            v1 = xd[i + 1] * dt
-            c1 = cur[i + 1]
-            n_sub_i = n_sub
+        dt, x1, v0, v1, c1, n_sub_i = sample_interval(i, t, x, xd, cur, n_sub)
         hstep = dt / n_sub
         for s in range(n_sub_i):
             for stage in range(4):
@@ -820,20 +818,7 @@ def run_ab2(p, t, x, xd, cur, n_sub, y, aux, out):
         last = i == n - 1
         x0 = x[i]
         c0 = cur[i]
-        if last:  # only the output evaluation at the last sample
-            dt = 1.0
-            x1 = x0
-            v0 = 0.0
-            v1 = 0.0
-            c1 = c0
-            n_sub_i = 1
-        else:
-            dt = t[i + 1] - t[i]
-            x1 = x[i + 1]
-            v0 = xd[i] * dt
-            v1 = xd[i + 1] * dt
-            c1 = cur[i + 1]
-            n_sub_i = n_sub
+        dt, x1, v0, v1, c1, n_sub_i = sample_interval(i, t, x, xd, cur, n_sub)
         hstep = dt / n_sub
         for s in range(n_sub_i):
             if s == 0:  # the sample itself: its inputs exactly
