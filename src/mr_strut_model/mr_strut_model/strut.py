@@ -47,11 +47,16 @@ def lc_period_s(ps: ParameterSet) -> float:
     return math.sqrt(inertance * v2 / v["beta_pa"])
 
 
-def ab2_max_step_s(ps: ParameterSet) -> float:
-    """Longest Adams-Bashforth 2 step [s] for these parameters: half the fastest chamber pole
-    (AB2 is stable for h lambda in (-1, 0)), half the yield-stress lag (Eq 7), and 0.3 / omega of
-    the inertia oscillation (AB2 does not damp a lightly damped ringing)."""
+def half_pole_step_s(ps: ParameterSet) -> float:
+    """A step [s] that resolves the model's fastest dynamics: half the fastest chamber pole, half
+    the yield-stress lag (Eq 7) and 0.3 / omega of fluid inertia's ringing."""
     return min(0.5 * chamber_pole_s(ps), 0.5 * ps["tau_m_s"], 0.3 * lc_period_s(ps))
+
+
+def ab2_max_step_s(ps: ParameterSet) -> float:
+    """Longest Adams-Bashforth 2 step [s] for these parameters: :func:`half_pole_step_s` (AB2 is
+    stable for h lambda in (-1, 0), and does not damp a lightly damped ringing)."""
+    return half_pole_step_s(ps)
 
 
 @dataclass

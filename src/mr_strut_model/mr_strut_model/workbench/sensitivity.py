@@ -33,7 +33,7 @@ import numpy as np
 from ..dataset import CHANNELS, TestRun
 from ..effects import all_effects, get_effect
 from ..params import ParameterSet, all_declarations
-from ..strut import StrutModel, chamber_pole_s, lc_period_s
+from ..strut import StrutModel, half_pole_step_s
 from .identify import model_inputs
 
 BASE_FREE = ("mu_pa_s", "tau_y_1a_pa", "i_sat_a", "beta_pa", "va0_m3", "m_poly", "tau_m_s")
@@ -72,14 +72,11 @@ class Progress:
 
 
 def stable_step_s(ps: ParameterSet) -> float:
-    """Internal RK4 step [s]: half the fastest chamber pole tau_c = v2 R_N / beta (physics.md 1).
-
-    R_N = 12 mu l / (b h^3); the smallest v2 is at full stroke.  Capped at 100 us, which keeps the
-    step error far below transducer noise (checked against the 25 us reference step).
-    """
-    h = min(MAX_STEP_CAP_S, 0.5 * chamber_pole_s(ps), 0.5 * ps["tau_m_s"])  # Eq 7 lag is a pole too
-    h = min(h, 0.3 * lc_period_s(ps))  # fluid inertia's valve-flow / compressibility oscillation
-    return float(max(5e-6, h))
+    """Internal RK4 step [s]: ``strut.half_pole_step_s`` (half the fastest chamber pole
+    tau_c = v2 R_N / beta at full stroke, physics.md 1; half the lag; inertia's ringing), capped
+    at 100 us, which keeps the step error far below transducer noise (checked against the 25 us
+    reference step)."""
+    return float(max(5e-6, min(MAX_STEP_CAP_S, half_pole_step_s(ps))))
 
 
 def simulate(ps: ParameterSet, runs: Sequence[TestRun], max_step_s: float | None = None) -> dict:
