@@ -11,8 +11,10 @@ truth:
     f_coulomb_n:     {value: 100.0,  provenance: assumed}  # seal Coulomb friction
     c_visc_n_s_m:    {value: 200.0,  provenance: assumed}  # seal viscous friction
   form: mass
-  max_step_s: 2.5e-5          # RK4 step: the model default; 100 us mis-integrates the valve flow next to the
-                              # plug when fluid inertia is on (steady dP 16 % below the yield pressure)
+  max_step_s: 2.5e-5          # the model default; 100 us mis-integrates the valve flow next to the plug when
+                              # fluid inertia is on (steady dP 16 % below the yield pressure)
+  method: ab2                 # one evaluation per step (RK4 takes four): the campaign at > 50x real time;
+                              # agrees with rk4 to < 1e-4 NRMSE with these effects (tests/test_integrators.py)
 sensor:
   seed: 2007
   channels:
