@@ -155,6 +155,8 @@ class SafetySupervisor:
     def check(self, block: dict[str, np.ndarray]) -> list[Fault]:
         """Check one acquired block (channel -> samples); returns the faults newly latched."""
         lim = self.limits
+        if self._all_clear(block):
+            return []
         t = block["time_s"]
         idx = block["sample_index"]
         new: list[Fault] = []
@@ -182,6 +184,27 @@ class SafetySupervisor:
             with self._lock:
                 self.faults.extend(new)
         return new
+
+    def _all_clear(self, block: dict[str, np.ndarray]) -> bool:
+        """True if no sample of the block is near a limit (the common case, decided from each
+        channel's min and max: a NaN makes them NaN, which fails every comparison, so such a
+        block takes the full check); then every debounce run is reset, as the full check would."""
+        lim = self.limits
+        bounds = (("p_fluid_pa", -np.inf, lim.p_max_gauge_pa), ("p_gas_pa", -np.inf, lim.p_max_gauge_pa),
+                  ("displacement_m", lim.x_min_m, lim.x_max_m), ("force_n", -lim.force_max_n, lim.force_max_n),
+                  ("velocity_m_s", -lim.velocity_max_m_s, lim.velocity_max_m_s))
+        for ch, lo, hi in bounds:
+            a = block.get(ch)
+            if a is None or a.size == 0:
+                continue
+            a_min, a_max = a.min(), a.max()
+            # over-pressure is at or above the limit; the other limits are exceeded strictly
+            ok_hi = a_max < hi if ch.startswith("p_") else a_max <= hi
+            if not (ok_hi and a_min >= lo):
+                return False
+        for ch in self._over:
+            self._over[ch] = 0
+        return True
 
     def _debounced(self, ch: str, over: np.ndarray) -> int | None:
         """Index of the sample completing `debounce_samples` consecutive violations, or None."""

@@ -41,13 +41,19 @@ class ChannelSensor:
         return self.noise_std == 0.0 and self.bits == 0 and not np.isfinite(self.low) and not np.isfinite(self.high)
 
     def apply(self, truth: np.ndarray, noise: np.ndarray | None) -> np.ndarray:
+        # np.maximum / np.minimum in place rather than np.clip: the same values, and the twin
+        # applies this to five channels of every 10-sample frame, where np.clip's Python-side
+        # dispatch was a third of the sensor model's cost
         y = np.asarray(truth, dtype=float)
         if noise is not None and self.noise_std > 0:
             y = y + self.noise_std * noise
         if self.bits:
-            code = np.clip(np.rint((y - self.low) / self.lsb), 0, 2 ** self.bits - 1)
-            return self.low + code * self.lsb
-        return np.clip(y, self.low, self.high)
+            lsb = self.lsb
+            code = np.rint((y - self.low) / lsb)
+            np.maximum(code, 0.0, out=code)
+            np.minimum(code, float(2 ** self.bits - 1), out=code)
+            return self.low + code * lsb
+        return np.minimum(np.maximum(y, self.low), self.high)
 
 
 class SensorModel:
