@@ -84,6 +84,32 @@ def test_faults_latch_until_reset(ch, value, kind):
     assert np.all(s.output(0.0, 5) == 1.0)
 
 
+def test_fast_all_clear_check_gives_the_full_checks_faults():
+    """The check's shortcut (a block with nothing near a limit, from each channel's min and max)
+    latches exactly what the sample-by-sample check does: blocks near, at and beyond every limit,
+    with NaNs, and violations that run on from one block into the next (debounce)."""
+    rng = np.random.default_rng(7)
+    lim = SafetyLimits()
+    edge = {"p_fluid_pa": lim.p_max_gauge_pa, "p_gas_pa": lim.p_max_gauge_pa, "displacement_m": lim.x_max_m,
+            "force_n": -lim.force_max_n, "velocity_m_s": lim.velocity_max_m_s}
+    for trial in range(200):
+        fast, full = SafetySupervisor(lim), SafetySupervisor(lim)
+        full._all_clear = lambda block: False  # the full check only
+        for k in range(4):
+            block = {n: np.zeros(10) for n in DAQ_CHANNELS}
+            block["sample_index"] = np.arange(10.0) + 10 * k
+            block["time_s"] = block["sample_index"] / 1e4
+            ch = list(edge)[trial % 5]
+            if rng.random() < 0.7:
+                a, b = sorted(rng.integers(0, 11, 2))
+                block[ch][a:b] = edge[ch] * rng.choice([0.999, 1.0, 1.001])
+            if rng.random() < 0.1:
+                block[ch][rng.integers(0, 10)] = np.nan
+            got, want = fast.check(dict(block)), full.check(dict(block))
+            assert [(f.kind, f.sample_index) for f in got] == [(f.kind, f.sample_index) for f in want]
+            assert fast._over == full._over
+
+
 def test_protocol_test_starts_when_the_node_is_activated():
     """current_source = protocol: while inactive the actuator holds the test's start at rest at
     0 A and the schedule waits; activated, the test runs from its first sample."""
