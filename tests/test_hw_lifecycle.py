@@ -116,3 +116,48 @@ def test_over_pressure_fault_zero_current_error_until_reset(tmp_path):
         c.close()
         rc = hw.stop()
     assert rc == 0, hw.text()[-2000:]
+
+
+def test_joint_states_and_pressures_carry_each_frames_last_sample(tmp_path):
+    """joint_states and pressure/fluid, pressure/gas (sensor-data QoS, 1 kHz: one per frame) carry
+    the frame's last sample with its time stamp: position / velocity / effort [m, m/s, N] and the
+    pressures as FluidPressure wants them, absolute [Pa] (gauge + 101325 Pa)."""
+    dom = domain_id(9)
+    hw = Proc.module("mr_strut_hw.hw_node", [], ros_env(dom), tmp_path / "hw.log")
+    c = HwClient(dom, states=True)
+    try:
+        hw.wait_for("ready")
+        c.wait_services()
+        assert c.transition("configure")  # inactive: acquiring and publishing
+        c.wait(lambda: len(c.state_rows("pressure/gas")) > 500, 30, "500 pressure/gas messages")
+        s = c.samples()
+        js, pf, pg = (c.state_rows(t) for t in ("joint_states", "pressure/fluid", "pressure/gas"))
+    finally:
+        c.close()
+        hw.stop()
+    last = np.arange(9, s["time_s"].size, 10)  # each frame's last sample
+    t_last = s["time_s"][last]
+
+    def frame_of(stamps: np.ndarray) -> np.ndarray:
+        """Index of the sample whose time is the stamp (within 10 us: samples are 100 us apart and
+        the stamp's sec + nanosec carries ~0.2 us of the epoch time's rounding), else -1."""
+        j = np.clip(np.searchsorted(t_last, stamps), 1, t_last.size - 1)
+        j = np.where(np.abs(t_last[j - 1] - stamps) < np.abs(t_last[j] - stamps), j - 1, j)
+        return np.where(np.abs(t_last[j] - stamps) < 1e-5, last[j], -1)
+
+    k = frame_of(js[:, 0])
+    ok = k >= 0  # (a frame the client's frame subscription did not keep: before its match)
+    assert ok.sum() > 400
+    np.testing.assert_array_equal(js[ok, 1], s["displacement_m"][k[ok]])
+    np.testing.assert_array_equal(js[ok, 2], s["velocity_m_s"][k[ok]])
+    np.testing.assert_array_equal(js[ok, 3], s["force_n"][k[ok]])
+    for rows, ch in ((pf, "p_fluid_pa"), (pg, "p_gas_pa")):
+        k = frame_of(rows[:, 0])
+        ok = k >= 0
+        assert ok.sum() > 400
+        want = s[ch][k[ok]] + 101325.0
+        np.testing.assert_allclose(rows[ok, 1], want, rtol=0, atol=1e-6)
+        assert np.all(want > 0.8e6)  # absolute: the gas charge is 0.85 MPa absolute
+    # one message per frame: the stamps advance by one frame period (1 ms)
+    steps = np.diff(js[:, 0])
+    assert np.median(steps) == pytest.approx(1e-3, abs=1e-6)

@@ -49,7 +49,9 @@ class HwClient:
     and (optionally) the DAQ frames.  The campaign's ``--ros`` mode, the DDS tests and the
     benchmarks use it."""
 
-    def __init__(self, domain: int, frames: bool = True, node_name: str = "hw_client"):
+    def __init__(self, domain: int, frames: bool = True, node_name: str = "hw_client", states: bool = False):
+        """``states``: also collect ``joint_states`` and ``pressure/fluid``, ``pressure/gas``
+        (sensor-data QoS) as rows (stamp [s], values...), see :meth:`state_rows`."""
         import rclpy
         from diagnostic_msgs.msg import DiagnosticArray
         from lifecycle_msgs.srv import ChangeState, GetState
@@ -71,6 +73,23 @@ class HwClient:
             self.node.create_subscription(Float64MultiArray, "/strut/daq/frames", self._on_frame,
                                           QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
+        self.rows: dict[str, list[tuple[float, ...]]] = {"joint_states": [], "pressure/fluid": [], "pressure/gas": []}
+        if states:
+            from rclpy.qos import qos_profile_sensor_data
+            from sensor_msgs.msg import FluidPressure, JointState
+
+            def stamp(m: Any) -> float:
+                return m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+
+            def on_state(m: Any) -> None:
+                with self.lock:
+                    self.rows["joint_states"].append((stamp(m), m.position[0], m.velocity[0], m.effort[0]))
+            self.node.create_subscription(JointState, "/strut/joint_states", on_state, qos_profile_sensor_data)
+            for topic in ("pressure/fluid", "pressure/gas"):
+                def on_pressure(m: Any, topic: str = topic) -> None:
+                    with self.lock:
+                        self.rows[topic].append((stamp(m), m.fluid_pressure, m.variance))
+                self.node.create_subscription(FluidPressure, "/strut/" + topic, on_pressure, qos_profile_sensor_data)
         self.cmd_pub = self.node.create_publisher(Float64, "/strut/current/command",
                                                   QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
         self.change = self.node.create_client(ChangeState, "/strut/mr_strut_hw/change_state")
@@ -98,6 +117,12 @@ class HwClient:
                 self.diag.append(d)
 
     # -- queries ----------------------------------------------------------------------------
+    def state_rows(self, topic: str) -> np.ndarray:
+        """Rows received on ``joint_states`` (stamp, position, velocity, effort) or ``pressure/...``
+        (stamp, fluid_pressure [Pa absolute], variance), as an array."""
+        with self.lock:
+            return np.array(self.rows[topic], dtype=float).reshape(-1, 4 if topic == "joint_states" else 3)
+
     def samples(self) -> dict[str, np.ndarray]:
         with self.lock:
             if not self.blocks:

@@ -123,6 +123,7 @@ class HwNode(LifecycleNode):
         self._pending_faults: list[Fault] = []
         self._answered = threading.Event()  # lockstep: a command arrived since the last frame
         self._pub_lock = threading.Lock()
+        self._msgs: dict[str, Any] = {}  # the published messages, reused frame after frame
         self.exit_requested = threading.Event()
         # Endpoints live as long as the node (subscribers stay matched across configure/cleanup);
         # nothing is published unless acquiring, commands are ignored unless active.
@@ -321,29 +322,36 @@ class HwNode(LifecycleNode):
                 break
 
     def _publish_block(self, block: Any, layout_dims: list[MultiArrayDimension], with_state: bool) -> None:
+        # The messages are built once and only their changing fields are set per frame: publish
+        # serialises synchronously, and constructing four messages a frame was ~17 us of the
+        # twin's per-frame Python (measured), at 1 kHz of frames
         with self._pub_lock:
-            pub = self.frames_pub
-            msg = Float64MultiArray()
-            msg.layout.dim = layout_dims
+            msg = self._msgs.get("frames")
+            if msg is None or msg.layout.dim is not layout_dims:
+                msg = self._msgs["frames"] = Float64MultiArray()
+                msg.layout.dim = layout_dims
             data = array.array("d")
             data.frombytes(block.tobytes())
             msg.data = data
-            pub.publish(msg)
+            self.frames_pub.publish(msg)
             self.frames_published += 1
             if with_state:
                 t = float(block[CH["time_s"], -1])
                 sec = int(t)
                 stamp_ns = int(round((t - sec) * 1e9))
-                js = JointState()
+                js = self._msgs.get("state")
+                if js is None:
+                    js = self._msgs["state"] = JointState()
+                    js.header.frame_id = "strut"
+                    js.name = ["strut"]
+                    self._msgs["p_fluid_pa"], self._msgs["p_gas_pa"] = FluidPressure(), FluidPressure()
                 js.header.stamp.sec, js.header.stamp.nanosec = sec, min(stamp_ns, 999_999_999)
-                js.header.frame_id = "strut"
-                js.name = ["strut"]
                 js.position = [float(block[CH["displacement_m"], -1])]
                 js.velocity = [float(block[CH["velocity_m_s"], -1])]
                 js.effort = [float(block[CH["force_n"], -1])]
                 self.state_pub.publish(js)
                 for p, ch in ((self.pf_pub, "p_fluid_pa"), (self.pg_pub, "p_gas_pa")):
-                    fp = FluidPressure()
+                    fp = self._msgs[ch]
                     fp.header = js.header
                     fp.fluid_pressure = float(block[CH[ch], -1]) + P_ATM_PA
                     fp.variance = 0.0
