@@ -94,7 +94,7 @@ def test_fast_all_clear_check_gives_the_full_checks_faults():
             "force_n": -lim.force_max_n, "velocity_m_s": lim.velocity_max_m_s}
     for trial in range(200):
         fast, full = SafetySupervisor(lim), SafetySupervisor(lim)
-        full._all_clear = lambda block: False  # the full check only
+        full._all_clear = lambda block, table: False  # the full check only
         for k in range(4):
             block = {n: np.zeros(10) for n in DAQ_CHANNELS}
             block["sample_index"] = np.arange(10.0) + 10 * k

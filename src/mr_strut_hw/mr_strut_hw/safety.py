@@ -152,31 +152,37 @@ class SafetySupervisor:
             return np.full(n, self._command_a)
 
     # -- faults ------------------------------------------------------------------------------
+    def _limit_table(self) -> tuple[tuple[str, str, float, float, bool, str], ...]:
+        """Per checked channel: (channel, fault kind, low, high, high inclusive, text).  A sample
+        is over if below low, above high, or at high when inclusive (over-pressure is "at or
+        above"), or NaN."""
+        lim = self.limits
+        return (
+            ("p_fluid_pa", "over_pressure", -np.inf, lim.p_max_gauge_pa, True,
+             f"fluid pressure at or above {lim.p_max_gauge_pa / 1e6:g} MPa gauge"),
+            ("p_gas_pa", "over_pressure", -np.inf, lim.p_max_gauge_pa, True,
+             f"gas pressure at or above {lim.p_max_gauge_pa / 1e6:g} MPa gauge"),
+            ("displacement_m", "over_travel", lim.x_min_m, lim.x_max_m, False,
+             f"displacement outside [{lim.x_min_m * 1e3:g}, {lim.x_max_m * 1e3:g}] mm"),
+            ("force_n", "actuator_limit", -lim.force_max_n, lim.force_max_n, False,
+             f"force beyond +-{lim.force_max_n / 1e3:g} kN"),
+            ("velocity_m_s", "actuator_limit", -lim.velocity_max_m_s, lim.velocity_max_m_s, False,
+             f"velocity beyond +-{lim.velocity_max_m_s:g} m/s"),
+        )
+
     def check(self, block: dict[str, np.ndarray]) -> list[Fault]:
         """Check one acquired block (channel -> samples); returns the faults newly latched."""
-        lim = self.limits
-        if self._all_clear(block):
+        table = self._limit_table()
+        if self._all_clear(block, table):
             return []
         t = block["time_s"]
         idx = block["sample_index"]
         new: list[Fault] = []
-        tests = (
-            ("p_fluid_pa", "over_pressure", lambda a: a >= lim.p_max_gauge_pa,
-             f"fluid pressure at or above {lim.p_max_gauge_pa / 1e6:g} MPa gauge"),
-            ("p_gas_pa", "over_pressure", lambda a: a >= lim.p_max_gauge_pa,
-             f"gas pressure at or above {lim.p_max_gauge_pa / 1e6:g} MPa gauge"),
-            ("displacement_m", "over_travel", lambda a: (a < lim.x_min_m) | (a > lim.x_max_m),
-             f"displacement outside [{lim.x_min_m * 1e3:g}, {lim.x_max_m * 1e3:g}] mm"),
-            ("force_n", "actuator_limit", lambda a: np.abs(a) > lim.force_max_n,
-             f"force beyond +-{lim.force_max_n / 1e3:g} kN"),
-            ("velocity_m_s", "actuator_limit", lambda a: np.abs(a) > lim.velocity_max_m_s,
-             f"velocity beyond +-{lim.velocity_max_m_s:g} m/s"),
-        )
-        for ch, kind, bad, text in tests:
+        for ch, kind, lo, hi, hi_inclusive, text in table:
             if ch not in block:
                 continue
             vals = np.asarray(block[ch], dtype=float)
-            over = bad(vals) | np.isnan(vals)
+            over = (vals < lo) | ((vals >= hi) if hi_inclusive else (vals > hi)) | np.isnan(vals)
             k = self._debounced(ch, over)
             if k is not None:
                 new.append(Fault(kind, f"{kind}: {text} ({ch} = {vals[k]:.6g})", float(t[k]), int(idx[k])))
@@ -185,22 +191,17 @@ class SafetySupervisor:
                 self.faults.extend(new)
         return new
 
-    def _all_clear(self, block: dict[str, np.ndarray]) -> bool:
-        """True if no sample of the block is near a limit (the common case, decided from each
-        channel's min and max: a NaN makes them NaN, which fails every comparison, so such a
-        block takes the full check); then every debounce run is reset, as the full check would."""
-        lim = self.limits
-        bounds = (("p_fluid_pa", -np.inf, lim.p_max_gauge_pa), ("p_gas_pa", -np.inf, lim.p_max_gauge_pa),
-                  ("displacement_m", lim.x_min_m, lim.x_max_m), ("force_n", -lim.force_max_n, lim.force_max_n),
-                  ("velocity_m_s", -lim.velocity_max_m_s, lim.velocity_max_m_s))
-        for ch, lo, hi in bounds:
+    def _all_clear(self, block: dict[str, np.ndarray], table: tuple) -> bool:
+        """True if no sample of the block is over a limit of ``table`` (the common case, decided
+        from each channel's min and max: a NaN makes them NaN, which fails every comparison, so
+        such a block takes the full check); then every debounce run is reset, as the full check
+        would."""
+        for ch, _kind, lo, hi, hi_inclusive, _text in table:
             a = block.get(ch)
             if a is None or a.size == 0:
                 continue
             a_min, a_max = a.min(), a.max()
-            # over-pressure is at or above the limit; the other limits are exceeded strictly
-            ok_hi = a_max < hi if ch.startswith("p_") else a_max <= hi
-            if not (ok_hi and a_min >= lo):
+            if not ((a_max < hi if hi_inclusive else a_max <= hi) and a_min >= lo):
                 return False
         for ch in self._over:
             self._over[ch] = 0
