@@ -15,7 +15,7 @@ import pytest
 
 from mr_strut_model.excitation import paper_campaign
 from mr_strut_model.params import ConfigError, load_parameter_set
-from mr_strut_model.strut import Simulator, StrutModel, ab2_max_step_s, chamber_pole_s
+from mr_strut_model.strut import Simulator, StrutModel, chamber_pole_s, half_pole_step_s
 
 CHANNELS = ("p_fluid", "p_gas", "force")
 # the reference bags' truth (src/mr_strut_hw/config/truth_reference.yaml): four effects at once
@@ -100,7 +100,7 @@ def test_ab2_step_bound_is_what_keeps_it_stable_at_1_7_gpa():
     tau_c = chamber_pole_s(ps)
     assert 30e-6 < tau_c < 45e-6
     model = StrutModel(ps, method="ab2")
-    assert model.max_step_s == pytest.approx(ab2_max_step_s(ps)) and model.max_step_s <= 0.5 * tau_c
+    assert model.max_step_s == pytest.approx(half_pole_step_s(ps)) and model.max_step_s <= 0.5 * tau_c
     run = next(r for r in paper_campaign() if r.name == "quasi_steady_v0.4_i0")
     args = (run.time_s, run.displacement_m, run.velocity_m_s, run.current_a)
     assert model.n_sub(run.time_s) == 6

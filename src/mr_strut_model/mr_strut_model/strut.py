@@ -26,14 +26,20 @@ MAX_STEP_S = 25e-6  # internal RK4 step limit: stable at beta = 1.7 GPa (physics
 METHODS = ("rk4", "ab2")
 
 
-def chamber_pole_s(ps: ParameterSet, x_max_m: float | None = None) -> float:
-    """The fastest pole tau_c = v2 R_N / beta [s] (physics.md section 1), R_N = 12 mu l / (b h^3),
-    at the smallest chamber-2 volume: at x_max_m (default: full stroke), never below 0.2 v20."""
+def smallest_v2_m3(ps: ParameterSet, x_max_m: float | None = None) -> float:
+    """Chamber-2 volume [m^3] at x_max_m (default: full stroke), never below 0.2 v20: where its
+    stiffness beta / v2 is highest."""
     v = ps.values
     x_max = v["stroke_m"] if x_max_m is None else x_max_m
-    v2 = max(v["v20_m3"] - v["a2i_m2"] * x_max, 0.2 * v["v20_m3"])
+    return max(v["v20_m3"] - v["a2i_m2"] * x_max, 0.2 * v["v20_m3"])
+
+
+def chamber_pole_s(ps: ParameterSet, x_max_m: float | None = None) -> float:
+    """The fastest pole tau_c = v2 R_N / beta [s] (physics.md section 1), R_N = 12 mu l / (b h^3),
+    at the smallest chamber-2 volume (:func:`smallest_v2_m3`)."""
+    v = ps.values
     r_n = 12.0 * v["mu_pa_s"] * v["l_m"] / (v["b_m"] * v["h_m"] ** 3)
-    return float(v2 * r_n / v["beta_pa"])
+    return float(smallest_v2_m3(ps, x_max_m) * r_n / v["beta_pa"])
 
 
 def lc_period_s(ps: ParameterSet) -> float:
@@ -43,20 +49,15 @@ def lc_period_s(ps: ParameterSet) -> float:
     inertance = v.get("inertance_kg_m4", 0.0) if "fluid_inertia" in ps.effects else 0.0
     if inertance <= 0.0:
         return math.inf
-    v2 = max(v["v20_m3"] - v["a2i_m2"] * v["stroke_m"], 0.2 * v["v20_m3"])
-    return math.sqrt(inertance * v2 / v["beta_pa"])
+    return math.sqrt(inertance * smallest_v2_m3(ps) / v["beta_pa"])
 
 
 def half_pole_step_s(ps: ParameterSet) -> float:
     """A step [s] that resolves the model's fastest dynamics: half the fastest chamber pole, half
-    the yield-stress lag (Eq 7) and 0.3 / omega of fluid inertia's ringing."""
+    the yield-stress lag (Eq 7) and 0.3 / omega of fluid inertia's ringing.  The fits' step
+    (``sensitivity.stable_step_s``) and the AB2 integrator's step bound (AB2 is stable for
+    h lambda in (-1, 0) and does not damp a lightly damped ringing) are both this."""
     return min(0.5 * chamber_pole_s(ps), 0.5 * ps["tau_m_s"], 0.3 * lc_period_s(ps))
-
-
-def ab2_max_step_s(ps: ParameterSet) -> float:
-    """Longest Adams-Bashforth 2 step [s] for these parameters: :func:`half_pole_step_s` (AB2 is
-    stable for h lambda in (-1, 0), and does not damp a lightly damped ringing)."""
-    return half_pole_step_s(ps)
 
 
 @dataclass
@@ -114,7 +115,7 @@ class StrutModel:
     def __init__(self, params: ParameterSet, form: str = "mass", max_step_s: float = MAX_STEP_S,
                  method: str = "rk4"):
         """``max_step_s``: the internal step limit [s]; ``method``: the integrator, ``rk4`` or
-        ``ab2`` (then also at most :func:`ab2_max_step_s`, its stability limit)."""
+        ``ab2`` (then also at most :func:`half_pole_step_s`, its stability limit)."""
         if method not in METHODS:
             raise ConfigError(f"unknown integrator '{method}'; use one of {', '.join(METHODS)}")
         if method == "ab2" and form == "constant_density" and "fluid_inertia" in params.effects:
@@ -122,7 +123,7 @@ class StrutModel:
         self.params = params
         self.form = form
         self.method = method
-        self.max_step_s = float(max_step_s) if method == "rk4" else min(float(max_step_s), ab2_max_step_s(params))
+        self.max_step_s = float(max_step_s) if method == "rk4" else min(float(max_step_s), half_pole_step_s(params))
         self.kernel = load_kernel(tuple(params.effects), form)
         self._run = self.kernel.run if method == "rk4" else self.kernel.run_ab2
         self.p = parameter_vector(params)
