@@ -94,6 +94,7 @@ class SafetySupervisor:
         self._last_command_s: float | None = None
         self._stale = True
         self._over = {"p_fluid_pa": 0, "p_gas_pa": 0, "displacement_m": 0, "force_n": 0, "velocity_m_s": 0}
+        self._table: tuple[SafetyLimits, tuple] | None = None  # (limits, _limit_table of them)
 
     # -- commands ----------------------------------------------------------------------------
     def command(self, value: float, now_s: float) -> float:
@@ -155,9 +156,11 @@ class SafetySupervisor:
     def _limit_table(self) -> tuple[tuple[str, str, float, float, bool, str], ...]:
         """Per checked channel: (channel, fault kind, low, high, high inclusive, text).  A sample
         is over if below low, above high, or at high when inclusive (over-pressure is "at or
-        above"), or NaN."""
+        above"), or NaN.  Built once per limits object: the check runs on every frame."""
         lim = self.limits
-        return (
+        if self._table is not None and self._table[0] is lim:
+            return self._table[1]
+        table = (
             ("p_fluid_pa", "over_pressure", -np.inf, lim.p_max_gauge_pa, True,
              f"fluid pressure at or above {lim.p_max_gauge_pa / 1e6:g} MPa gauge"),
             ("p_gas_pa", "over_pressure", -np.inf, lim.p_max_gauge_pa, True,
@@ -169,6 +172,8 @@ class SafetySupervisor:
             ("velocity_m_s", "actuator_limit", -lim.velocity_max_m_s, lim.velocity_max_m_s, False,
              f"velocity beyond +-{lim.velocity_max_m_s:g} m/s"),
         )
+        self._table = (lim, table)
+        return table
 
     def check(self, block: dict[str, np.ndarray]) -> list[Fault]:
         """Check one acquired block (channel -> samples); returns the faults newly latched."""
