@@ -16,7 +16,6 @@ with one line naming the file; the CLI maps that to exit status 2.
 
 from __future__ import annotations
 
-import csv
 import os
 import re
 from pathlib import Path
@@ -35,7 +34,7 @@ from .bagio import (
     frame_series,
     read_bag,
 )
-from .io_csv import MEASURED_REQUIRED, OPTIONAL, DataError, read_columns
+from .io_csv import MEASURED_REQUIRED, OPTIONAL, DataError, read_columns, read_header
 
 __all__ = ["DataError", "BagError", "inspect_path", "inspect_bag", "inspect_csv", "format_inspection",
            "GAP_FACTOR"]
@@ -102,11 +101,7 @@ def inspect_csv(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Rows, columns, duration, rate and time gaps of a measured-run CSV."""
     p = Path(path)
     cols = read_columns(p, MEASURED_REQUIRED, OPTIONAL)
-    try:
-        with p.open(newline="") as fh:
-            header = [h.strip() for h in next(csv.reader(fh))]
-    except (OSError, StopIteration, UnicodeDecodeError) as exc:  # read_columns succeeded: unlikely
-        raise DataError(f"{p}: cannot read header: {exc}") from None
+    header = [h for h in read_header(p) if h]  # (a trailing delimiter gives an unnamed column)
     t = cols["time_s"]
     dt = np.diff(t)
     median_dt = float(np.median(dt))

@@ -31,17 +31,53 @@ class DataError(ValueError):
     """Bad input data; the message is one line naming the file and the problem."""
 
 
+DELIMITERS = (",", ";", "\t")
+
+
+def _open_rows(fh, path: Path) -> tuple[list[str], Iterable[list[str]], int]:
+    """(header, data rows, lines before the first data row) of an open CSV file.
+
+    What other labs' tools write besides the documented form is accepted when it cannot be
+    misread: a UTF-8 byte-order mark (Excel's "CSV UTF-8"; the file is opened as utf-8-sig),
+    comment lines starting with ``#`` before the header (DAQ exports' preambles), and a ``;`` or
+    tab delimiter when the header has no comma in it (decimal commas are still refused, cell by
+    cell: ``'0,5' is not a number``).
+    """
+    skipped = 0
+    for line in fh:
+        if line.strip() and not line.lstrip().startswith("#"):
+            break
+        skipped += 1
+    else:
+        raise DataError(f"{path}: empty file (no header row)")
+    delim = next((d for d in DELIMITERS if d in line), ",")
+    header = [h.strip() for h in next(csv.reader([line], delimiter=delim))]
+    return header, csv.reader(fh, delimiter=delim), skipped + 1
+
+
+def read_header(path: str | Path) -> list[str]:
+    """The header of a CSV file, as :func:`read_columns` reads it (column names, stripped)."""
+    path = Path(path)
+    try:
+        with path.open(newline="", encoding="utf-8-sig") as fh:
+            return _open_rows(fh, path)[0]
+    except FileNotFoundError:
+        raise DataError(f"{path}: file not found") from None
+    except UnicodeDecodeError:
+        raise DataError(f"{path}: not a text CSV file") from None
+
+
 def read_columns(path: str | Path, required: Iterable[str],
                  optional: Iterable[str] = OPTIONAL) -> dict[str, np.ndarray]:
+    """The required and the present optional columns of a CSV file as float arrays.
+
+    Rows are numbered as data rows (1 = the first row after the header); blank rows are skipped.
+    """
     path = Path(path)
     required = tuple(required)
     try:
-        with path.open(newline="") as fh:
-            reader = csv.reader(fh)
-            try:
-                header = [h.strip() for h in next(reader)]
-            except StopIteration:
-                raise DataError(f"{path}: empty file (no header row)") from None
+        with path.open(newline="", encoding="utf-8-sig") as fh:
+            header, reader, _ = _open_rows(fh, path)
             missing = [c for c in required if c not in header]
             if missing:
                 raise DataError(f"{path}: missing column(s) {', '.join(missing)} (header: {','.join(header)})")
