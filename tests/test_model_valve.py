@@ -83,3 +83,17 @@ def test_plug_holds_below_yield_and_active_section_alone():
     assert q_of_dp(-0.999 * dpy, tau, 0.14, LA, LI, B, H) == 0.0
     # Q -> 0+ the active section drop approaches the yield pressure 2 tau_y la / h
     assert dpa_of_q(1e-12, tau, 0.14, LA, B, H) == pytest.approx(dpy, rel=1e-4)
+
+
+@pytest.mark.parametrize("tau", [5e3, 43e3, 65e3])
+def test_active_section_alone_is_exact(tau):
+    """li = 0 (no inactive section): Eq 6 alone, Q = ca w^2 (w + 3 y0) / (w + 2 y0)^2 with w = dP - 2 y0,
+    to round-off (the series cubic has a double root at -2 y0 there)."""
+    mu = 0.14
+    ca, y0 = B * H**3 / (12 * mu * LA), tau * LA / H
+    for dp in yield_dp(tau, LA, H) * np.array([1.000001, 1.001, 1.1, 2.0, 10.0, 100.0]):
+        w = dp - 2 * y0
+        q_ref = ca * w * w * (w + 3 * y0) / (w + 2 * y0) ** 2
+        for sign in (1.0, -1.0):
+            assert q_of_dp(sign * dp, tau, mu, LA, 0.0, B, H) == pytest.approx(sign * q_ref, rel=1e-14)
+            assert dp_of_q(sign * q_ref, tau, mu, LA, 0.0, B, H) == pytest.approx(sign * dp, rel=1e-12)

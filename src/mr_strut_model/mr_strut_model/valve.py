@@ -121,6 +121,10 @@ def q_w_of_dp(dp: float, tau_y: float, mu: float, la: float, li: float, b: float
         return 0.0, w0
     if y0 <= 0.0:
         return s * e_tot / (1.0 / ca + ri), w0
+    if ri <= 0.0:
+        # no inactive section: w = e exactly (the cubic below becomes (w - e)(w + 2 y0)^2, whose
+        # double root next to the wanted one costs the root-finder ~1e-8 of precision)
+        return s * ca * e * e * (e + 3.0 * y0) / ((e + 2.0 * y0) ** 2), e
     r = ca * ri
     # e (w + 2y0)^2 = w (w + 2y0)^2 + r w^2 (w + 3 y0)   (cubic in w = dPa - 2 y0)
     a3 = 1.0 + r
