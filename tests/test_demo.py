@@ -40,3 +40,4 @@ def test_truth_yaml_round_trips_through_the_hw_loader(tmp_path):
     assert cfg.params.effects == ("minor_loss",)
     for k in ("mu_pa_s", "beta_pa", "k_minor", "va0_m3"):
         assert cfg.params.values[k] == pytest.approx(truth.values[k], rel=1e-12)
+    assert cfg.describe()["source"] == str(p)  # a user's file keeps its path (packaged ones: the name)

@@ -344,7 +344,8 @@ def test_campaign_fast_path_bags(tmp_path):
         assert meta["version"] == 9
         cd = meta["custom_data"]
         assert cd["test_name"] == name and cd["test_kind"] in ("quasi_steady", "current_step")
-        assert json.loads(cd["truth"])["source"].endswith("truth_default.yaml")
+        # a packaged truth is named by its file name: the same in every clone (no machine paths)
+        assert json.loads(cd["truth"])["source"] == "truth_default.yaml"
         assert "a2i_m2" in json.loads(cd["rig"]) and json.loads(cd["currents_a"])
         with read_bag(out / name) as b:
             fr = b.frames("/strut/daq/frames")

@@ -23,7 +23,7 @@ from mr_strut_model.frames import DAQ_CHANNELS
 from mr_strut_model.params import ConfigError, ParameterSet, load_parameter_set
 from mr_strut_model.strut import METHODS, Simulator, StrutModel
 
-from .config import find_config, number, read_yaml, section, string
+from .config import config_dirs, find_config, number, read_yaml, section, string
 from .errors import HwConfigError
 from .sensor import SensorModel
 
@@ -40,9 +40,17 @@ class TruthConfig:
     raw: dict[str, Any] = field(default_factory=dict)
     method: str = "rk4"  # the kernel's integrator (mr_strut_model.strut.METHODS)
 
+    def provenance(self) -> str:
+        """Where the truth came from, for a bag's custom_data: a packaged config by its file name
+        (the same in every clone and install, so regenerated reference bags are identical), any
+        other file by its path."""
+        src = Path(self.source)
+        packaged = any(src.resolve().parent == d.resolve() for d in config_dirs() if d.is_dir())
+        return src.name if packaged else self.source
+
     def describe(self) -> dict[str, Any]:
         """What goes into a bag's custom_data: the file's content plus the resolved truth values."""
-        return {"source": self.source, "config": self.raw, "effects": list(self.params.effects),
+        return {"source": self.provenance(), "config": self.raw, "effects": list(self.params.effects),
                 "values": dict(self.params.values), "form": self.form, "max_step_s": self.max_step_s,
                 "method": self.method}
 
