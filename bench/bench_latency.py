@@ -20,6 +20,10 @@ second of frames (WARMUP_S) is sent but not counted.  CPU per process from /proc
 phase.  A third phase runs the loop's processes (the rig stand-in, as the hw node's
 ``rt_priority`` would, and the controller) under SCHED_FIFO (``--rt-priority``, default 50),
 the observer at normal priority.  Targets (issue 5): p99 < 3 ms, no missed period.
+
+What limits it, per phase: how many missed periods fall in a stall of the rig stand-in's own send
+loop (a frame sent > 1.5 periods late: the machine, not the nodes, stopped), and the host's steal
+time over the phase (/proc/stat: CPU time the hypervisor took from this VM).
 """
 
 from __future__ import annotations
@@ -46,6 +50,13 @@ WARMUP_S = 1.0  # the rig stand-in's first second (its own first-publish stalls 
 def cpu_s(pid: int) -> float:
     parts = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     return (int(parts[11]) + int(parts[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def steal_s() -> float:
+    """CPU time the hypervisor took from this virtual machine's vCPUs so far [s] (/proc/stat
+    'steal', summed over CPUs; tick resolution)."""
+    fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
+    return int(fields[8]) / os.sysconf("SC_CLK_TCK") if len(fields) > 8 else float("nan")
 
 
 def rig(duration_s: float, out: str, rt_priority: int = 0) -> None:
@@ -184,18 +195,30 @@ def analyse(path: str) -> dict[str, float]:
     lat = cmd_t[answered] - status[answered, 0]
     idx_answer = dict(zip(status[answered, 1], cmd_t[answered], strict=True))
     period = FRAME_N / FS
-    missed = 0
+    missed_t = []
     for t_sent, idx in sent:
         t_cmd = idx_answer.get(idx)
         if t_cmd is None or t_cmd > t_sent + 2 * period:
-            missed += 1
+            missed_t.append(t_sent)
+    missed = len(missed_t)
     gaps = np.diff(sent[:, 0])
+    # a missed period whose answer window [sent, sent + 2 periods] overlaps a stall of the rig
+    # stand-in's own send loop (a frame sent > 1.5 periods after the one before) fell in a
+    # machine-wide stall: the rig process, at the loop's priority, could not run either
+    late = np.flatnonzero(gaps > 1.5 * period)
+    st0, st1 = sent[late, 0], sent[late + 1, 0]
+    in_stall = 0
+    for t_sent in missed_t:
+        k = int(np.searchsorted(st0, t_sent + 2 * period))  # stalls that start before the window ends
+        if k and np.any(st1[:k] > t_sent):
+            in_stall += 1
     return {"frames": int(len(sent)), "commands": len(d["cmd_t"]), "status_rows": len(d["status"]),
             "answered_frames": int(answered.sum()),
             "latency_median_ms": float(np.median(lat) * 1e3) if lat.size else float("nan"),
             "latency_p99_ms": float(np.percentile(lat, 99) * 1e3) if lat.size else float("nan"),
             "latency_max_ms": float(np.max(lat) * 1e3) if lat.size else float("nan"),
-            "missed_periods": int(missed), "rig_late_frames": int(np.sum(gaps > 1.5 * period))}
+            "missed_periods": int(missed), "missed_in_rig_stalls": int(in_stall),
+            "rig_late_frames": int(late.size)}
 
 
 def phase(name: str, duration: float, domain: int, procs: list[list[str]], tmp: Path, rt_priority: int = 0) -> dict:
@@ -210,9 +233,11 @@ def phase(name: str, duration: float, domain: int, procs: list[list[str]], tmp: 
                               str(out), "--rt-priority", str(rt_priority)], env=env, cwd=ROOT)
     time.sleep(1.5)
     c0 = {p.pid: cpu_s(p.pid) for p in [*ps, rig_p]}
+    s0 = steal_s()
     t0 = time.time()
     rig_p.wait()
     wall = time.time() - t0
+    steal = steal_s() - s0
     c1 = {p.pid: cpu_s(p.pid) for p in ps if p.poll() is None}
     for p in ps:
         p.send_signal(2)
@@ -220,6 +245,7 @@ def phase(name: str, duration: float, domain: int, procs: list[list[str]], tmp: 
     for f in logs:
         f.close()
     res = analyse(str(out))
+    res["host_steal_ms"] = round(1e3 * steal, 1)
     res["cpu_pct"] = {" ".join(a[-3:]): round(100 * (c1.get(p.pid, c0[p.pid]) - c0[p.pid]) / wall, 1)
                       for a, p in zip(procs, ps, strict=True)}
     return res
@@ -262,7 +288,10 @@ def main() -> int:
         for key in ("latency_median_ms", "latency_p99_ms"):
             print(f"{name} {key}: {res[key]:.2f} ms, baseline {base[key]:.2f} ms, ratio {res[key] / base[key]:.2f}")
         print(f"{name} missed periods: {res['missed_periods']} of {res['frames']} "
-              f"({100 * res['missed_periods'] / max(res['frames'], 1):.2f} %), baseline {base['missed_periods']}")
+              f"({100 * res['missed_periods'] / max(res['frames'], 1):.2f} %), baseline {base['missed_periods']}; "
+              f"{res['missed_in_rig_stalls']} of them in a stall of the rig stand-in itself "
+              f"(baseline {base['missed_in_rig_stalls']}); host steal {res['host_steal_ms']:.0f} ms "
+              f"(baseline phase {base['host_steal_ms']:.0f} ms)")
         ok = res["latency_p99_ms"] < 3.0 and res["missed_periods"] == 0
         print(f"{name} targets (p99 < 3 ms, no missed period): {'met' if ok else 'NOT met'}")
     return 0
