@@ -19,7 +19,8 @@ missed when a frame gets no command before the next frame is sent + one period. 
 second of frames (WARMUP_S) is sent but not counted.  CPU per process from /proc over the
 phase.  A third phase runs the loop's processes (the rig stand-in, as the hw node's
 ``rt_priority`` would, and the controller) under SCHED_FIFO (``--rt-priority``, default 50),
-the observer at normal priority.  Targets (issue 5): p99 < 3 ms, no missed period.
+the observer at normal priority, and a fourth its floor: the echo node and the rig stand-in
+under SCHED_FIFO at the same priority.  Targets (issue 5): p99 < 3 ms, no missed period.
 
 What limits it, per phase: how many missed periods fall in a stall of the rig stand-in's own send
 loop (a frame sent > 1.5 periods late: the machine, not the nodes, stopped), and the host's steal
@@ -135,7 +136,7 @@ def rig(duration_s: float, out: str, rt_priority: int = 0) -> None:
     rclpy.shutdown()
 
 
-def echo() -> None:
+def echo(rt_priority: int = 0) -> None:
     """Baseline: answer every frame at once with a command and a status row (the same messages:
     status rows ten to a message), in the nodes' own main loop (run_node: their executor,
     signals, shutdown) -- the floor the observer + controller could reach."""
@@ -144,7 +145,7 @@ def echo() -> None:
 
     from mr_strut_controller.controller_node import STATUS_CHANNELS
     from mr_strut_model import frames
-    from mr_strut_model.observer_node import FRAMES_QOS, block_msg, msg_data, msg_dims, run_node
+    from mr_strut_model.observer_node import FRAMES_QOS, apply_rt_priority, block_msg, msg_data, msg_dims, run_node
 
     def make_node():
         node = rclpy.create_node("bench_echo", namespace="/strut")
@@ -163,6 +164,9 @@ def echo() -> None:
                 st.publish(block_msg(STATUS_CHANNELS, np.column_stack(rows)))
                 rows.clear()
         node.create_subscription(Float64MultiArray, "daq/frames", cb, FRAMES_QOS)
+        why = apply_rt_priority(rt_priority)  # after the subscription: the DDS threads exist now
+        if why:
+            node.get_logger().warn(why)
         return node
 
     run_node(make_node, "bench_echo", [sys.argv[0]])
@@ -264,19 +268,19 @@ def main() -> int:
         rig(a.duration, a.out, a.rt_priority)
         return 0
     if a.role == "echo":
-        echo()
+        echo(a.rt_priority)
         return 0
     tmp = Path(os.environ.get("TMPDIR", "/tmp")) / f"bench_latency_{os.getpid()}"
     tmp.mkdir(parents=True, exist_ok=True)
     dom = 200 + os.getpid() % 30
-    base = phase("baseline", a.duration, dom, [[sys.executable, __file__, "--role", "echo"]], tmp)
+    base_plain = phase("baseline", a.duration, dom, [[sys.executable, __file__, "--role", "echo"]], tmp)
     def nodes(rt: int) -> list[list[str]]:
         return [[sys.executable, "-m", "mr_strut_model.observer_node"],
                 [sys.executable, "-m", "mr_strut_controller.controller_node", "--ros-args", "-p",
                  "mode:=dp_tracking", "-p", f"rt_priority:={rt}"]]
 
     system = phase("system", a.duration, dom + 1, nodes(0), tmp)
-    print(f"baseline (echo node): {json.dumps(base)}")
+    print(f"baseline (echo node): {json.dumps(base_plain)}")
     print(f"system (observer + controller): {json.dumps(system)}")
     results = {"system": system}
     if a.rt_priority > 0:
@@ -284,7 +288,13 @@ def main() -> int:
         # (off the loop's path: the controller takes its newest state) at normal priority
         results["system_rt"] = phase("system_rt", a.duration, dom + 2, nodes(a.rt_priority), tmp, a.rt_priority)
         print(f"system, loop under SCHED_FIFO {a.rt_priority}: {json.dumps(results['system_rt'])}")
+        # its floor: the echo node and the rig stand-in under SCHED_FIFO at the same priority
+        base_rt = phase("baseline_rt", a.duration, dom + 3, [[sys.executable, __file__, "--role", "echo",
+                                                               "--rt-priority", str(a.rt_priority)]],
+                        tmp, a.rt_priority)
+        print(f"baseline under SCHED_FIFO {a.rt_priority} (echo node): {json.dumps(base_rt)}")
     for name, res in results.items():
+        base = base_rt if name == "system_rt" else base_plain
         for key in ("latency_median_ms", "latency_p99_ms"):
             print(f"{name} {key}: {res[key]:.2f} ms, baseline {base[key]:.2f} ms, ratio {res[key] / base[key]:.2f}")
         print(f"{name} missed periods: {res['missed_periods']} of {res['frames']} "
