@@ -33,6 +33,9 @@ VARIANTS = {
     "quoted_header": _text(header=[f'"{h}"' for h in HEADER]),
     "spaces_after_delimiter": _text(", "),
     "trailing_delimiter": "\n".join(line + "," for line in _text().splitlines()) + "\n",
+    # numpy.savetxt(..., delimiter=",", header=",".join(HEADER)) writes the header as a comment
+    "savetxt_header": "# " + _text(),
+    "savetxt_semicolon": "# " + _text(";"),
 }
 
 
@@ -60,6 +63,7 @@ def test_inspect_names_only_real_columns(tmp_path, capsys):
     ("time_s;displacement_m;current_a;p_fluid_pa;p_gas_pa\n0;0,5;1;2e6;2e6\n0,1;0,5;1;2e6;2e6\n",
      "row 1 column displacement_m: '0,5' is not a number"),   # decimal commas: refused, not misread
     ("# only a preamble\n\n", "empty file (no header row)"),
+    ("# time_s,displacement_m,current_a,p_fluid_pa,p_gas_pa\n", "needs at least 2 data rows, has 0"),
     ("time_ms,displacement_m,current_a,p_fluid_pa,p_gas_pa\n0,0,1,2e6,2e6\n1,0,1,2e6,2e6\n",
      "missing column(s) time_s"),
     ("# c\ntime_s,displacement_m,current_a,p_fluid_pa,p_gas_pa\n0,0,1,2e6,2e6\n# late comment\n",

@@ -9,6 +9,7 @@ line naming the file, the column and the row (1-based data row, header excluded)
 from __future__ import annotations
 
 import csv
+import itertools
 import math
 import os
 import tempfile
@@ -34,25 +35,43 @@ class DataError(ValueError):
 DELIMITERS = (",", ";", "\t")
 
 
-def _open_rows(fh, path: Path) -> tuple[list[str], Iterable[list[str]], int]:
-    """(header, data rows, lines before the first data row) of an open CSV file.
+def _delimiter(line: str) -> str:
+    """A header line's delimiter: ``,``, else ``;`` or tab if the line has one."""
+    return next((d for d in DELIMITERS if d in line), ",")
+
+
+def _split(line: str) -> list[str]:
+    """A header line's column names."""
+    return [h.strip() for h in next(csv.reader([line], delimiter=_delimiter(line)))]
+
+
+def _open_rows(fh, path: Path) -> tuple[list[str], Iterable[list[str]]]:
+    """(header, data rows) of an open CSV file.
 
     What other labs' tools write besides the documented form is accepted when it cannot be
     misread: a UTF-8 byte-order mark (Excel's "CSV UTF-8"; the file is opened as utf-8-sig),
-    comment lines starting with ``#`` before the header (DAQ exports' preambles), and a ``;`` or
-    tab delimiter when the header has no comma in it (decimal commas are still refused, cell by
-    cell: ``'0,5' is not a number``).
+    comment lines starting with ``#`` before the header (DAQ exports' preambles), a header
+    written as the last such comment (``numpy.savetxt(..., header=...)`` writes ``# time_s,...``)
+    when the first uncommented line is not one, and a ``;`` or tab delimiter when the header has
+    no comma in it (decimal commas are still refused, cell by cell: ``'0,5' is not a number``).
     """
-    skipped = 0
+    commented = ""  # the last comment line that names time_s, without its '#'
     for line in fh:
-        if line.strip() and not line.lstrip().startswith("#"):
+        text = line.strip()
+        if text.startswith("#"):
+            if "time_s" in _split(text.lstrip("#")):
+                commented = text.lstrip("#")
+        elif text:
             break
-        skipped += 1
     else:
-        raise DataError(f"{path}: empty file (no header row)")
-    delim = next((d for d in DELIMITERS if d in line), ",")
-    header = [h.strip() for h in next(csv.reader([line], delimiter=delim))]
-    return header, csv.reader(fh, delimiter=delim), skipped + 1
+        if not commented:
+            raise DataError(f"{path}: empty file (no header row)")
+        return _split(commented), iter(())
+    header = _split(line)
+    if "time_s" not in header and commented:
+        # the header was a comment and this line is the first data row
+        return _split(commented), csv.reader(itertools.chain([line], fh), delimiter=_delimiter(commented))
+    return header, csv.reader(fh, delimiter=_delimiter(line))
 
 
 def read_header(path: str | Path) -> list[str]:
@@ -77,7 +96,7 @@ def read_columns(path: str | Path, required: Iterable[str],
     required = tuple(required)
     try:
         with path.open(newline="", encoding="utf-8-sig") as fh:
-            header, reader, _ = _open_rows(fh, path)
+            header, reader = _open_rows(fh, path)
             missing = [c for c in required if c not in header]
             if missing:
                 raise DataError(f"{path}: missing column(s) {', '.join(missing)} (header: {','.join(header)})")
