@@ -91,6 +91,12 @@ def check_run(run: TestRun, where: str) -> None:
     if np.max(np.abs(run.displacement_m)) > 1.0:
         raise WorkbenchError(f"{where}: displacement_m reaches {np.max(np.abs(run.displacement_m)):g}: "
                              "looks like mm, expected m")
+    x_lo, x_hi = float(np.min(run.displacement_m)), float(np.max(run.displacement_m))
+    if x_lo < -1e-3 and x_hi < 0.2 * -x_lo:
+        # a stroke that goes (but for noise or an offset) only below full extension is an
+        # extension-positive sensor: fed as is, the model would expand the strut while it is compressed
+        raise WorkbenchError(f"{where}: displacement_m is never positive beyond {x_hi:.3g} m but reaches {x_lo:.4g} m: "
+                             "expected compression-positive from full extension (flip its sign)")
     if run.kind is not None and run.kind not in TEST_KINDS:
         raise WorkbenchError(f"{where}: test kind '{run.kind}' is not one of {', '.join(TEST_KINDS)}")
 
