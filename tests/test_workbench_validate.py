@@ -90,8 +90,8 @@ def test_a_recording_of_several_tests_is_cut_at_the_rests(measured):
     assert sum(p.n for p in pieces) == raw.n
 
 
-@pytest.mark.parametrize("case", ["missing_column", "nan", "inf", "time", "mpa", "bar", "mm", "flipped", "bag_file",
-                                  "bag_dir", "empty_dir"])
+@pytest.mark.parametrize("case", ["missing_column", "nan", "inf", "time", "mpa", "bar", "mm", "flipped", "ma", "kn",
+                                  "bag_file", "bag_dir", "empty_dir"])
 def test_bad_input_exits_2_with_one_line_and_no_json(tmp_path, capsys, measured, case):
     r = measured[1]
     src = tmp_path / "in"
@@ -117,6 +117,10 @@ def test_bad_input_exits_2_with_one_line_and_no_json(tmp_path, capsys, measured,
         cols["displacement_m"] = cols["displacement_m"] * 1e3
     elif case == "flipped":  # an extension-positive displacement sensor
         cols["displacement_m"] = -cols["displacement_m"]
+    elif case == "ma":
+        cols["current_a"] = (cols["current_a"] + 1.0) * 1e3  # a 1 A run logged in mA
+    elif case == "kn":
+        cols["force_n"] = r.force_n / 1e3
     if case in ("bag_file", "bag_dir", "empty_dir"):
         bad = src / "broken.mcap"
         if case == "bag_file":
@@ -139,8 +143,9 @@ def test_bad_input_exits_2_with_one_line_and_no_json(tmp_path, capsys, measured,
     assert not out.exists()
     assert not out.parent.exists() or not any(out.parent.iterdir())
     want = {"missing_column": "p_gas_pa", "nan": "not finite", "inf": "not finite", "time": "does not increase",
-            "mpa": "MPa", "bar": "looks like", "mm": "looks like mm", "flipped": "never positive", "bag_file": "",
-            "bag_dir": "", "empty_dir": "no bags or CSV"}[case]
+            "mpa": "MPa", "bar": "looks like", "mm": "looks like mm", "flipped": "never positive",
+            "ma": "looks like mA", "kn": "looks like kN", "bag_file": "", "bag_dir": "",
+            "empty_dir": "no bags or CSV"}[case]
     assert want in err, err
 
 

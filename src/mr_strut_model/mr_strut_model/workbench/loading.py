@@ -31,6 +31,12 @@ from ..io_csv import MIN_PLAUSIBLE_PEAK_PA, DataError, read_run
 from .segment import segment_run
 
 BAG_SUFFIXES = (".mcap", ".db3")
+# An MR valve's coil takes a few amperes (the paper's rig: 2.39 A at most, Table 1): a current
+# channel above this is in mA.  A charged strut's gas pressure alone holds it at kN (the rig:
+# 0.75 MPa gauge on 8 cm^2, 600 N at full extension): a force channel that never reaches this is
+# in kN (or a load cell that is not there).
+MAX_PLAUSIBLE_CURRENT_A = 20.0
+MIN_PLAUSIBLE_FORCE_N = 50.0
 
 
 class WorkbenchError(ValueError):
@@ -91,6 +97,14 @@ def check_run(run: TestRun, where: str) -> None:
     if np.max(np.abs(run.displacement_m)) > 1.0:
         raise WorkbenchError(f"{where}: displacement_m reaches {np.max(np.abs(run.displacement_m)):g}: "
                              "looks like mm, expected m")
+    i_peak = float(np.max(np.abs(run.current_a)))
+    if i_peak > MAX_PLAUSIBLE_CURRENT_A:
+        raise WorkbenchError(f"{where}: current_a reaches {i_peak:g}: looks like mA, expected A")
+    if run.force_n is not None:
+        f_peak = float(np.max(np.abs(run.force_n)))
+        if f_peak < MIN_PLAUSIBLE_FORCE_N:
+            raise WorkbenchError(f"{where}: force_n peaks at {f_peak:g}: looks like kN, expected N "
+                                 "(no load cell: leave the column out)")
     x_lo, x_hi = float(np.min(run.displacement_m)), float(np.max(run.displacement_m))
     if x_lo < -1e-3 and x_hi < 0.2 * -x_lo:
         # a stroke that goes (but for noise or an offset) only below full extension is an
