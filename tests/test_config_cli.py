@@ -57,8 +57,13 @@ def test_simulate_cli_bad_rows(tmp_path, capsys):
     x = 0.05 * t
     x_nan = x.copy()
     x_nan[17] = np.nan
+    x_mm = 1e3 * 0.6 * t  # 0 .. 59 mm, logged in mm
     cases = [
         (_excitation(tmp_path, 100, name="t.csv", time_s=bad_t), "row 42: time_s does not increase"),
+        (_excitation(tmp_path, 100, name="mm.csv", displacement_m=x_mm),
+         "row 3: displacement_m 0.12 m is outside the stroke, 0 .. 0.06 m (stroke_m) (in mm?)"),
+        (_excitation(tmp_path, 100, name="ext.csv", displacement_m=-100 * x),  # 0 .. -50 mm
+         "row 8: displacement_m -0.0035 m is outside the stroke, 0 .. 0.06 m (stroke_m) (extension-positive?)"),
         (_excitation(tmp_path, 100, name="nan.csv", displacement_m=x_nan),
          "row 18 column displacement_m: nan is not finite"),
     ]
@@ -107,3 +112,22 @@ def test_every_value_has_provenance():
     assert load_parameter_set("identified")["tau_y_1a_pa"] == 43e3
     assert load_parameter_set("identified").tau_ss_pa(1.0) == pytest.approx(43e3)
     assert load_parameter_set("identified").tau_ss_pa(2.0) == pytest.approx(65e3, rel=0.01)
+
+
+def test_simulate_cli_refuses_a_prediction_that_is_not_finite(tmp_path, capsys, monkeypatch):
+    """A prediction that goes NaN (parameters far outside the rig's) is reported with its row, not written."""
+    from mr_strut_model import strut
+
+    real = strut.StrutModel.simulate
+
+    def diverging(self, *args, **kwargs):
+        pred = real(self, *args, **kwargs)
+        pred.p_gas_pa[1234:] = np.nan
+        return pred
+
+    monkeypatch.setattr(strut.StrutModel, "simulate", diverging)
+    path, out = _excitation(tmp_path), tmp_path / "out.csv"
+    assert main(["simulate", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert f"{path}: the prediction is not finite from row 1235 (t = 0.1234 s)" in err and len(err.splitlines()) == 1
+    assert not out.exists()

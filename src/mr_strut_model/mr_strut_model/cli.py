@@ -14,6 +14,8 @@ from pathlib import Path
 from .io_csv import DataError
 from .params import ConfigError
 
+STROKE_MARGIN = 0.05  # simulate: displacement accepted to 5 % of the stroke beyond either end
+
 
 class UsageError(ValueError):
     """Bad command-line input."""
@@ -37,14 +39,31 @@ def _set_args(items: Sequence[str] | None) -> dict[str, float]:
 
 
 def cmd_simulate(a: argparse.Namespace) -> int:
+    import numpy as np
+
     from .io_csv import read_excitation, write_columns
     from .params import load_parameter_set
     from .strut import StrutModel
 
     params = load_parameter_set(a.params, _effects_arg(a.effects), _set_args(a.set))
     run = read_excitation(a.input)
+    # the model's geometry holds between full extension and the end of the stroke (beyond it
+    # chamber 2's volume goes negative and the prediction NaN): refuse, do not write NaN
+    stroke = params["stroke_m"]
+    x = run.displacement_m
+    out_of_stroke = np.flatnonzero((x < -STROKE_MARGIN * stroke) | (x > (1.0 + STROKE_MARGIN) * stroke))
+    if out_of_stroke.size:
+        i = int(out_of_stroke[0])
+        hint = " (in mm?)" if np.max(np.abs(x)) > 1.0 else (" (extension-positive?)" if x[i] < 0 else "")
+        raise DataError(f"{a.input}: row {i + 1}: displacement_m {x[i]:.6g} m is outside the stroke, "
+                        f"0 .. {stroke:g} m (stroke_m){hint}")
     model = StrutModel(params, form=a.form, method=a.method)
     pred = model.simulate(run.time_s, run.displacement_m, run.velocity_m_s, run.current_a)
+    finite = np.isfinite(pred.p_fluid_pa) & np.isfinite(pred.p_gas_pa) & np.isfinite(pred.force_n)
+    if not finite.all():
+        i = int(np.flatnonzero(~finite)[0])
+        raise DataError(f"{a.input}: the prediction is not finite from row {i + 1} (t = {run.time_s[i]:.6g} s) "
+                        f"with params {a.params}: nothing written")
     write_columns(a.out, {
         "time_s": run.time_s, "displacement_m": run.displacement_m, "current_a": run.current_a,
         "velocity_m_s": run.velocity_m_s, "p_fluid_pa": pred.p_fluid_pa, "p_gas_pa": pred.p_gas_pa,
