@@ -91,7 +91,7 @@ def test_a_recording_of_several_tests_is_cut_at_the_rests(measured):
 
 
 @pytest.mark.parametrize("case", ["missing_column", "nan", "inf", "time", "mpa", "bar", "mm", "flipped", "ma", "kn",
-                                  "bag_file", "bag_dir", "empty_dir"])
+                                  "stroke", "bag_file", "bag_dir", "empty_dir"])
 def test_bad_input_exits_2_with_one_line_and_no_json(tmp_path, capsys, measured, case):
     r = measured[1]
     src = tmp_path / "in"
@@ -117,6 +117,8 @@ def test_bad_input_exits_2_with_one_line_and_no_json(tmp_path, capsys, measured,
         cols["displacement_m"] = cols["displacement_m"] * 1e3
     elif case == "flipped":  # an extension-positive displacement sensor
         cols["displacement_m"] = -cols["displacement_m"]
+    elif case == "stroke":  # 0 .. 70 mm on a 60 mm stroke: no model geometry there (chamber 2 empties)
+        cols["displacement_m"] = cols["displacement_m"] * 7.0
     elif case == "ma":
         cols["current_a"] = (cols["current_a"] + 1.0) * 1e3  # a 1 A run logged in mA
     elif case == "kn":
@@ -144,7 +146,8 @@ def test_bad_input_exits_2_with_one_line_and_no_json(tmp_path, capsys, measured,
     assert not out.parent.exists() or not any(out.parent.iterdir())
     want = {"missing_column": "p_gas_pa", "nan": "not finite", "inf": "not finite", "time": "does not increase",
             "mpa": "MPa", "bar": "looks like", "mm": "looks like mm", "flipped": "never positive",
-            "ma": "looks like mA", "kn": "looks like kN", "bag_file": "", "bag_dir": "",
+            "ma": "looks like mA", "kn": "looks like kN", "stroke": "outside the rig's stroke 0 .. 0.06 m",
+            "bag_file": "", "bag_dir": "",
             "empty_dir": "no bags or CSV"}[case]
     assert want in err, err
 
@@ -237,3 +240,21 @@ def test_validate_fits_and_shows_the_ladder(tmp_path, capsys, measured):
     assert data["parameters"]["va0_m3"] == load_parameter_set("initial")["va0_m3"]
     for s in data["ladder"]:
         assert set(s["tests"]) == {t["name"] for t in data["tests"]}
+
+
+@pytest.mark.parametrize("command", ["validate", "diagnose", "report"])
+def test_every_workbench_command_refuses_a_run_beyond_the_stroke(tmp_path, capsys, measured, command):
+    """Past the stroke the model has no geometry (chamber 2 empties, the prediction is NaN): each
+    command that fits says so in one line before any fit, instead of a solver's traceback."""
+    r = measured[1]
+    cols = {c: getattr(r, c).copy() for c in DOCUMENTED}
+    cols["displacement_m"] = cols["displacement_m"] * 12.0  # 0 .. 120 mm
+    bad = tmp_path / "long_stroke.csv"
+    write_columns(bad, cols)
+    out = tmp_path / "out"
+    args = {"validate": ["--json", str(out / "v.json")], "diagnose": ["--json", str(out / "d.json")],
+            "report": ["--out", str(out / "report")]}[command]
+    assert cli_main([command, str(bad), *args, "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(bad) in err and "outside the rig's stroke 0 .. 0.06 m" in err, err
+    assert not out.exists()

@@ -14,8 +14,6 @@ from pathlib import Path
 from .io_csv import DataError
 from .params import ConfigError
 
-STROKE_MARGIN = 0.05  # simulate: displacement accepted to 5 % of the stroke beyond either end
-
 
 class UsageError(ValueError):
     """Bad command-line input."""
@@ -43,20 +41,15 @@ def cmd_simulate(a: argparse.Namespace) -> int:
 
     from .io_csv import read_excitation, write_columns
     from .params import load_parameter_set
-    from .strut import StrutModel
+    from .strut import StrutModel, outside_stroke, stroke_hint
 
     params = load_parameter_set(a.params, _effects_arg(a.effects), _set_args(a.set))
     run = read_excitation(a.input)
-    # the model's geometry holds between full extension and the end of the stroke (beyond it
-    # chamber 2's volume goes negative and the prediction NaN): refuse, do not write NaN
-    stroke = params["stroke_m"]
     x = run.displacement_m
-    out_of_stroke = np.flatnonzero((x < -STROKE_MARGIN * stroke) | (x > (1.0 + STROKE_MARGIN) * stroke))
-    if out_of_stroke.size:
-        i = int(out_of_stroke[0])
-        hint = " (in mm?)" if np.max(np.abs(x)) > 1.0 else (" (extension-positive?)" if x[i] < 0 else "")
+    i = outside_stroke(x, params)  # beyond it the prediction is NaN: refuse, do not write NaN
+    if i is not None:
         raise DataError(f"{a.input}: row {i + 1}: displacement_m {x[i]:.6g} m is outside the stroke, "
-                        f"0 .. {stroke:g} m (stroke_m){hint}")
+                        f"0 .. {params['stroke_m']:g} m (stroke_m){stroke_hint(x, i)}")
     model = StrutModel(params, form=a.form, method=a.method)
     pred = model.simulate(run.time_s, run.displacement_m, run.velocity_m_s, run.current_a)
     finite = np.isfinite(pred.p_fluid_pa) & np.isfinite(pred.p_gas_pa) & np.isfinite(pred.force_n)

@@ -77,6 +77,25 @@ class Prediction:
         return {"p_fluid": self.p_fluid_pa, "p_gas": self.p_gas_pa, "force": self.force_n}[name]
 
 
+STROKE_MARGIN = 0.05  # displacement accepted to 5 % of the stroke beyond either end
+
+
+def outside_stroke(x_m: np.ndarray, ps: ParameterSet) -> int | None:
+    """Index of the first displacement sample [m] outside the stroke, 0 .. stroke_m, by more than
+    STROKE_MARGIN of it, or None.  The model's geometry holds only there: past the end chamber 2
+    empties (v2 = v20 - a2i x < 0) and the prediction goes NaN."""
+    stroke = ps["stroke_m"]
+    bad = np.flatnonzero((x_m < -STROKE_MARGIN * stroke) | (x_m > (1.0 + STROKE_MARGIN) * stroke))
+    return int(bad[0]) if bad.size else None
+
+
+def stroke_hint(x_m: np.ndarray, i: int) -> str:
+    """What a displacement outside the stroke most likely is (for the one-line error)."""
+    if np.max(np.abs(x_m)) > 1.0:
+        return " (in mm?)"
+    return " (extension-positive?)" if x_m[i] < 0 else ""
+
+
 def _check_increasing(t: np.ndarray, where: str) -> None:
     """Sample times must increase strictly (the kernel divides by each interval)."""
     if t.size > 1 and not bool(np.all(np.diff(t) > 0.0)):

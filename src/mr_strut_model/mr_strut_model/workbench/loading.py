@@ -28,6 +28,8 @@ import numpy as np
 from ..dataset import TEST_KINDS, TestRun, estimate_velocity
 from ..displacement import denoise
 from ..io_csv import MIN_PLAUSIBLE_PEAK_PA, DataError, read_run
+from ..params import ParameterSet
+from ..strut import outside_stroke, stroke_hint
 from .segment import segment_run
 
 BAG_SUFFIXES = (".mcap", ".db3")
@@ -113,6 +115,17 @@ def check_run(run: TestRun, where: str) -> None:
                              "expected compression-positive from full extension (flip its sign)")
     if run.kind is not None and run.kind not in TEST_KINDS:
         raise WorkbenchError(f"{where}: test kind '{run.kind}' is not one of {', '.join(TEST_KINDS)}")
+
+
+def check_stroke(runs: Iterable[TestRun], ps: ParameterSet) -> None:
+    """Refuse a run whose displacement leaves the rig's stroke (``strut.outside_stroke``): the
+    model's geometry does not hold there and every fit would stop on a NaN prediction."""
+    for r in runs:
+        x = r.displacement_m
+        i = outside_stroke(x, ps)
+        if i is not None:
+            raise WorkbenchError(f"{r.meta.get('source', r.name)}: {r.name}: displacement_m reaches {x[i]:.4g} m, "
+                                 f"outside the rig's stroke 0 .. {ps['stroke_m']:g} m (stroke_m){stroke_hint(x, i)}")
 
 
 def _read_bag(path: Path) -> list[TestRun]:
