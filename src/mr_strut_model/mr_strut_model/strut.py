@@ -17,6 +17,7 @@ from scipy.optimize import brentq
 
 from . import layout as L
 from .effects import get_effect
+from .gaps import fill_gaps
 from .kernel import load_kernel
 from .params import ConfigError, ParameterSet
 
@@ -220,9 +221,11 @@ class StrutModel:
             raise ConfigError("simulate: t, x, xdot and current must be 1-D arrays of one length")
         _check_increasing(t, "simulate")
         y, aux = state if state is not None else self.initial_state(float(x[0]), float(current[0]))
-        out = np.empty((t.size, L.N_OUT))
-        self._run(self.p, t, x, xdot, current, self.n_sub(t), y, aux, out)
-        return self._prediction(t, out)
+        filled = fill_gaps(t, x, xdot, current)  # a gap must not set the step of the whole run
+        tk, xk, vk, ck = filled[:4] if filled is not None else (t, x, xdot, current)
+        out = np.empty((tk.size, L.N_OUT))
+        self._run(self.p, tk, xk, vk, ck, self.n_sub(tk), y, aux, out)
+        return self._prediction(t, out if filled is None else out[filled[4]])
 
     def simulate_many(self, runs: list, workers: int | None = None) -> list[Prediction]:
         """Simulate several runs (objects with time_s, displacement_m, velocity_m_s, current_a)
