@@ -69,6 +69,9 @@ def test_lifecycle_commands_clamped_and_watchdog(tmp_path):
         assert int(d["watchdog_trips"]) >= 1 and d["backend"] == "sim"
         assert 9000 < float(d["rate_hz"]) < 11000, d
         assert d["samples_lost"] == "0"
+        # its start-up heap (rclpy, numba, the twin's model) is frozen: no full garbage collection
+        # scans it in the loop (one took 34-85 ms: longer than the controller's stale timeout)
+        assert int(d["gc_frozen_objects"]) > 20_000 and float(d["gc_pause_max_ms"]) >= 0.0, d
         # back down the lifecycle, 0 A all along
         assert c.transition("deactivate") and c.state() == "inactive"
         assert c.transition("cleanup") and c.state() == "unconfigured"
@@ -81,6 +84,18 @@ def test_lifecycle_commands_clamped_and_watchdog(tmp_path):
         c.close()
         rc = hw.stop()
     assert rc == 0, hw.text()[-2000:]
+
+
+def _debounced_fault_sample(s, channels, limit, debounce=3):
+    """The sample that completes `debounce` consecutive readings at or over `limit` on any channel
+    (safety.Limits.debounce_samples): with 1 kPa of noise the first reading at full scale may stand alone."""
+    ends = []
+    for ch in channels:
+        runs = np.flatnonzero(np.convolve(s[ch] >= limit, np.ones(debounce), "valid") == debounce)
+        if runs.size:
+            ends.append(int(runs[0]) + debounce - 1)
+    assert ends, "no debounced over-limit reading"
+    return min(ends)
 
 
 def test_over_pressure_fault_zero_current_error_until_reset(tmp_path):
@@ -99,9 +114,7 @@ def test_over_pressure_fault_zero_current_error_until_reset(tmp_path):
         hw.wait_for("FAULT over_pressure", 30)
         c.wait(lambda: c.state() == "unconfigured", 10, "error processing -> unconfigured")
         s = c.samples()
-        p_max = np.maximum(s["p_gas_pa"], s["p_fluid_pa"])
-        k = int(np.argmax(p_max >= 21e6))
-        assert p_max[k] >= 21e6 and np.all(p_max[:k] < 21e6)
+        k = _debounced_fault_sample(s, ("p_gas_pa", "p_fluid_pa"), 21e6)
         assert np.any(s["current_cmd_a"][:k] == 0.5), "coil at the protocol's 0.5 A before the fault"
         assert np.all(s["current_cmd_a"][k + 10:] == 0.0), "0 A from the frame after the fault on"
         c.wait(lambda: any(d["fault_latched"] == "true" for d in c.hw_diag()), 5, "fault in diagnostics")
