@@ -36,7 +36,7 @@ from std_srvs.srv import Trigger
 
 from mr_strut_model.frames import DAQ_CHANNELS, pack
 from mr_strut_model.io_csv import DataError
-from mr_strut_model.observer_node import apply_rt_priority
+from mr_strut_model.observer_node import apply_rt_priority, freeze_startup_heap, gc_health
 from mr_strut_model.observer_node import run_node as _run_node
 
 from .acquisition import CH, CURRENT_SOURCES, Acquisition
@@ -205,6 +205,7 @@ class HwNode(LifecycleNode):
             self.get_logger().error(f"configure failed: {exc}")
             self.backend = None
             return TransitionCallbackReturn.FAILURE
+        freeze_startup_heap()  # the backend (the twin's model and kernel) is start-up too
         self._running.set()
         self._thread = threading.Thread(target=self._loop, name="acquisition", daemon=True)
         self._thread.start()
@@ -399,6 +400,7 @@ class HwNode(LifecycleNode):
             "watchdog_ok": str(sup.watchdog_ok(now)).lower(),
             "faults": json.dumps([f.message for f in sup.faults]), "fault_latched": str(sup.faulted).lower(),
             "protocol": acq.protocol.name if acq else self.cfg["protocol"],
+            **gc_health(),
         }
         if sup.faulted:
             st.level = DiagnosticStatus.ERROR

@@ -19,6 +19,7 @@ message per batch).
 from __future__ import annotations
 
 import array
+import gc
 import os
 import signal
 import sys
@@ -73,7 +74,7 @@ def diagnostic(node: Node, name: str, level: int, message: str, values: dict[str
     st.hardware_id = "mr_strut"
     st.level = level
     st.message = message
-    st.values = [KeyValue(key=k, value=str(v)) for k, v in values.items()]
+    st.values = [KeyValue(key=k, value=str(v)) for k, v in {**values, **gc_health()}.items()]
     arr = DiagnosticArray()
     arr.header.stamp = node.get_clock().now().to_msg()
     arr.status = [st]
@@ -117,6 +118,39 @@ def apply_rt_priority(priority: int) -> str:
     return ""
 
 
+_GC_PAUSE_MAX_S = [0.0]  # longest garbage collection since the start-up heap was frozen [s]
+_GC_STARTED_S = [0.0]
+
+
+def _on_gc(phase: str, info: dict[str, int]) -> None:
+    if phase == "start":
+        _GC_STARTED_S[0] = time.perf_counter()
+    else:
+        _GC_PAUSE_MAX_S[0] = max(_GC_PAUSE_MAX_S[0], time.perf_counter() - _GC_STARTED_S[0])
+
+
+def freeze_startup_heap() -> int:
+    """Exempt what a node built while starting (modules, numba kernels, rclpy, its model) from
+    Python's garbage collector, and time every collection from now on.
+
+    A full collection scans every tracked object: ~165,000 in the observer after start-up, 34-85 ms
+    per collection on this machine.  One comes every minute or so of frames (the observer fed
+    80 s of data paused 49 ms once), which is longer than the controller's 50 ms stale timeout
+    and half the hw node's command watchdog: the loop would fall back to its safe current mid-test.
+    Frozen, those objects are never scanned again (bench/bench_gc.py).  Returns how many were frozen.
+    """
+    gc.collect()
+    gc.freeze()
+    if _on_gc not in gc.callbacks:
+        gc.callbacks.append(_on_gc)
+    return gc.get_freeze_count()
+
+
+def gc_health() -> dict[str, str]:
+    """/diagnostics values of the garbage collector: objects frozen at start-up, longest pause since."""
+    return {"gc_frozen_objects": str(gc.get_freeze_count()), "gc_pause_max_ms": f"{1e3 * _GC_PAUSE_MAX_S[0]:.2f}"}
+
+
 def run_node(factory: Callable[[], Node], prog: str, argv: Sequence[str] | None = None,
              errors: tuple[type[BaseException], ...] = (ConfigError,)) -> int:
     """The main of every node of the three packages: SIGINT/SIGTERM -> clean shutdown (exit 0 or
@@ -144,6 +178,7 @@ def run_node(factory: Callable[[], Node], prog: str, argv: Sequence[str] | None 
         print(f"{prog}: error: {str(exc).splitlines()[0]}", file=sys.stderr)
         rclpy.shutdown()
         return 2
+    freeze_startup_heap()  # the node is built: nothing of its start-up is garbage any more
     exit_event = getattr(node, "exit_requested", None)
 
     def done() -> bool:
