@@ -55,3 +55,19 @@ def test_a_gapped_record_keeps_the_normal_step_and_the_prediction(monkeypatch):
         a, b = filled.channel(ch), ref.channel(ch)
         assert a.shape == t.shape
         assert np.linalg.norm(a - b) / np.linalg.norm(b - b.mean()) < 1e-5, ch
+
+
+def test_velocity_and_denoiser_do_not_reach_across_a_gap():
+    """The uniform-sampling filters run on each stretch between gaps: across a 40 ms dropout of a
+    0.1 m/s stroke a Savitzky-Golay derivative took the 4 mm jump for one sample's (40 m/s)."""
+    from mr_strut_model.dataset import estimate_velocity
+    from mr_strut_model.displacement import denoise
+
+    t = np.arange(2000) * 1e-4
+    keep = (t < 0.08) | (t >= 0.12)
+    t, x = t[keep], 0.01 + 0.1 * t[keep]
+    rng = np.random.default_rng(3)
+    np.testing.assert_allclose(estimate_velocity(t, x), 0.1, rtol=1e-9)
+    d = denoise(t, x + rng.normal(0.0, 5e-6, x.size))
+    assert np.max(np.abs(d.velocity_m_s - 0.1)) < 0.02, np.max(np.abs(d.velocity_m_s - 0.1))
+    assert np.max(np.abs(d.displacement_m - x)) < 1e-5

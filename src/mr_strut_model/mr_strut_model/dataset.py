@@ -14,6 +14,8 @@ from typing import Any
 import numpy as np
 from scipy.signal import savgol_filter
 
+from .gaps import contiguous_slices
+
 TEST_KINDS = ("stationary", "quasi_steady", "step_velocity", "sinusoid", "half_sine", "current_step")
 CHANNELS = ("p_fluid", "p_gas", "force")
 
@@ -70,6 +72,9 @@ def estimate_velocity(time_s: np.ndarray, displacement_m: np.ndarray, window_s: 
     A smoothing differentiator, because a measured LVDT signal differenced sample by sample
     amplifies its noise by fs; 2 ms keeps the 3 Hz half-sine and the step edges intact.
     """
+    parts = contiguous_slices(time_s)
+    if len(parts) > 1:  # a gap: each stretch on its own (the filter assumes uniform sampling)
+        return np.concatenate([estimate_velocity(time_s[s], displacement_m[s], window_s) for s in parts])
     n = time_s.size
     if n < 5:
         return np.gradient(displacement_m, time_s) if n > 1 else np.zeros(n)

@@ -33,6 +33,7 @@ import numpy as np
 from scipy.signal import savgol_coeffs, savgol_filter
 
 from .dataset import estimate_velocity
+from .gaps import contiguous_slices
 
 WINDOWS_S = (0.5e-3, 1e-3, 2e-3, 4e-3, 8e-3, 16e-3, 32e-3, 64e-3)  # local-fit lengths [s]
 POLYORDER = 3        # cubic: constant jerk is fitted without bias
@@ -77,6 +78,13 @@ def denoise(time_s: np.ndarray, displacement_m: np.ndarray, velocity_m_s: np.nda
     fit's derivative over the chosen window.  Uniform sampling is assumed (median interval)."""
     t = np.asarray(time_s, dtype=float)
     x = np.asarray(displacement_m, dtype=float)
+    parts = contiguous_slices(t)
+    if len(parts) > 1:  # a gap: each stretch on its own (the local fits assume uniform sampling)
+        ds = [denoise(t[s], x[s], None if velocity_m_s is None else np.asarray(velocity_m_s)[s]) for s in parts]
+        n_of = [d.displacement_m.size for d in ds]
+        return Denoised(np.concatenate([d.displacement_m for d in ds]), np.concatenate([d.velocity_m_s for d in ds]),
+                        float(np.average([d.noise_std_m for d in ds], weights=n_of)),
+                        float(np.average([d.mean_window_s for d in ds], weights=n_of)))
     sigma = noise_std_m(x)
     n = x.size
     dt = float(np.median(np.diff(t))) if n > 1 else 0.0

@@ -20,6 +20,18 @@ import numpy as np
 GAP_FACTOR = 1.5  # an interval longer than this times the median one is a gap
 
 
+def contiguous_slices(t_s: np.ndarray, factor: float = GAP_FACTOR) -> list[slice]:
+    """The stretches of a time base between its gaps (one slice when it has none).  Filters that
+    assume uniform sampling (Savitzky-Golay derivatives, the displacement denoiser) run on each:
+    across a gap they would take a 40 ms jump in x for one sample's, a velocity of metres per second."""
+    if t_s.size < 3:
+        return [slice(0, t_s.size)]
+    dt = np.diff(t_s)
+    cuts = np.flatnonzero(dt > factor * float(np.median(dt))) + 1
+    edges = [0, *cuts.tolist(), t_s.size]
+    return [slice(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+
+
 def fill_gaps(t_s: np.ndarray, x_m: np.ndarray, v_m_s: np.ndarray, i_a: np.ndarray,
               factor: float = GAP_FACTOR) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None:
     """(t, x, xdot, current, keep) with points inserted in every gap, ``keep`` the indices of the
