@@ -258,3 +258,30 @@ def test_every_workbench_command_refuses_a_run_beyond_the_stroke(tmp_path, capsy
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and str(bad) in err and "outside the rig's stroke 0 .. 0.06 m" in err, err
     assert not out.exists()
+
+
+def test_a_run_the_model_cannot_simulate_is_named_before_any_fit(tmp_path, capsys, measured, monkeypatch):
+    """A prediction that is not finite with the start parameters (from a NaN start every fitter's
+    step is NaN: scipy stopped with 'Residuals are not finite', diagnose crashed in brentq) is
+    refused in one line naming the file and the run."""
+    from mr_strut_model.workbench import identify
+
+    src = tmp_path / "in"
+    src.mkdir()
+    for r in measured[1:3]:
+        write_documented(src / f"{r.name}.csv", r)
+    real = identify.simulate_run
+
+    def failing(params, run, *a, **k):
+        pred = real(params, run, *a, **k)
+        if run.name.startswith(measured[2].name):
+            pred.p_fluid_pa[run.n // 2:] = np.nan
+        return pred
+
+    monkeypatch.setattr(identify, "simulate_run", failing)
+    out = tmp_path / "out" / "v.json"
+    assert cli_main(["validate", str(src), "--json", str(out), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"{measured[2].name}.csv" in err, err
+    assert "the model's p_fluid prediction is not finite from t = " in err and "(identified)" in err, err
+    assert not out.exists()

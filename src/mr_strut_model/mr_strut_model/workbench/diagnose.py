@@ -743,11 +743,11 @@ def load_runs(paths: Sequence[str], raw_displacement: bool = False) -> list[Test
 def main(args: argparse.Namespace) -> int:
     from ..cli import _effects_arg
     from ..io_csv import atomic_write_text
-    from .loading import check_stroke
+    from .loading import check_inputs
 
     runs = load_runs(args.paths, bool(getattr(args, "raw_displacement", False)))
     start = load_parameter_set(args.params, _effects_arg(getattr(args, "effects", "")))
-    check_stroke(runs, start)
+    check_inputs(runs, start)
     quiet = bool(getattr(args, "quiet", False))
     t0 = time.perf_counter()
     res = diagnose(runs, start, progress=None if quiet else S.Progress(quiet=False))

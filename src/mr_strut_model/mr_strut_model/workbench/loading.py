@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import ast
 import json
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -126,6 +126,28 @@ def check_stroke(runs: Iterable[TestRun], ps: ParameterSet) -> None:
         if i is not None:
             raise WorkbenchError(f"{r.meta.get('source', r.name)}: {r.name}: displacement_m reaches {x[i]:.4g} m, "
                                  f"outside the rig's stroke 0 .. {ps['stroke_m']:g} m (stroke_m){stroke_hint(x, i)}")
+
+
+def check_simulable(runs: Sequence[TestRun], ps: ParameterSet) -> None:
+    """Refuse a run the model cannot simulate with the start parameters (a prediction that is not
+    finite), naming it, before any fit: from a NaN start every fitter's step is NaN too."""
+    from .identify import simulate_runs
+
+    preds = simulate_runs(ps, list(runs))
+    for r in runs:
+        p = preds[r.name]
+        for ch in ("p_fluid", "p_gas", "force"):
+            bad = np.flatnonzero(~np.isfinite(p.channel(ch)))
+            if bad.size:
+                raise WorkbenchError(f"{r.meta.get('source', r.name)}: {r.name}: the model's {ch} prediction is not "
+                                     f"finite from t = {r.time_s[bad[0]]:.6g} s with the start parameters ({ps.name}): "
+                                     "its inputs leave the model's domain")
+
+
+def check_inputs(runs: Sequence[TestRun], ps: ParameterSet) -> None:
+    """The checks that need the model's parameters: the stroke, then one simulation of every run."""
+    check_stroke(runs, ps)
+    check_simulable(runs, ps)
 
 
 def _read_bag(path: Path) -> list[TestRun]:

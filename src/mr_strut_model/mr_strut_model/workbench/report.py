@@ -330,12 +330,12 @@ NRMSE = ||y - yhat|| / ||y - mean(y)|| pooled over the campaign; fit % = 100 (1 
 def main(args: argparse.Namespace) -> int:
     from ..cli import _effects_arg
     from .diagnose import load_runs
-    from .loading import check_stroke
+    from .loading import check_inputs
 
     runs = load_runs(args.paths, bool(getattr(args, "raw_displacement", False)))
     effects = _effects_arg(getattr(args, "effects", ""))
     start = load_parameter_set(args.params)
-    check_stroke(runs, start)
+    check_inputs(runs, start)
     quiet = bool(getattr(args, "quiet", False))
     models: list[tuple[str, ParameterSet]] = []
     if getattr(args, "no_fit", False):

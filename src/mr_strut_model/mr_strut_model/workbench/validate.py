@@ -81,7 +81,7 @@ from .identify import (
     robust_test_weights,
     simulate_runs,
 )
-from .loading import check_stroke, load_campaign
+from .loading import check_inputs, load_campaign
 
 RIG_NAMES = {p.name for p in RIG_PARAMETERS}
 
@@ -159,7 +159,7 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
     runs = load_campaign(paths, denoise_displacement=not raw_displacement)
     timing["load_s"] = time.perf_counter() - t0
     start = load_parameter_set(params_spec)
-    check_stroke(runs, start)
+    check_inputs(runs, start)
     notes: list[str] = rig_notes(runs, start)
     unknown = [r.name for r in runs if r.kind is None]
     if unknown:
