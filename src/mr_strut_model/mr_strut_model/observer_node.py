@@ -120,6 +120,7 @@ def apply_rt_priority(priority: int) -> str:
 
 _GC_PAUSE_MAX_S = [0.0]  # longest garbage collection since the start-up heap was frozen [s]
 _GC_STARTED_S = [0.0]
+_GC_FROZEN = [0]         # objects frozen (gc.get_freeze_count walks them all: ~12 ms, never in the loop)
 
 
 def _on_gc(phase: str, info: dict[str, int]) -> None:
@@ -143,12 +144,17 @@ def freeze_startup_heap() -> int:
     gc.freeze()
     if _on_gc not in gc.callbacks:
         gc.callbacks.append(_on_gc)
-    return gc.get_freeze_count()
+    _GC_FROZEN[0] = gc.get_freeze_count()
+    return _GC_FROZEN[0]
 
 
 def gc_health() -> dict[str, str]:
-    """/diagnostics values of the garbage collector: objects frozen at start-up, longest pause since."""
-    return {"gc_frozen_objects": str(gc.get_freeze_count()), "gc_pause_max_ms": f"{1e3 * _GC_PAUSE_MAX_S[0]:.2f}"}
+    """/diagnostics values of the garbage collector: objects frozen at start-up, longest pause since.
+
+    Cheap: the count is the one taken when the heap was frozen (gc.get_freeze_count() walks every
+    frozen object, ~12 ms; called by each 1 Hz diagnostics it blocked the node's executor and
+    the controller left ten frames a second unanswered, bench/bench_latency.py)."""
+    return {"gc_frozen_objects": str(_GC_FROZEN[0]), "gc_pause_max_ms": f"{1e3 * _GC_PAUSE_MAX_S[0]:.2f}"}
 
 
 def run_node(factory: Callable[[], Node], prog: str, argv: Sequence[str] | None = None,
