@@ -20,14 +20,20 @@ import numpy as np
 GAP_FACTOR = 1.5  # an interval longer than this times the median one is a gap
 
 
+def _intervals(t_s: np.ndarray, factor: float) -> tuple[np.ndarray, float, np.ndarray]:
+    """(sample intervals [s], their median [s], which of them are gaps); t_s has >= 3 samples."""
+    dt = np.diff(t_s)
+    ref = float(np.median(dt))
+    return dt, ref, dt > factor * ref
+
+
 def contiguous_slices(t_s: np.ndarray, factor: float = GAP_FACTOR) -> list[slice]:
     """The stretches of a time base between its gaps (one slice when it has none).  Filters that
     assume uniform sampling (Savitzky-Golay derivatives, the displacement denoiser) run on each:
     across a gap they would take a 40 ms jump in x for one sample's, a velocity of metres per second."""
     if t_s.size < 3:
         return [slice(0, t_s.size)]
-    dt = np.diff(t_s)
-    cuts = np.flatnonzero(dt > factor * float(np.median(dt))) + 1
+    cuts = np.flatnonzero(_intervals(t_s, factor)[2]) + 1
     edges = [0, *cuts.tolist(), t_s.size]
     return [slice(a, b) for a, b in zip(edges[:-1], edges[1:], strict=True)]
 
@@ -38,12 +44,10 @@ def fill_gaps(t_s: np.ndarray, x_m: np.ndarray, v_m_s: np.ndarray, i_a: np.ndarr
     original samples in the new arrays; None when the time base has no gap."""
     if t_s.size < 3:
         return None
-    dt = np.diff(t_s)
-    ref = float(np.median(dt))
-    m = np.ones(dt.size, dtype=np.int64)
-    gap = dt > factor * ref
+    dt, ref, gap = _intervals(t_s, factor)
     if not gap.any():
         return None
+    m = np.ones(dt.size, dtype=np.int64)
     m[gap] = np.ceil(dt[gap] / ref - 1e-9).astype(np.int64)
     start = np.cumsum(m) - m                      # index of each original sample k < n - 1 in the output
     k = np.repeat(np.arange(dt.size), m)          # the interval each output point lies in

@@ -34,13 +34,11 @@ from .bagio import (
     frame_series,
     read_bag,
 )
+from .gaps import GAP_FACTOR  # an interval over this many median intervals is a gap in time
 from .io_csv import MEASURED_REQUIRED, OPTIONAL, DataError, read_columns, read_header
 
 __all__ = ["DataError", "BagError", "inspect_path", "inspect_bag", "inspect_csv", "format_inspection",
            "GAP_FACTOR"]
-
-#: an interval longer than this many median sample intervals counts as a gap in time
-GAP_FACTOR = 1.5
 
 
 def _split_bag_dir(path: Path) -> bool:
