@@ -19,6 +19,12 @@ the NRMSE before -> after on every channel.  The null campaign (nothing hidden) 
 it must name nothing.  About 2-4 minutes per case on 2 cores.
 
 Usage: python bench/bench_stranger.py [--cases null,minor_loss,...] [--seed 101] [--rate-hz 10000] [--out DIR]
+                                     [--set EFFECT.PARAM=VALUE ...]
+
+``--set`` hides an effect in another of its forms than ``MAGNITUDE``'s, the way another lab's
+rig may carry it: e.g. ``--set sensor_offset.offset_fluid_pa=0 --set sensor_offset.offset_gas_pa=15e3``
+(an offset on the gas transducer only) or ``--set seal_friction.f_coulomb_n=0 --set
+seal_friction.c_visc_n_s_m=800`` (viscous friction only).
 """
 
 from __future__ import annotations
@@ -52,10 +58,12 @@ MAGNITUDE = {"minor_loss": {"k_minor": 1.6}, "herschel_bulkley": {"n_hb": 1.3},
 NOISE = {"displacement_m": 5e-6, "current_a": 2e-3, "p_fluid_pa": 3e3, "p_gas_pa": 1.5e3, "force_n": 12.0}
 
 
-def write_campaign(hidden: list[str], seed: int, out: Path, every: int = 1):
+def write_campaign(hidden: list[str], seed: int, out: Path, every: int = 1,
+                   overrides: dict[str, dict[str, float]] | None = None):
     """The truth and the CSV directory of one case (``every``: keep every n-th sample, a DAQ
-    slower than 10 kHz)."""
-    truth = demo.truth_parameters(hidden, {e: MAGNITUDE[e] for e in hidden}, shift=SHIFT)
+    slower than 10 kHz; ``overrides``: effect -> {parameter: value} on top of ``MAGNITUDE``)."""
+    over = overrides or {}
+    truth = demo.truth_parameters(hidden, {e: {**MAGNITUDE[e], **over.get(e, {})} for e in hidden}, shift=SHIFT)
     runs = paper_campaign()
     preds = S.simulate(truth, runs, max_step_s=MAX_STEP_S)  # the twin's step
     rng = np.random.default_rng(seed)
@@ -77,7 +85,16 @@ def main() -> int:
     ap.add_argument("--out", default=None, help="keep the campaigns and JSON here (default: a temp dir)")
     ap.add_argument("--rate-hz", type=float, default=10_000.0,
                     help="DAQ rate of the CSV files: 10 kHz (default) or a divisor of it, e.g. 5000")
+    ap.add_argument("--set", action="append", default=[], metavar="EFFECT.PARAM=VALUE",
+                    help="truth parameter of a hidden effect, on top of MAGNITUDE (repeatable)")
     a = ap.parse_args()
+    overrides: dict[str, dict[str, float]] = {}
+    for item in a.set:
+        key, sep, val = item.partition("=")
+        eff, dot, par = key.partition(".")
+        if not sep or not dot or eff not in MAGNITUDE or par not in {q.name for q in get_effect(eff).parameters}:
+            raise SystemExit(f"--set {item}: expected EFFECT.PARAM=VALUE with a parameter of that effect")
+        overrides.setdefault(eff, {})[par] = float(val)
     every = int(round(10_000.0 / a.rate_hz))
     if every < 1 or abs(10_000.0 / every - a.rate_hz) > 1e-6:
         raise SystemExit(f"--rate-hz {a.rate_hz}: must be 10000 / n for an integer n")
@@ -87,7 +104,10 @@ def main() -> int:
     for case in [c.strip() for c in a.cases.split(",") if c.strip()]:
         hidden = [] if case == "null" else case.split("+")
         d = base / f"{case}_{a.seed}" if every == 1 else base / f"{case}_{a.seed}_{a.rate_hz:g}hz"
-        truth = write_campaign(hidden, a.seed, d / "csv", every)
+        if any(e in overrides for e in hidden):
+            tag = "_".join(f"{k}{v:g}" for e in hidden for k, v in overrides.get(e, {}).items())
+            d = d.with_name(f"{d.name}_{tag}")
+        truth = write_campaign(hidden, a.seed, d / "csv", every, overrides)
         t0 = time.perf_counter()
         proc = subprocess.run([str(exe), "diagnose", str(d / "csv"), "--json", str(d / "diag.json"), "--quiet"],
                               capture_output=True, text=True)
@@ -103,12 +123,13 @@ def main() -> int:
         row = {"case": case, "missing": missing, "ambiguous": res["verdict"]["ambiguous"], "ok": ok, "seconds": dt}
         for e in hidden:
             c = next(x for x in res["candidates"] if x["effect"] == e)
-            p = get_effect(e).strength
             nb, na = c["nrmse_before"], c["nrmse_after"]
+            fitted = "  ".join(f"{p} {c['parameters'].get(p, float('nan')):.4g} (truth {truth.values[p]:.4g})"
+                               for p in get_effect(e).fitted)
             print(f"    {e}: p {c['p_value']:.2g}  dBIC {c['delta_bic'] or float('nan'):.0f}  held-out z "
                   f"{c['heldout_z'] if c['heldout_z'] is not None else float('nan'):.1f}  share "
                   f"{c['systematic_share'] if c['systematic_share'] is not None else float('nan'):.2f}  "
-                  f"{p} {c['parameters'].get(p, float('nan')):.4g} (truth {truth.values[p]:.4g})  NRMSE "
+                  f"{fitted}  NRMSE "
                   + ", ".join(f"{ch} {nb[ch]:.4f}->{na[ch]:.4f}" for ch in nb), flush=True)
             row[e] = {k: c[k] for k in ("p_value", "delta_bic", "heldout_z", "systematic_share", "parameters",
                                          "nrmse_before", "nrmse_after")}

@@ -36,6 +36,9 @@ VARIANTS = {
     # numpy.savetxt(..., delimiter=",", header=",".join(HEADER)) writes the header as a comment
     "savetxt_header": "# " + _text(),
     "savetxt_semicolon": "# " + _text(";"),
+    # event markers among the data rows, as some loggers write them
+    "comment_rows": "\n".join(_text().splitlines()[:40] + ["# trigger 1"] + _text().splitlines()[40:]
+                              + ["# end of record", ""]),
 }
 
 
@@ -66,8 +69,8 @@ def test_inspect_names_only_real_columns(tmp_path, capsys):
     ("# time_s,displacement_m,current_a,p_fluid_pa,p_gas_pa\n", "needs at least 2 data rows, has 0"),
     ("time_ms,displacement_m,current_a,p_fluid_pa,p_gas_pa\n0,0,1,2e6,2e6\n1,0,1,2e6,2e6\n",
      "missing column(s) time_s"),
-    ("# c\ntime_s,displacement_m,current_a,p_fluid_pa,p_gas_pa\n0,0,1,2e6,2e6\n# late comment\n",
-     "row 2 has 1 fields, header has 5"),  # comments only before the header
+    ("time_s,displacement_m,current_a,p_fluid_pa,p_gas_pa\n0,0,1,2e6,2e6\n0.1,0,1,2e6\n",
+     "row 2 has 4 fields, header has 5"),
 ])
 def test_what_is_still_refused(tmp_path, capsys, text, needle):
     path = tmp_path / "bad.csv"

@@ -50,7 +50,8 @@ def _open_rows(fh, path: Path) -> tuple[list[str], Iterable[list[str]]]:
 
     What other labs' tools write besides the documented form is accepted when it cannot be
     misread: a UTF-8 byte-order mark (Excel's "CSV UTF-8"; the file is opened as utf-8-sig),
-    comment lines starting with ``#`` before the header (DAQ exports' preambles), a header
+    comment lines starting with ``#`` before the header (DAQ exports' preambles) and among the
+    data rows (event markers; :func:`read_columns` skips them as it skips blank rows), a header
     written as the last such comment (``numpy.savetxt(..., header=...)`` writes ``# time_s,...``)
     when the first uncommented line is not one, and a ``;`` or tab delimiter when the header has
     no comma in it (decimal commas are still refused, cell by cell: ``'0,5' is not a number``).
@@ -106,6 +107,8 @@ def read_columns(path: str | Path, required: Iterable[str],
             for row_no, row in enumerate(reader, start=1):
                 if not row or all(not cell.strip() for cell in row):
                     continue
+                if row[0].lstrip().startswith("#"):
+                    continue  # a comment line among the data (an event marker); no number starts with '#'
                 if len(row) < len(header):
                     raise DataError(f"{path}: row {row_no} has {len(row)} fields, header has {len(header)}")
                 for c, i in idx.items():
