@@ -6,7 +6,9 @@
   optional ``force_n,current_cmd_a,velocity_m_s``; gauge Pa),
 * rosbag2 bags (a bag directory with ``metadata.yaml``, or a single ``.mcap`` / ``.db3`` file),
   read through :mod:`mr_strut_model.bagio`: the ``daq/frames`` blocks (labels
-  ``frames.DAQ_CHANNELS``) become one run, the bag's custom_data gives the test kind and settings,
+  ``frames.DAQ_CHANNELS``) become one run, the bag's custom_data gives the test kind and settings;
+  a bag without ``daq/frames`` is read from its standard topics (``joint_states``,
+  ``pressure/fluid``, ``pressure/gas``, ``current/command``: :mod:`.standard_topics`),
 * directories, searched recursively for bags and CSV files (sorted by path).
 
 Every run is checked (finite samples, increasing time, pressures in Pa not bar/MPa, the channels
@@ -30,6 +32,7 @@ from ..displacement import denoise
 from ..io_csv import MIN_PLAUSIBLE_PEAK_PA, DataError, read_run
 from ..params import ParameterSet
 from ..strut import outside_stroke, stroke_hint
+from . import standard_topics
 from .segment import segment_run
 
 BAG_SUFFIXES = (".mcap", ".db3")
@@ -185,10 +188,22 @@ def bagio_runs(bagio: Any, path: Path) -> list[TestRun]:
     """The run a bag holds: its ``daq/frames`` blocks as one run, custom_data as metadata."""
     with bagio.read_bag(path) as bag:
         topics = [t for t in bag.topics if t.rstrip("/").endswith("daq/frames")]
-        if not topics:
-            raise WorkbenchError(f"{path}: no daq/frames topic (has {', '.join(sorted(bag.topics)) or 'none'})")
-        fs = bag.frames(topics[0], expected=DAQ_REQUIRED)
         custom = dict(bag.custom_data or {})
+        if not topics:
+            meta = {k: _custom_value(v) for k, v in custom.items()}
+            try:
+                roles = standard_topics.find_topics(bag.topics, str(path))
+                if roles is None:
+                    has = ", ".join(sorted(bag.topics)) or "none"
+                    raise WorkbenchError(f"{path}: no daq/frames topic, nor joint_states, pressure/fluid, "
+                                         f"pressure/gas and current/command (has {has})")
+                kind = meta.get("test_kind")
+                return [standard_topics.run_from_topics(
+                    bag, roles, str(path), str(meta.get("test_name") or meta.get("name") or path.stem), meta,
+                    kind if isinstance(kind, str) and kind in TEST_KINDS else None)]
+            except standard_topics.TopicsError as exc:
+                raise WorkbenchError(str(exc)) from None
+        fs = bag.frames(topics[0], expected=DAQ_REQUIRED)
     if fs.n_samples < 2:
         raise WorkbenchError(f"{path}: {topics[0]} holds {fs.n_samples} samples")
     meta: dict[str, object] = {k: _custom_value(v) for k, v in custom.items()}
