@@ -82,6 +82,16 @@ def test_a_bag_of_standard_topics_reads_as_the_run_it_holds(tmp_path):
     assert run.kind == "sinusoid"
 
 
+def test_inspect_says_where_the_workbench_takes_the_run_from(tmp_path, capsys):
+    _write(tmp_path / "std")
+    _write(tmp_path / "nogas", topics=("joint_states", "pressure/fluid", "current/command"))
+    assert main(["inspect", str(tmp_path / "std")]) == 0
+    assert ("workbench run: from the standard topics /strut/joint_states, /strut/pressure/fluid, "
+            "/strut/pressure/gas, /strut/current/command (no daq/frames)") in capsys.readouterr().out
+    assert main(["inspect", str(tmp_path / "nogas")]) == 0  # inspecting it is fine; it says why no run
+    assert "workbench run: none: no daq/frames topic, and no pressure/gas topic" in capsys.readouterr().out
+
+
 def test_pressures_on_other_stamps_are_interpolated_in_time(tmp_path):
     shift_ns = 250_000  # the pressure messages stamped half a sample after the joint states
     truth = _write(tmp_path / "shifted", pressure_shift_ns=shift_ns)

@@ -36,6 +36,7 @@ from .bagio import (
 )
 from .gaps import GAP_FACTOR  # an interval over this many median intervals is a gap in time
 from .io_csv import MEASURED_REQUIRED, OPTIONAL, DataError, read_columns, read_header
+from .workbench.standard_topics import TopicsError, find_topics
 
 __all__ = ["DataError", "BagError", "inspect_path", "inspect_bag", "inspect_csv", "format_inspection",
            "GAP_FACTOR"]
@@ -173,6 +174,7 @@ def inspect_bag(path: str | os.PathLike[str]) -> dict[str, Any]:
             if rep is not None:
                 frames.append(rep)
         topics = []
+        run_from = _workbench_run(bag.topics, str(bag.path))
         for t in bag.topics.values():
             span = (last[t.name] - first[t.name]) if t.name in first else 0
             topics.append({
@@ -189,8 +191,23 @@ def inspect_bag(path: str | os.PathLike[str]) -> dict[str, Any]:
             "ros_distro": bag.ros_distro, "message_count": bag.message_count,
             "start_time_ns": bag.start_time_ns, "end_time_ns": bag.end_time_ns,
             "duration_s": bag.duration_s, "custom_data": dict(bag.custom_data), "topics": topics,
-            "frames": frames, "notes": list(bag.notes),
+            "frames": frames, "workbench_run": run_from, "notes": list(bag.notes),
         }
+
+
+def _workbench_run(topics: dict[str, Any], where: str) -> str:
+    """Where the workbench takes this bag's run from (``workbench.loading.bagio_runs``), or why it cannot."""
+    frames = sorted(t for t in topics if t.rstrip("/").endswith("daq/frames"))
+    if frames:
+        return f"from {frames[0]}"
+    try:
+        roles = find_topics(topics, where)
+    except TopicsError as exc:
+        return "none: " + str(exc).removeprefix(f"{where}: ")
+    if roles is None:
+        return ("none: no daq/frames topic, nor the standard topics (joint_states, pressure/fluid, pressure/gas, "
+                "current/command)")
+    return "from the standard topics " + ", ".join(roles.values()) + " (no daq/frames)"
 
 
 def _fmt_rate(rate: float | None) -> str:
@@ -267,6 +284,8 @@ def format_inspection(info: dict[str, Any]) -> str:
                 lines.append(f"    sample_index {fr['first_index']}..{fr['last_index']}: no gaps")
         else:
             lines.append("    no sample_index channel: gaps cannot be checked")
+    if info.get("workbench_run"):
+        lines.append(f"  workbench run: {info['workbench_run']}")
     if info["custom_data"]:
         lines.append("  custom_data:")
         for key, value in sorted(info["custom_data"].items()):
