@@ -42,6 +42,7 @@ class Block:
 
     labels: tuple[str, ...]
     data: np.ndarray
+    sample_major: bool = False  # the message's data was sample-major (samples dim first)
 
     def __getitem__(self, label: str) -> np.ndarray:
         try:
@@ -64,22 +65,51 @@ def pack(labels: tuple[str, ...] | list[str], data: np.ndarray) -> tuple[list[tu
     return dims, np.ascontiguousarray(arr).reshape(-1)
 
 
+def _channel_labels(label: str) -> tuple[str, ...] | None:
+    """The channel labels a layout dim's label names, or None if it names none: ``channels:a,b``
+    (this layout), or a bare comma-separated list ``a,b`` (how another writer may say it)."""
+    prefixed = label.startswith(PREFIX)
+    text = label[len(PREFIX):] if prefixed else label
+    if not prefixed and "," not in text:
+        return None
+    labels = tuple(part.strip() for part in text.split(","))
+    return labels if all(labels) else None
+
+
 def unpack(dims: list[tuple[str, int, int]], data: np.ndarray, expected: tuple[str, ...] | None = None,
            where: str = "frame") -> Block:
-    """Check a frame's layout and return its block; ``expected`` labels must all be present."""
+    """Check a frame's layout and return its block; ``expected`` labels must all be present.
+
+    Besides this module's layout (channels dim first, ``channels:`` + labels, then ``samples``)
+    a frame is read as other writers of self-describing blocks may lay it out, where that cannot
+    be misread: labels without the ``channels:`` prefix (two or more, comma-separated), any
+    label on the samples dim, the samples dim first (sample-major data: the strides say which
+    order the data has), or a single channels dim (one sample per message).
+    """
+    arr = np.asarray(data, dtype=np.float64)
+    if len(dims) == 1:
+        lab0, c, s0 = dims[0]
+        labels = _channel_labels(lab0)
+        if labels is None or len(labels) != c or s0 != c:
+            raise FrameError(f"{where}: layout has 1 dim '{lab0[:30]}' ({c},{s0}): expected 2 dims "
+                             "(channels, samples), or 1 channels dim of stride = size")
+        dims = [dims[0], ("samples", 1, 1)]
     if len(dims) != 2:
         raise FrameError(f"{where}: layout has {len(dims)} dims, expected 2 (channels, samples)")
-    (lab0, c, s0), (lab1, n, s1) = dims
-    if not lab0.startswith(PREFIX) or lab1 != "samples":
-        raise FrameError(f"{where}: layout labels '{lab0[:30]}', '{lab1}' are not 'channels:...', 'samples'")
-    labels = tuple(lab0[len(PREFIX):].split(","))
-    if len(labels) != c or s0 != c * n or s1 != n:
-        raise FrameError(f"{where}: layout sizes/strides ({c},{s0}),({n},{s1}) inconsistent with {len(labels)} labels")
-    arr = np.asarray(data, dtype=np.float64)
+    (lab0, c0, s0), (lab1, c1, s1) = dims
+    l0, l1 = _channel_labels(lab0), _channel_labels(lab1)
+    if (l0 is None) == (l1 is None):
+        raise FrameError(f"{where}: layout labels '{lab0[:30]}', '{lab1[:30]}' are not 'channels:...', 'samples'")
+    sample_major = l0 is None
+    labels, c, n = (l1, c1, c0) if sample_major else (l0, c0, c1)
+    if len(labels) != c or s0 != c * n or s1 != (c if sample_major else n):
+        raise FrameError(f"{where}: layout sizes/strides ({c0},{s0}),({c1},{s1}) inconsistent with "
+                         f"{len(labels)} labels")
     if arr.size != c * n:
         raise FrameError(f"{where}: {arr.size} values, layout says {c} x {n}")
     if expected:
         missing = [lab for lab in expected if lab not in labels]
         if missing:
             raise FrameError(f"{where}: missing channels {', '.join(missing)}")
-    return Block(labels, arr.reshape(c, n))
+    block = arr.reshape(n, c).T if sample_major else arr.reshape(c, n)
+    return Block(labels, np.ascontiguousarray(block), sample_major)
