@@ -36,7 +36,7 @@ def _header(t_ns: int):
 
 
 def _write(path, *, topics=("joint_states", "pressure/fluid", "pressure/gas", "current/command"),
-           joints=("strut",), pressure_shift_ns: int = 0, with_velocity: bool = True) -> dict:
+           joints=("strut",), pressure_shift_ns: int = 0, with_velocity: bool = True, empty: str = "") -> dict:
     """The signals as the hw node publishes them, one message per sample; the current command
     comes first just before sample 10 (0.5 A) and steps to 1.5 A just before sample 200."""
     t, x, v, pf, pg, f = _signals()
@@ -59,7 +59,7 @@ def _write(path, *, topics=("joint_states", "pressure/fluid", "pressure/gas", "c
                     effort=np.full(len(joints), f[k]))
                 w.write("/strut/joint_states", r, js)
             for name, val in (("pressure/fluid", pf[k]), ("pressure/gas", pg[k])):
-                if name in topics:
+                if name in topics and name != empty:
                     w.write("/strut/" + name, r, T["sensor_msgs/msg/FluidPressure"](
                         header=_header(s + pressure_shift_ns), fluid_pressure=val + P_ATM_PA, variance=0.0))
     return {"t": t, "x": x, "v": v, "p_fluid": pf, "p_gas": pg, "force": f}
@@ -118,6 +118,7 @@ def test_without_velocity_it_is_estimated(tmp_path):
      "no daq/frames topic, and no pressure/gas topic"),
     ({"topics": ("joint_states", "pressure/fluid", "pressure/gas")}, "no current/command topic"),
     ({"joints": ("left", "right")}, "/strut/joint_states: no joint named 'strut' among left, right"),
+    ({"empty": "pressure/gas"}, "/strut/pressure/gas holds 0 messages"),
 ])
 def test_what_cannot_make_a_run_is_refused_in_one_line(tmp_path, capsys, kwargs, needle):
     path = tmp_path / "bad"

@@ -57,9 +57,7 @@ def find_topics(topics: dict[str, Any], where: str) -> dict[str, str] | None:
 
 
 def _gauge_at(where: str, topic: str, batch: Any, t_ns: np.ndarray) -> np.ndarray:
-    """A FluidPressure topic as gauge Pa at the stamps t_ns (inside its span)."""
-    if len(batch) < 2:
-        raise TopicsError(f"{where}: {topic} holds {len(batch)} messages")
+    """A FluidPressure topic (two or more messages) as gauge Pa at the stamps t_ns (inside its span)."""
     s = batch.stamp_ns
     if np.any(np.diff(s) <= 0):
         raise TopicsError(f"{where}: {topic}: header stamps do not increase")
@@ -89,8 +87,11 @@ def run_from_topics(bag: Any, names: dict[str, str], where: str, name: str, meta
         raise TopicsError(f"{where}: {topic}: the messages carry no position")
     t_ns = js.stamp_ns
     pf_b, pg_b = arrays[names["pressure/fluid"]], arrays[names["pressure/gas"]]
-    lo = max(pf_b.stamp_ns[0], pg_b.stamp_ns[0]) if len(pf_b) and len(pg_b) else t_ns[-1] + 1
-    hi = min(pf_b.stamp_ns[-1], pg_b.stamp_ns[-1]) if len(pf_b) and len(pg_b) else t_ns[0] - 1
+    for role, b in (("pressure/fluid", pf_b), ("pressure/gas", pg_b)):
+        if len(b) < 2:
+            raise TopicsError(f"{where}: {names[role]} holds {len(b)} messages")
+    lo = max(pf_b.stamp_ns[0], pg_b.stamp_ns[0])
+    hi = min(pf_b.stamp_ns[-1], pg_b.stamp_ns[-1])
     keep = (t_ns >= lo) & (t_ns <= hi)
     if keep.sum() < 2:
         raise TopicsError(f"{where}: {names['pressure/fluid']} and {names['pressure/gas']} do not cover "
