@@ -7,6 +7,7 @@ one line on stderr naming the file and the problem, exit status 2, and no output
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -36,32 +37,57 @@ def _set_args(items: Sequence[str] | None) -> dict[str, float]:
     return out
 
 
+def _excitation(path: str):
+    """(run, what its rows are called) of simulate's input: a CSV excitation, or the run a bag
+    holds (as the workbench reads it, displacement as measured), driven by its x and current."""
+    from .io_csv import read_excitation
+
+    if Path(path).suffix.lower() == ".csv":
+        return read_excitation(path), "row"
+    from .workbench.loading import load_source
+
+    runs = load_source(Path(path), denoise_displacement=False)
+    return runs[0], "sample"
+
+
 def cmd_simulate(a: argparse.Namespace) -> int:
     import numpy as np
 
-    from .io_csv import read_excitation, write_columns
+    from .io_csv import write_columns
     from .params import load_parameter_set
     from .strut import StrutModel, outside_stroke, stroke_hint
 
     params = load_parameter_set(a.params, _effects_arg(a.effects), _set_args(a.set))
-    run = read_excitation(a.input)
+    to_bag = not a.out.lower().endswith(".csv")
+    if to_bag and os.path.exists(a.out):
+        raise DataError(f"{a.out}: exists; simulate writes a new bag and never overwrites one")
+    run, row = _excitation(a.input)
     x = run.displacement_m
     i = outside_stroke(x, params)  # beyond it the prediction is NaN: refuse, do not write NaN
     if i is not None:
-        raise DataError(f"{a.input}: row {i + 1}: displacement_m {x[i]:.6g} m is outside the stroke, "
+        raise DataError(f"{a.input}: {row} {i + 1}: displacement_m {x[i]:.6g} m is outside the stroke, "
                         f"0 .. {params['stroke_m']:g} m (stroke_m){stroke_hint(x, i)}")
     model = StrutModel(params, form=a.form, method=a.method)
     pred = model.simulate(run.time_s, run.displacement_m, run.velocity_m_s, run.current_a)
     finite = np.isfinite(pred.p_fluid_pa) & np.isfinite(pred.p_gas_pa) & np.isfinite(pred.force_n)
     if not finite.all():
         i = int(np.flatnonzero(~finite)[0])
-        raise DataError(f"{a.input}: the prediction is not finite from row {i + 1} (t = {run.time_s[i]:.6g} s) "
+        raise DataError(f"{a.input}: the prediction is not finite from {row} {i + 1} (t = {run.time_s[i]:.6g} s) "
                         f"with params {a.params}: nothing written")
-    write_columns(a.out, {
+    columns = {
         "time_s": run.time_s, "displacement_m": run.displacement_m, "current_a": run.current_a,
         "velocity_m_s": run.velocity_m_s, "p_fluid_pa": pred.p_fluid_pa, "p_gas_pa": pred.p_gas_pa,
         "force_n": pred.force_n,
-    })
+    }
+    if to_bag:
+        from .prediction_bag import write_prediction_bag
+
+        write_prediction_bag(a.out, columns, float(run.meta.get("start_time_s", 0.0)), {
+            "generator": "mr-strut simulate", "source": str(a.input), "params": str(a.params),
+            "effects": list(params.effects), "form": a.form, "method": a.method,
+            "parameters": {k: float(v) for k, v in params.values.items()}})
+    else:
+        write_columns(a.out, columns)
     print(f"wrote {a.out}: {run.n} samples, {run.duration_s:.3f} s, params {a.params}, "
           f"effects {','.join(params.effects) or 'none'}")
     return 0
@@ -104,9 +130,10 @@ def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mr-strut", description="MR strut model workbench")
     sub = ap.add_subparsers(dest="command", required=True)
 
-    s = sub.add_parser("simulate", help="drive the model with an excitation CSV")
-    s.add_argument("input", help="CSV with time_s,displacement_m,current_a[,velocity_m_s]")
-    s.add_argument("--out", required=True, help="output CSV")
+    s = sub.add_parser("simulate", help="drive the model with an excitation CSV or a recorded bag")
+    s.add_argument("input", help="CSV with time_s,displacement_m,current_a[,velocity_m_s], or a bag "
+                                 "(its measured displacement and current drive the model)")
+    s.add_argument("--out", required=True, help="output CSV (*.csv), or a new bag directory the workbench reads")
     s.add_argument("--params", default="identified", help="initial | identified | FILE.yaml")
     s.add_argument("--effects", default="", help="comma-separated effect names")
     s.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a parameter (SI)")
