@@ -123,6 +123,33 @@ def test_null_campaign_via_cli_gives_empty_missing(tmp_path):
         assert c["significant"] is False
 
 
+def test_an_effect_the_data_cannot_show_is_reported_untestable(tmp_path, capsys):
+    """Without a force channel seal friction (force only) cannot be told absent: its candidate
+    says testable False and why, the printout says so, and the rest is diagnosed as usual."""
+    from mr_strut_model.cli import main
+    from mr_strut_model.io_csv import write_columns
+
+    keep = ("quasi_steady_v0.1_i0", "quasi_steady_v0.1_i1", "quasi_steady_v0.4_i0")
+    runs = [r for r in campaign() if r.name in keep]
+    assert len(runs) == 3
+    _truth, runs = measured([], seed=23, runs=runs)
+    for j, r in enumerate(runs):
+        write_columns(tmp_path / f"run_{j}.csv", {
+            "time_s": r.time_s, "displacement_m": r.displacement_m, "current_a": r.current_a,
+            "p_fluid_pa": r.p_fluid_pa, "p_gas_pa": r.p_gas_pa})
+    out = tmp_path / "diag.json"
+    assert main(["diagnose", str(tmp_path), "--json", str(out), "--quiet"]) == 0
+    text = capsys.readouterr().out
+    res = json.loads(out.read_text())
+    assert res["verdict"]["missing"] == [] and set(res["verdict"]) == {"missing", "ambiguous"}
+    sf = candidate(res, "seal_friction")
+    assert sf["testable"] is False and "needs force_n in every run" in sf["untestable_reason"]
+    assert res["untestable"] == [{"effect": "seal_friction", "reason": sf["untestable_reason"]}]
+    assert all(c["testable"] for c in res["candidates"] if c["effect"] != "seal_friction")
+    assert "untestable: seal_friction: shows only in force" in text
+    assert any(line.startswith("seal_friction") and " n/a " in line for line in text.splitlines())
+
+
 def test_bad_path_exit_2(tmp_path, capsys):
     from mr_strut_model.cli import main
 

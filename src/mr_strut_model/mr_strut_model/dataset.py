@@ -18,6 +18,7 @@ from .gaps import contiguous_slices
 
 TEST_KINDS = ("stationary", "quasi_steady", "step_velocity", "sinusoid", "half_sine", "current_step")
 CHANNELS = ("p_fluid", "p_gas", "force")
+COLUMNS = {"p_fluid": "p_fluid_pa", "p_gas": "p_gas_pa", "force": "force_n"}  # channel -> CSV column / label
 
 
 @dataclass

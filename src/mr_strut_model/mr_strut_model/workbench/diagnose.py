@@ -53,7 +53,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats
 
-from ..dataset import CHANNELS, TestRun
+from ..dataset import CHANNELS, COLUMNS, TestRun
 from ..effects import all_effects, get_effect
 from ..params import ParameterSet, all_declarations, load_parameter_set
 from . import sensitivity as S
@@ -552,10 +552,19 @@ class Diagnoser:
         self.final = model
         level = self.level
         out_c = []
+        untestable = []
         for e in self.effects:
             if e in cands:
                 j = cands[e].to_json()
                 j["p_threshold"] = level
+                # an effect that shows only in channels the data lack cannot be told absent: say so
+                # rather than let "not significant" read as evidence (seal friction without force_n)
+                shows = get_effect(e).channels
+                j["testable"] = any(ch in camp.channels for ch in shows)
+                if not j["testable"]:
+                    j["untestable_reason"] = (f"shows only in {', '.join(shows)}, which the campaign lacks "
+                                              f"(needs {', '.join(COLUMNS[ch] for ch in shows)} in every run)")
+                    untestable.append({"effect": e, "reason": j["untestable_reason"]})
                 out_c.append(j)
         # effects in the order added first, then by evidence
         order_key = {e: i for i, e in enumerate(missing)}
@@ -563,7 +572,8 @@ class Diagnoser:
                                   c["p_value"] if c["p_value"] is not None else 1.0))
         return {
             "candidates": out_c,
-            "verdict": {"missing": missing, "ambiguous": ambiguous},
+            "verdict": {"missing": missing, "ambiguous": ambiguous},  # DESIGN.md's keys, exactly
+            "untestable": untestable,
             "final_parameters": {k: float(v) for k, v in model.params.values.items()
                                  if k in self.free_of(model.params)},
             "ladder": ladder,
@@ -725,12 +735,15 @@ def format_result(res: dict) -> str:
         dbic = f"{c['delta_bic']:.4g}" if c["delta_bic"] is not None else "-"
         p = f"{c['p_value']:.2g}" if c["p_value"] is not None else "-"
         share = f"{c['systematic_share']:.2f}" if c.get("systematic_share") is not None else "-"
-        lines.append(f"{c['effect']:<20} {'yes' if c['significant'] else 'no':<6} {p:<10} {dbic:<9} {share:<6} "
+        sig = "n/a" if c.get("testable") is False else ("yes" if c["significant"] else "no")
+        lines.append(f"{c['effect']:<20} {sig:<6} {p:<10} {dbic:<9} {share:<6} "
                      f"{pair('p_fluid')}  {pair('p_gas')}  {pair('force')}")
     v = res["verdict"]
     lines.append("missing: " + (", ".join(v["missing"]) if v["missing"] else "none"))
     for g in v["ambiguous"]:
         lines.append(f"ambiguous: {' / '.join(g['effects'])}: {g['separating_test']}")
+    for u in res.get("untestable", []):
+        lines.append(f"untestable: {u['effect']}: {u['reason']}")
     return "\n".join(lines)
 
 
