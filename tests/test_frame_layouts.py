@@ -62,22 +62,40 @@ def test_layouts_that_could_be_misread_are_refused(dims, needle):
     assert needle in str(exc.value) and "bag /strut/daq/frames" in str(exc.value) and "\n" not in str(exc.value)
 
 
-def _bag(path, sample_major: bool, n_frames: int = 40) -> None:
+def _bag(path, sample_major: bool, n_frames: int = 40, offset: int = 0) -> None:
+    """Frames of _block; ``offset`` values of padding before each block (layout.data_offset)."""
     with BagWriter(path, {"test_kind": "sinusoid"}) as w:
         w.add_topic("/strut/daq/frames", FLOAT64_MULTIARRAY)
         for k in range(n_frames):
             blk = _block(k)
             name = "sample-major" if sample_major else "this layout"
             dims, flat = _variants(blk)[name]
+            flat = np.concatenate([np.full(offset, -1.0e30), flat])
             w.write("/strut/daq/frames", 1_767_225_600_000_000_000 + k * 1_000_000,
-                    encode_float64_multiarray(dims, flat))
+                    encode_float64_multiarray(dims, flat, data_offset=offset))
 
 
-def test_a_bag_of_sample_major_frames_gives_the_same_run(tmp_path):
+@pytest.mark.parametrize("sample_major, offset", [(True, 0), (False, 3), (True, 2)])
+def test_bags_of_other_layouts_give_the_same_run(tmp_path, sample_major, offset):
     _bag(tmp_path / "cm", sample_major=False)
-    _bag(tmp_path / "sm", sample_major=True)
+    _bag(tmp_path / "other", sample_major=sample_major, offset=offset)
     (a,) = load_runs([str(tmp_path / "cm")], raw_displacement=True)
-    (b,) = load_runs([str(tmp_path / "sm")], raw_displacement=True)
+    (b,) = load_runs([str(tmp_path / "other")], raw_displacement=True)
     assert a.time_s.size == 40 * N
     for ch in ("time_s", "displacement_m", "velocity_m_s", "current_a", "p_fluid_pa", "p_gas_pa", "force_n"):
         np.testing.assert_array_equal(getattr(b, ch), getattr(a, ch), err_msg=ch)
+
+
+def test_a_live_frame_with_a_data_offset_is_read_after_it():
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+    from mr_strut_model.observer_node import block_msg, msg_data, msg_dims
+
+    blk = _block()
+    msg = block_msg(LABELS, blk)
+    padded = Float64MultiArray()
+    padded.layout.dim = [MultiArrayDimension(label=d.label, size=d.size, stride=d.stride) for d in msg.layout.dim]
+    padded.layout.data_offset = 2
+    padded.data = [7.0, 7.0] + list(msg.data)
+    got = frames.unpack(msg_dims(padded), msg_data(padded), LABELS)
+    np.testing.assert_array_equal(got.data, blk)

@@ -1504,14 +1504,14 @@ def frame_series(batch: MultiArrayBatch, expected: Sequence[str] | None = None,
     """Label a :class:`MultiArrayBatch` of frames with :func:`.frames.unpack`'s layout rules."""
     if len(batch) == 0:
         return FrameSeries(batch.timestamps_ns, (), 0, np.empty((0, 0)))
-    if batch.data_offset != 0:
-        raise BagError(f"{where}: frame layout has data_offset {batch.data_offset}, expected 0")
+    off = batch.data_offset  # values before the block (MultiArrayLayout.data_offset): skipped
     try:
-        block = frames_layout.unpack([tuple(d) for d in batch.dims], batch.data[0],
+        block = frames_layout.unpack([tuple(d) for d in batch.dims], batch.data[0, off:],
                                      tuple(expected) if expected else None, where=where)
     except frames_layout.FrameError as exc:
         raise BagError(str(exc)) from None
     c, n = block.data.shape
+    batch = MultiArrayBatch(batch.timestamps_ns, batch.dims, 0, batch.data[:, off:])
     if block.sample_major:
         data = batch.data.reshape(len(batch), n, c).transpose(2, 0, 1).reshape(c, len(batch) * n)
     else:

@@ -53,8 +53,10 @@ def msg_dims(msg: Float64MultiArray) -> list[tuple[str, int, int]]:
 
 
 def msg_data(msg: Float64MultiArray) -> np.ndarray:
+    """The message's values after its layout's data_offset (the block itself)."""
     d = msg.data
-    return np.frombuffer(d, dtype=np.float64) if isinstance(d, array.array) else np.asarray(d, dtype=np.float64)
+    arr = np.frombuffer(d, dtype=np.float64) if isinstance(d, array.array) else np.asarray(d, dtype=np.float64)
+    return arr[int(msg.layout.data_offset):]
 
 
 def block_msg(labels: Sequence[str], block: np.ndarray) -> Float64MultiArray:
