@@ -80,3 +80,17 @@ def test_what_is_still_refused(tmp_path, capsys, text, needle):
     assert needle in str(exc.value) and str(path) in str(exc.value) and "\n" not in str(exc.value)
     assert main(["inspect", str(path)]) == 2
     assert needle in capsys.readouterr().err
+
+
+def test_inspect_says_whether_the_workbench_takes_the_run(tmp_path, capsys):
+    good = tmp_path / "good.csv"
+    good.write_text(VARIANTS["documented"], newline="")
+    in_mpa = tmp_path / "mpa.csv"  # readable, but the pressures are in MPa: inspect shows it, validate refuses
+    in_mpa.write_text("\n".join([",".join(HEADER)] + [f"{k * 1e-4},0.01,1.0,2.0,1.5,100.0" for k in range(50)])
+                      + "\n", newline="")
+    assert main(["inspect", str(good), str(in_mpa)]) == 0
+    out = capsys.readouterr().out
+    assert out.count("workbench run: usable") == 1
+    assert "workbench run: refused: column p_fluid_pa peaks at 2: looks like MPa or bar, expected gauge Pa" in out
+    assert main(["validate", str(in_mpa)]) == 2
+    assert "column p_fluid_pa peaks at 2: looks like MPa or bar" in capsys.readouterr().err

@@ -120,6 +120,7 @@ def inspect_csv(path: str | os.PathLike[str]) -> dict[str, Any]:
         "missing_samples": missing,
         "largest_gap_s": float(dt[gaps].max()) if gaps.size else None,
         "first_gap_at_s": float(t[gaps[0]]) if gaps.size else None,
+        "workbench_run": _workbench_check(p) or "usable",
     }
 
 
@@ -175,6 +176,9 @@ def inspect_bag(path: str | os.PathLike[str]) -> dict[str, Any]:
                 frames.append(rep)
         topics = []
         run_from = _workbench_run(bag.topics, str(bag.path))
+        if run_from.startswith("from "):
+            refused = _workbench_check(Path(path))
+            run_from += f"; {refused}" if refused else ""
         for t in bag.topics.values():
             span = (last[t.name] - first[t.name]) if t.name in first else 0
             topics.append({
@@ -193,6 +197,18 @@ def inspect_bag(path: str | os.PathLike[str]) -> dict[str, Any]:
             "duration_s": bag.duration_s, "custom_data": dict(bag.custom_data), "topics": topics,
             "frames": frames, "workbench_run": run_from, "notes": list(bag.notes),
         }
+
+
+def _workbench_check(path: Path) -> str:
+    """What ``validate`` / ``diagnose`` would make of this file's run: "" if they take it, else
+    "refused: <why>" (the loader's own one-line reason, without the path)."""
+    from .workbench.loading import WorkbenchError, load_source  # (loading imports much of the package)
+
+    try:
+        load_source(path, denoise_displacement=False)
+    except (WorkbenchError, DataError) as exc:  # BagError is a DataError
+        return "refused: " + str(exc).removeprefix(f"{path}: ")
+    return ""
 
 
 def _workbench_run(topics: dict[str, Any], where: str) -> str:
@@ -248,6 +264,8 @@ def format_inspection(info: dict[str, Any]) -> str:
                          f"largest {info['largest_gap_s']:.6g} s, first at t = {info['first_gap_at_s']:.6g} s)")
         else:
             lines.append("  gaps in time: none")
+        if info.get("workbench_run"):
+            lines.append(f"  workbench run: {info['workbench_run']}")
         return "\n".join(lines)
     if kind != "bag":
         return str(info)
