@@ -91,7 +91,7 @@ def test_a_recording_of_several_tests_is_cut_at_the_rests(measured):
 
 
 @pytest.mark.parametrize("case", ["missing_column", "nan", "inf", "time", "mpa", "bar", "mm", "flipped", "ma", "kn",
-                                  "stroke", "bag_file", "bag_dir", "empty_dir"])
+                                  "tension", "stroke", "bag_file", "bag_dir", "empty_dir"])
 def test_bad_input_exits_2_with_one_line_and_no_json(tmp_path, capsys, measured, case):
     r = measured[1]
     src = tmp_path / "in"
@@ -123,6 +123,8 @@ def test_bad_input_exits_2_with_one_line_and_no_json(tmp_path, capsys, measured,
         cols["current_a"] = (cols["current_a"] + 1.0) * 1e3  # a 1 A run logged in mA
     elif case == "kn":
         cols["force_n"] = r.force_n / 1e3
+    elif case == "tension":  # a tension-positive load cell
+        cols["force_n"] = -r.force_n
     if case in ("bag_file", "bag_dir", "empty_dir"):
         bad = src / "broken.mcap"
         if case == "bag_file":
@@ -146,10 +148,29 @@ def test_bad_input_exits_2_with_one_line_and_no_json(tmp_path, capsys, measured,
     assert not out.parent.exists() or not any(out.parent.iterdir())
     want = {"missing_column": "p_gas_pa", "nan": "not finite", "inf": "not finite", "time": "does not increase",
             "mpa": "MPa", "bar": "looks like", "mm": "looks like mm", "flipped": "never positive",
-            "ma": "looks like mA", "kn": "looks like kN", "stroke": "outside the rig's stroke 0 .. 0.06 m",
+            "ma": "looks like mA", "kn": "looks like kN", "tension": "force_n has the opposite sign of Eq 1",
+            "stroke": "outside the rig's stroke 0 .. 0.06 m",
             "bag_file": "", "bag_dir": "",
             "empty_dir": "no bags or CSV"}[case]
     assert want in err, err
+
+
+def test_fast_extension_with_mostly_negative_force_is_not_taken_for_a_flipped_load_cell(tmp_path):
+    """At 0.4 m/s extension and 2 A chamber 2 falls ~1.8 MPa below the gas and the true force is
+    negative most of the run: the sign check compares with Eq 1, not with zero."""
+    from mr_strut_model.strut import StrutModel
+
+    fs = 10_000.0
+    t = np.arange(int(0.1 * fs)) / fs
+    v = np.where(t < 0.02, -0.4 * t / 0.02, -0.4)
+    x = 0.055 + np.concatenate([[0.0], np.cumsum(0.5 * (v[1:] + v[:-1]) / fs)])
+    pr = StrutModel(load_parameter_set("identified")).simulate(t, x, v, np.full_like(t, 2.0))
+    assert np.median(pr.force_n) < -1000.0
+    path = tmp_path / "extension.csv"
+    write_columns(path, {"time_s": t, "displacement_m": x, "current_a": np.full_like(t, 2.0),
+                         "p_fluid_pa": pr.p_fluid_pa, "p_gas_pa": pr.p_gas_pa, "force_n": pr.force_n})
+    (run,) = load_campaign([str(path)])
+    np.testing.assert_array_equal(run.force_n, pr.force_n)
 
 
 def _bag(path, run, custom):

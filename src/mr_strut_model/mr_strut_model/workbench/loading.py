@@ -22,6 +22,7 @@ from __future__ import annotations
 import ast
 import json
 from collections.abc import Iterable, Sequence
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +31,7 @@ import numpy as np
 from ..dataset import TEST_KINDS, TestRun, estimate_velocity
 from ..displacement import denoise
 from ..io_csv import MIN_PLAUSIBLE_PEAK_PA, DataError, read_run
-from ..params import ParameterSet
+from ..params import ParameterSet, load_parameter_set
 from ..strut import outside_stroke, stroke_hint
 from . import standard_topics
 from .segment import segment_run
@@ -72,6 +73,13 @@ def _find(path: Path) -> list[Path]:
     return found
 
 
+@lru_cache(maxsize=1)
+def _rig_areas_m2() -> tuple[float, float]:
+    """(a2i, a1o) [m^2] of the reference rig (config/rig.yaml, never refitted)."""
+    ps = load_parameter_set("identified")
+    return float(ps["a2i_m2"]), float(ps["a1o_m2"])
+
+
 def check_run(run: TestRun, where: str) -> None:
     """Refuse a run the workbench cannot use (one-line WorkbenchError naming ``where``)."""
     if run.n < 10:
@@ -110,6 +118,16 @@ def check_run(run: TestRun, where: str) -> None:
         if f_peak < MIN_PLAUSIBLE_FORCE_N:
             raise WorkbenchError(f"{where}: force_n peaks at {f_peak:g}: looks like kN, expected N "
                                  "(no load cell: leave the column out)")
+        # Eq 1 from the measured pressures, F1 = (P2 - P1) a2i + P1 a1o (gauge): a load cell that
+        # reads it with the opposite sign (slope of F on F1 below -1/2; friction, inertia or an
+        # area error cannot turn +1 into that) is tension-positive.  Fast extension can make
+        # both negative, so the sign of F alone would not do.
+        a2i, a1o = _rig_areas_m2()
+        f1 = (run.p_fluid_pa - run.p_gas_pa) * a2i + run.p_gas_pa * a1o
+        den = float(f1 @ f1)
+        if den > 0.0 and float(run.force_n @ f1) < -0.5 * den:
+            raise WorkbenchError(f"{where}: force_n has the opposite sign of Eq 1's force from the measured "
+                                 "pressures: expected compression-positive (flip its sign)")
     x_lo, x_hi = float(np.min(run.displacement_m)), float(np.max(run.displacement_m))
     if x_lo < -1e-3 and x_hi < 0.2 * -x_lo:
         # a stroke that goes (but for noise or an offset) only below full extension is an
