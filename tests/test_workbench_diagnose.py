@@ -294,3 +294,43 @@ def test_refit_reaches_a_leak_eight_times_its_probe():
     assert base.ssr > 10 * truth_cost            # the baseline cannot explain the leak
     assert fit.ssr < 1.3 * truth_cost, (fit.ssr, truth_cost)
     assert fit.params.values["g_leak_m3_s_pa"] == pytest.approx(4.0e-11, rel=0.05)
+
+
+def test_refit_reaches_a_large_gas_transducer_offset():
+    """60 kPa on the gas channel alone (its parameter's fit scale is 2 kPa, 1e-3 of its range):
+    with the offsets declared linear the refit takes their Gauss-Newton step in full and reaches
+    the truth in its 16 simulations; under the trust region it had reached 7 kPa, and the
+    diagnosis named nothing (stranger-style seed 1313)."""
+    hidden = {"sensor_offset": {"offset_fluid_pa": 0.0, "offset_gas_pa": 60.0e3}}
+    truth, runs = measured(["sensor_offset"], hidden, seed=19)
+    d = D.Diagnoser(runs, load_parameter_set("identified"), effects=["sensor_offset"])
+    try:
+        yt = d.ev.output(truth)
+        r = (d.camp.y - yt)[d.train]
+        truth_cost = float(r @ r)
+        base = S.lm_fit(d.ev, d.start, S.BASE_FREE, mask=d.train, max_nfev=40)
+        x = S.jacobian(d.ev, base.params, S.BASE_FREE, base.yhat)
+        sigs = S.effect_signatures(d.ev, base.params, ["sensor_offset"], base.yhat)
+        fit = d._refits(base.params, S.BASE_FREE, x, sigs, ["sensor_offset"], base.yhat)["sensor_offset"]
+    finally:
+        d.ev.close()
+    assert base.ssr > 10 * truth_cost
+    assert fit.nfev <= d.refit_nfev
+    assert fit.ssr < 1.3 * truth_cost, (fit.ssr, truth_cost)
+    assert fit.params.values["offset_gas_pa"] == pytest.approx(60.0e3, rel=0.05)
+    assert abs(fit.params.values["offset_fluid_pa"]) < 3.0e3
+
+
+@pytest.mark.parametrize("fluid_pa, gas_pa, noted", [(101.1e3, 101.3e3, True), (101.1e3, 0.0, False),
+                                                      (60e3, 60e3, False)])
+def test_offsets_of_one_atmosphere_are_noted_as_absolute_pressures(fluid_pa, gas_pa, noted):
+    ps = load_parameter_set("identified").with_effects(["sensor_offset"])
+    ps.set("offset_fluid_pa", fluid_pa)
+    ps.set("offset_gas_pa", gas_pa)
+    notes = D._notes(["sensor_offset"], ps)
+    assert bool(notes) is noted
+    if noted:
+        assert "look absolute, logged as gauge" in notes[0]
+        assert "note: " + notes[0] in D.format_result({"candidates": [], "verdict": {"missing": ["sensor_offset"],
+                                                       "ambiguous": []}, "notes": notes})
+    assert D._notes([], ps) == []

@@ -41,6 +41,9 @@ class Parameter:
     upper: float
     provenance: str
     doc: str = ""
+    # the outputs are linear in it (an additive offset): a refit takes its Gauss-Newton step in
+    # full, with no trust region, so its size does not limit how far one step goes
+    linear: bool = False
 
     def check(self, value: Any, source: str = "") -> float:
         where = f"{source}: " if source else ""

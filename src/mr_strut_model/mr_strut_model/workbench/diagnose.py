@@ -574,6 +574,7 @@ class Diagnoser:
             "candidates": out_c,
             "verdict": {"missing": missing, "ambiguous": ambiguous},  # DESIGN.md's keys, exactly
             "untestable": untestable,
+            "notes": _notes(missing, model.params),
             "final_parameters": {k: float(v) for k, v in model.params.values.items()
                                  if k in self.free_of(model.params)},
             "ladder": ladder,
@@ -721,6 +722,19 @@ def diagnose(runs: Sequence[TestRun], start: ParameterSet | None = None,
     return d.run()
 
 
+def _notes(missing: Sequence[str], ps: ParameterSet) -> list[str]:
+    """What the named effects' fitted values suggest about the data themselves."""
+    notes = []
+    if "sensor_offset" in missing:
+        off = (ps.values["offset_fluid_pa"], ps.values["offset_gas_pa"])
+        atm = ps.values["p_atm_pa"]
+        if all(abs(v - atm) < 0.1 * atm for v in off):
+            notes.append(f"both transducer offsets are about one atmosphere ({off[0] / 1e3:.1f} and "
+                         f"{off[1] / 1e3:.1f} kPa): the pressures look absolute, logged as gauge "
+                         "(the documented columns are gauge Pa)")
+    return notes
+
+
 # --- CLI ---------------------------------------------------------------------------------------------
 def format_result(res: dict) -> str:
     lines = ["effect               signif  p-value    dBIC      share  "
@@ -744,6 +758,8 @@ def format_result(res: dict) -> str:
         lines.append(f"ambiguous: {' / '.join(g['effects'])}: {g['separating_test']}")
     for u in res.get("untestable", []):
         lines.append(f"untestable: {u['effect']}: {u['reason']}")
+    for note in res.get("notes", []):
+        lines.append(f"note: {note}")
     return "\n".join(lines)
 
 

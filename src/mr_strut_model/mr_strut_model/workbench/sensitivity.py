@@ -487,6 +487,8 @@ def lm_fit(ev: Evaluator, ps: ParameterSet, free: Sequence[str], y0: np.ndarray 
     # probe): its trust region grows with its distance from its origin (0, or an effect's neutral
     # value), so a long way is travelled geometrically (x1.4 per step) rather than 0.3 scales a step
     u_origin = np.array([_origin(n, ps) for n in free]) / scales
+    # ... except parameters the outputs are linear in (offsets): their Gauss-Newton step is exact
+    linear = np.array([decls[n].linear for n in free], dtype=bool)
     r = (y - yhat)[m]
     ssr = float(r @ r)
     history = [ssr]
@@ -502,7 +504,7 @@ def lm_fit(ev: Evaluator, ps: ParameterSet, free: Sequence[str], y0: np.ndarray 
         g = jm.T @ r
         d = np.diag(jtj).copy()
         d[d <= 0] = 1.0
-        bound = np.maximum(max_step_u, 0.4 * np.abs(u - u_origin))
+        bound = np.where(linear, np.inf, np.maximum(max_step_u, 0.4 * np.abs(u - u_origin)))
         step = bounded_step(jtj + lam * np.diag(d), g, bound)
         u_new = np.clip(u + step, lo, hi)
         step = u_new - u
