@@ -272,24 +272,31 @@ def test_bounded_step_holds_the_far_parameter_and_resolves_the_others():
     assert S.bounded_step(a, g, np.array([20.0, 20.0])) == pytest.approx(want)
 
 
+def _refit_after_baseline(effect: str, magnitudes: dict, seed: int):
+    """A campaign with ``effect`` hidden, the baseline fit from `identified` and the round-1
+    refits with the effect (and without, key D.NULL): (truth's cost, baseline fit, refits, the
+    refit budget)."""
+    truth, runs = measured([effect], {effect: magnitudes}, seed=seed)
+    d = D.Diagnoser(runs, load_parameter_set("identified"), effects=[effect])
+    try:
+        yt = d.ev.output(truth)
+        r = (d.camp.y - yt)[d.train]
+        base = S.lm_fit(d.ev, d.start, S.BASE_FREE, mask=d.train, max_nfev=40)
+        x = S.jacobian(d.ev, base.params, S.BASE_FREE, base.yhat)
+        sigs = S.effect_signatures(d.ev, base.params, [effect], base.yhat)
+        fits = d._refits(base.params, S.BASE_FREE, x, sigs, [effect], base.yhat)
+    finally:
+        d.ev.close()
+    return float(r @ r), base, fits, d.refit_nfev
+
+
 def test_refit_reaches_a_leak_eight_times_its_probe():
     """A hidden leak 8x the signature's probe, a baseline fit that hid it in a 4x-short lag and a
     low yield stress: 16 simulations of the refit must reach the truth's cost and conductance
     (before the geometric trust region they crawled to a third of it, and rivals won)."""
-    truth, runs = measured(["bypass_leakage"], {"bypass_leakage": {"g_leak_m3_s_pa": 4.0e-11}}, seed=16)
-    d = D.Diagnoser(runs, load_parameter_set("identified"), effects=["bypass_leakage"])
-    try:
-        yt = d.ev.output(truth)
-        r = (d.camp.y - yt)[d.train]
-        truth_cost = float(r @ r)
-        base = S.lm_fit(d.ev, d.start, S.BASE_FREE, mask=d.train, max_nfev=40)
-        x = S.jacobian(d.ev, base.params, S.BASE_FREE, base.yhat)
-        sigs = S.effect_signatures(d.ev, base.params, ["bypass_leakage"], base.yhat)
-        fits = d._refits(base.params, S.BASE_FREE, x, sigs, ["bypass_leakage"], base.yhat)
-        fit = fits["bypass_leakage"]
-    finally:
-        d.ev.close()
-    assert fit.nfev <= d.refit_nfev
+    truth_cost, base, fits, budget = _refit_after_baseline("bypass_leakage", {"g_leak_m3_s_pa": 4.0e-11}, 16)
+    fit = fits["bypass_leakage"]
+    assert fit.nfev <= budget
     assert fits[D.NULL].ssr > 10 * truth_cost    # refitted without the effect: still far off
     assert base.ssr > 10 * truth_cost            # the baseline cannot explain the leak
     assert fit.ssr < 1.3 * truth_cost, (fit.ssr, truth_cost)
@@ -301,21 +308,11 @@ def test_refit_reaches_a_large_gas_transducer_offset():
     with the offsets declared linear the refit takes their Gauss-Newton step in full and reaches
     the truth in its 16 simulations; under the trust region it had reached 7 kPa, and the
     diagnosis named nothing (stranger-style seed 1313)."""
-    hidden = {"sensor_offset": {"offset_fluid_pa": 0.0, "offset_gas_pa": 60.0e3}}
-    truth, runs = measured(["sensor_offset"], hidden, seed=19)
-    d = D.Diagnoser(runs, load_parameter_set("identified"), effects=["sensor_offset"])
-    try:
-        yt = d.ev.output(truth)
-        r = (d.camp.y - yt)[d.train]
-        truth_cost = float(r @ r)
-        base = S.lm_fit(d.ev, d.start, S.BASE_FREE, mask=d.train, max_nfev=40)
-        x = S.jacobian(d.ev, base.params, S.BASE_FREE, base.yhat)
-        sigs = S.effect_signatures(d.ev, base.params, ["sensor_offset"], base.yhat)
-        fit = d._refits(base.params, S.BASE_FREE, x, sigs, ["sensor_offset"], base.yhat)["sensor_offset"]
-    finally:
-        d.ev.close()
+    truth_cost, base, fits, budget = _refit_after_baseline(
+        "sensor_offset", {"offset_fluid_pa": 0.0, "offset_gas_pa": 60.0e3}, 19)
+    fit = fits["sensor_offset"]
     assert base.ssr > 10 * truth_cost
-    assert fit.nfev <= d.refit_nfev
+    assert fit.nfev <= budget
     assert fit.ssr < 1.3 * truth_cost, (fit.ssr, truth_cost)
     assert fit.params.values["offset_gas_pa"] == pytest.approx(60.0e3, rel=0.05)
     assert abs(fit.params.values["offset_fluid_pa"]) < 3.0e3
