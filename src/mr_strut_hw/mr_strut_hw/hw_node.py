@@ -38,6 +38,7 @@ from mr_strut_model.frames import DAQ_CHANNELS, pack
 from mr_strut_model.io_csv import DataError
 from mr_strut_model.observer_node import apply_rt_priority, freeze_startup_heap, gc_health
 from mr_strut_model.observer_node import run_node as _run_node
+from mr_strut_model.workbench.standard_topics import P_ATM_PA  # FluidPressure is absolute: gauge + this
 
 from .acquisition import CH, CURRENT_SOURCES, Acquisition
 from .backends import BACKENDS, make_backend
@@ -49,7 +50,6 @@ from .safety import Fault, SafetyLimits, SafetySupervisor
 
 NODE_NAME = "mr_strut_hw"
 NAMESPACE = "/strut"
-P_ATM_PA = 101325.0  # FluidPressure is absolute: gauge + atmosphere (physics.md section 2)
 # DESIGN.md: daq/frames reliable.  Keep-last with 10 s of frames: a reliable subscriber that falls
 # behind (a recorder on a loaded PC) still gets every frame, and the publisher never blocks.
 FRAMES_QOS = QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE)

@@ -1511,11 +1511,11 @@ def frame_series(batch: MultiArrayBatch, expected: Sequence[str] | None = None,
     except frames_layout.FrameError as exc:
         raise BagError(str(exc)) from None
     c, n = block.data.shape
-    batch = MultiArrayBatch(batch.timestamps_ns, batch.dims, 0, batch.data[:, off:])
+    vals = batch.data[:, off:]
     if block.sample_major:
-        data = batch.data.reshape(len(batch), n, c).transpose(2, 0, 1).reshape(c, len(batch) * n)
+        data = vals.reshape(len(batch), n, c).transpose(2, 0, 1).reshape(c, len(batch) * n)
     else:
-        data = batch.data.reshape(len(batch), c, n).transpose(1, 0, 2).reshape(c, len(batch) * n)
+        data = vals.reshape(len(batch), c, n).transpose(1, 0, 2).reshape(c, len(batch) * n)
     return FrameSeries(batch.timestamps_ns, block.labels, n, data)
 
 

@@ -7,7 +7,6 @@ one line on stderr naming the file and the problem, exit status 2, and no output
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -59,8 +58,10 @@ def cmd_simulate(a: argparse.Namespace) -> int:
 
     params = load_parameter_set(a.params, _effects_arg(a.effects), _set_args(a.set))
     to_bag = not a.out.lower().endswith(".csv")
-    if to_bag and os.path.exists(a.out):
-        raise DataError(f"{a.out}: exists; simulate writes a new bag and never overwrites one")
+    if to_bag:
+        from .prediction_bag import refuse_existing
+
+        refuse_existing(a.out)  # before the simulation, not after it
     run, row = _excitation(a.input)
     x = run.displacement_m
     i = outside_stroke(x, params)  # beyond it the prediction is NaN: refuse, do not write NaN

@@ -36,7 +36,7 @@ from .bagio import (
 )
 from .gaps import GAP_FACTOR  # an interval over this many median intervals is a gap in time
 from .io_csv import MEASURED_REQUIRED, OPTIONAL, DataError, read_columns, read_header
-from .workbench.standard_topics import TopicsError, find_topics
+from .workbench.standard_topics import TopicsError, find_topics, frames_topics
 
 __all__ = ["DataError", "BagError", "inspect_path", "inspect_bag", "inspect_csv", "format_inspection",
            "GAP_FACTOR"]
@@ -213,7 +213,7 @@ def _workbench_check(path: Path) -> str:
 
 def _workbench_run(topics: dict[str, Any], where: str) -> str:
     """Where the workbench takes this bag's run from (``workbench.loading.bagio_runs``), or why it cannot."""
-    frames = sorted(t for t in topics if t.rstrip("/").endswith("daq/frames"))
+    frames = frames_topics(topics)
     if frames:
         return f"from {frames[0]}"
     try:

@@ -28,6 +28,12 @@ CHANNELS = ("time_s", "sample_index", "displacement_m", "velocity_m_s", "current
 TOPIC = "/strut/daq/frames"
 
 
+def refuse_existing(path: str | os.PathLike[str]) -> None:
+    """Raise DataError if the output bag ``path`` exists (simulate never overwrites a bag)."""
+    if Path(path).exists():
+        raise DataError(f"{path}: exists; simulate writes a new bag and never overwrites one")
+
+
 def write_prediction_bag(path: str | os.PathLike[str], columns: dict[str, np.ndarray], start_time_s: float,
                          custom_data: dict[str, object]) -> None:
     """Write ``columns`` (``CHANNELS`` but ``sample_index``, equal lengths; time relative [s]) as a bag.
@@ -35,8 +41,7 @@ def write_prediction_bag(path: str | os.PathLike[str], columns: dict[str, np.nda
     ``start_time_s`` [s since the epoch] makes the frames' absolute time (and receive stamps).
     """
     target = Path(path)
-    if target.exists():
-        raise DataError(f"{target}: exists; simulate writes a new bag and never overwrites one")
+    refuse_existing(target)
     n = int(np.asarray(columns["time_s"]).size)
     block = np.vstack([np.asarray(columns["time_s"], float) + start_time_s, np.arange(n, dtype=float)]
                       + [np.asarray(columns[c], float) for c in CHANNELS[2:]])

@@ -205,7 +205,7 @@ def _custom_value(text: str) -> object:
 def bagio_runs(bagio: Any, path: Path) -> list[TestRun]:
     """The run a bag holds: its ``daq/frames`` blocks as one run, custom_data as metadata."""
     with bagio.read_bag(path) as bag:
-        topics = [t for t in bag.topics if t.rstrip("/").endswith("daq/frames")]
+        topics = standard_topics.frames_topics(bag.topics)
         custom = dict(bag.custom_data or {})
         if not topics:
             meta = {k: _custom_value(v) for k, v in custom.items()}

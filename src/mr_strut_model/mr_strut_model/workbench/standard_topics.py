@@ -39,6 +39,11 @@ class TopicsError(ValueError):
     """The bag's standard topics cannot make a run; one line naming the bag and the topic."""
 
 
+def frames_topics(topics: dict[str, Any]) -> list[str]:
+    """The bag's ``daq/frames`` topics (any namespace), sorted: the workbench's first choice."""
+    return sorted(t for t in topics if t.rstrip("/").endswith("daq/frames"))
+
+
 def find_topics(topics: dict[str, Any], where: str) -> dict[str, str] | None:
     """{role: topic name} for ROLES (a topic plays a role when its name ends with it), None when
     the bag has none of them; refuses a bag that has some but not all, or one role twice."""
