@@ -10,3 +10,7 @@ for pkg in ("mr_strut_model", "mr_strut_hw", "mr_strut_controller"):
     if p not in sys.path:
         sys.path.insert(0, p)
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+
+
+def pytest_configure(config):
+    config.addinivalue_line("markers", "full: long sweep, run by `make test-full` only")
