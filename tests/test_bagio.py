@@ -38,7 +38,7 @@ from mr_strut_model.bagio import (
 from mr_strut_model.inspect_data import format_inspection, inspect_path
 from mr_strut_model.io_csv import DataError
 
-FIXTURES = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "rosbag2"
+FIXTURES = Path(__file__).resolve().parent / "fixtures" / "rosbag2"  # real ros2 bag output, see its README
 SRC = Path(__file__).resolve().parents[1] / "src" / "mr_strut_model"
 needs_fixtures = pytest.mark.skipif(not FIXTURES.is_dir(), reason=f"rosbag2 fixtures not found at {FIXTURES}")
 

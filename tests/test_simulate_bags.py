@@ -76,10 +76,8 @@ def test_an_existing_output_bag_is_refused_and_left_alone(tmp_path, excitation, 
 
 
 def test_a_bag_without_a_run_is_refused_and_nothing_written(tmp_path, capsys):
-    src = ROOT.parent / "shared" / "fixtures" / "rosbag2"
-    bag = next((p.parent for p in sorted(src.rglob("metadata.yaml")) if "wrong" not in str(p)), None)
-    if bag is None:
-        pytest.skip("no rosbag2 fixtures beside the repository")
+    src = ROOT / "tests" / "fixtures" / "rosbag2"
+    bag = next(p.parent for p in sorted(src.rglob("metadata.yaml")) if "wrong" not in str(p))
     assert main(["simulate", str(bag), "--out", str(tmp_path / "x.csv")]) == 2
     assert "no daq/frames topic" in capsys.readouterr().err
     assert list(tmp_path.iterdir()) == []
