@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from mr_strut_model.params import load_parameter_set
 from mr_strut_model.workbench import demo, report
@@ -43,13 +44,19 @@ def test_report_ladder_numbers_match_the_models(tmp_path):
     assert max(vals) < 0.02  # the true model leaves only noise
 
 
-def test_report_replaces_old_report_atomically(tmp_path):
+def test_report_never_replaces_a_directory_it_did_not_write(tmp_path):
+    """A directory holding anything but an earlier report is refused and left as it was
+    (tests/test_output_safety.py: an earlier report is replaced with --force)."""
+    from mr_strut_model.outputs import OutputError
+
     truth, runs = _runs()
     out = tmp_path / "rep"
     out.mkdir()
     (out / "stale.txt").write_text("old")
-    report.write_report(runs[:6], out, models=[("truth", truth)])
-    assert not (out / "stale.txt").exists() and (out / "index.html").exists()
+    with pytest.raises(OutputError, match="refusing to overwrite"):
+        report.write_report(runs[:6], out, models=[("truth", truth)])
+    assert [p.name for p in out.iterdir()] == ["stale.txt"] and (out / "stale.txt").read_text() == "old"
+    assert [p.name for p in tmp_path.iterdir()] == ["rep"]  # no temporary left
 
 
 def test_report_cli_no_fit_and_bad_input(tmp_path, capsys):

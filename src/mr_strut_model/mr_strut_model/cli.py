@@ -1,18 +1,36 @@
 """``mr-strut``: the workbench command line (DESIGN.md, "The workbench loop").
 
-Subcommands: simulate, inspect, validate, diagnose, report, campaign, demo.  Bad input gives
-one line on stderr naming the file and the problem, exit status 2, and no output file.
+Subcommands: simulate, inspect, validate, diagnose, report, campaign, demo.
+
+One error path (:func:`guarded`): bad input, an unreadable file (every ``OSError``), a file that
+is not text, a parameter file out of bounds or an output that may not be written gives one line
+on stderr, ``mr-strut CMD: error: PATH: FAULT``, exit status 2, and no output.  SIGINT (Ctrl-C)
+and SIGTERM end the command with one line and exit status 128 + the signal's number (130, 143),
+the temporaries removed.  Outputs follow :mod:`.outputs`: created new beside the target and
+renamed into place when complete, never over an input of the run, an existing file or a
+non-empty directory; ``--force`` replaces only the command's own earlier output.
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from . import outputs
 from .io_csv import DataError
 from .params import ConfigError
+
+#: the columns ``simulate`` writes, in this order (also how --force recognises its own CSV)
+SIMULATE_COLUMNS = ("time_s", "displacement_m", "current_a", "velocity_m_s", "p_fluid_pa", "p_gas_pa", "force_n")
+SIMULATE_GENERATOR = "mr-strut simulate"
+# the top-level keys of the JSON that validate and diagnose write (how --force recognises it)
+JSON_KEYS = {"validate": ("tests", "overall", "parameters"), "diagnose": ("candidates", "verdict")}
+# what `mr-strut demo` leaves in its working directory
+DEMO_ENTRIES = frozenset({"campaign", "diagnose.json", "report", "truth.yaml"})
+DEMO_DEFAULT_OUT = "out/demo"
 
 
 class UsageError(ValueError):
@@ -41,12 +59,29 @@ def _excitation(path: str):
     holds (as the workbench reads it, displacement as measured), driven by its x and current."""
     from .io_csv import read_excitation
 
-    if Path(path).suffix.lower() == ".csv":
+    p = Path(path)
+    os.stat(p)  # a missing path, a symlink loop, no permission: the OSError says which
+    suffix = p.suffix.lower()
+    if p.is_dir() and not (p / "metadata.yaml").is_file():
+        if suffix == ".csv":
+            raise DataError(f"{path}: is a directory, not a CSV file")
+        found = sorted(c.name for c in p.iterdir() if c.suffix.lower() in (".mcap", ".db3"))
+        if found:
+            raise DataError(f"{path}: has no metadata.yaml, so it is not a rosbag2 bag directory; it holds "
+                            f"{found[0]}{' and more' if len(found) > 1 else ''}: pass that file to read it alone")
+        raise DataError(f"{path}: a directory without metadata.yaml (not a rosbag2 bag); simulate takes one run: "
+                        "a CSV file or a bag")
+    if suffix == ".csv":
         return read_excitation(path), "row"
     from .workbench.loading import load_source
 
-    runs = load_source(Path(path), denoise_displacement=False)
+    runs = load_source(p, denoise_displacement=False)
     return runs[0], "sample"
+
+
+def _params_input(spec: str | None) -> list[str]:
+    """The parameter file among a command's inputs (not the packaged sets)."""
+    return [spec] if spec and spec not in ("initial", "identified") and Path(spec).exists() else []
 
 
 def cmd_simulate(a: argparse.Namespace) -> int:
@@ -58,10 +93,14 @@ def cmd_simulate(a: argparse.Namespace) -> int:
 
     params = load_parameter_set(a.params, _effects_arg(a.effects), _set_args(a.set))
     to_bag = not a.out.lower().endswith(".csv")
+    inputs = [a.input, *_params_input(a.params)]
+    # refused now, before the simulation, not after it
     if to_bag:
-        from .prediction_bag import refuse_existing
-
-        refuse_existing(a.out)  # before the simulation, not after it
+        outputs.plan(a.out, "dir", inputs=inputs, force=a.force, owner=outputs.owned_bag(SIMULATE_GENERATOR),
+                     command="simulate")
+    else:
+        outputs.plan(a.out, "file", inputs=inputs, force=a.force,
+                     owner=outputs.owned_csv("simulate", SIMULATE_COLUMNS), command="simulate")
     run, row = _excitation(a.input)
     x = run.displacement_m
     i = outside_stroke(x, params)  # beyond it the prediction is NaN: refuse, do not write NaN
@@ -75,16 +114,13 @@ def cmd_simulate(a: argparse.Namespace) -> int:
         i = int(np.flatnonzero(~finite)[0])
         raise DataError(f"{a.input}: the prediction is not finite from {row} {i + 1} (t = {run.time_s[i]:.6g} s) "
                         f"with params {a.params}: nothing written")
-    columns = {
-        "time_s": run.time_s, "displacement_m": run.displacement_m, "current_a": run.current_a,
-        "velocity_m_s": run.velocity_m_s, "p_fluid_pa": pred.p_fluid_pa, "p_gas_pa": pred.p_gas_pa,
-        "force_n": pred.force_n,
-    }
+    columns = dict(zip(SIMULATE_COLUMNS, (run.time_s, run.displacement_m, run.current_a, run.velocity_m_s,
+                                          pred.p_fluid_pa, pred.p_gas_pa, pred.force_n), strict=True))
     if to_bag:
         from .prediction_bag import write_prediction_bag
 
         write_prediction_bag(a.out, columns, float(run.meta.get("start_time_s", 0.0)), {
-            "generator": "mr-strut simulate", "source": str(a.input), "params": str(a.params),
+            "generator": SIMULATE_GENERATOR, "source": str(a.input), "params": str(a.params),
             "effects": list(params.effects), "form": a.form, "method": a.method,
             "parameters": {k: float(v) for k, v in params.values.items()}})
     else:
@@ -103,28 +139,75 @@ def cmd_inspect(a: argparse.Namespace) -> int:
 
 
 def cmd_campaign(a: argparse.Namespace) -> int:
-    """Write the paper's campaign as excitation CSV files (one per test)."""
+    """Write the paper's campaign as excitation CSV files (one per test), as one new directory."""
     from .excitation import paper_campaign
-    from .io_csv import write_columns
+    from .io_csv import columns_text
 
-    out = Path(a.out)
-    if out.exists() and any(out.iterdir()):
-        raise UsageError(f"{out}: exists and is not empty; refusing to overwrite")
+    outputs.plan(a.out, "dir", force=a.force, owner=outputs.owned_by_marker("mr-strut campaign"),
+                 command="campaign")
+    stage = outputs.stage_directory(a.out, marker="mr-strut campaign")
     for run in paper_campaign():
-        write_columns(out / f"{run.name}.csv", {"time_s": run.time_s, "displacement_m": run.displacement_m,
-                                                "velocity_m_s": run.velocity_m_s, "current_a": run.current_a})
-    print(f"wrote the paper campaign to {out}")
+        (stage.path / f"{run.name}.csv").write_text(columns_text(
+            {"time_s": run.time_s, "displacement_m": run.displacement_m, "velocity_m_s": run.velocity_m_s,
+             "current_a": run.current_a}), encoding="utf-8")
+    stage.commit()
+    print(f"wrote the paper campaign to {a.out}")
     return 0
+
+
+def _demo_owner(path: Path) -> str | None:
+    """The demo's own earlier working directory: nothing but what the demo writes there."""
+    names = {p.name for p in path.iterdir()}
+    if "diagnose.json" not in names or not names <= DEMO_ENTRIES:
+        extra = sorted(names - DEMO_ENTRIES)
+        return f"holds {extra[0]}, which demo did not write" if extra else "not demo's output (no diagnose.json)"
+    return None
+
+
+def cmd_demo(a: argparse.Namespace) -> int:
+    """The main job, its working directory under the output discipline: the default one is the
+    demo's own and is replaced when it holds nothing but the demo's earlier output; another
+    ``--out`` is replaced only with ``--force``, on the same terms."""
+    import shutil
+
+    from .workbench import demo
+
+    out = a.out if a.out is not None else DEMO_DEFAULT_OUT
+    outputs.plan(out, "dir", force=a.force or a.out is None, owner=_demo_owner, command="demo")
+    work = Path(out).with_name(Path(out).name + ".tmp")  # where the demo builds it
+    if work.exists():
+        raise outputs.OutputError(f"{work}: exists (another demo running, or one interrupted?); remove it first")
+    a.out = out
+    try:
+        return int(demo.main(a))
+    except BaseException:
+        shutil.rmtree(work, ignore_errors=True)
+        raise
 
 
 def _workbench(name: str) -> Callable[[argparse.Namespace], int]:
     def run(a: argparse.Namespace) -> int:
         import importlib
 
+        _plan_outputs(a)
         mod = importlib.import_module(f".workbench.{name}", __package__)
         return int(mod.main(a))
 
     return run
+
+
+FORCE_HELP = "replace this command's own earlier output (nothing else is ever replaced)"
+
+
+def _plan_outputs(a: argparse.Namespace) -> None:
+    """The outputs of validate, diagnose and report, checked before any loading or fitting."""
+    inputs = [*a.paths, *_params_input(getattr(a, "params", None))]
+    if getattr(a, "json", None):
+        outputs.plan(a.json, "file", inputs=inputs, force=a.force, deferred=True, command=a.command,
+                     owner=outputs.owned_json(a.command, JSON_KEYS[a.command]))
+    if a.command == "report":
+        outputs.plan(a.out, "dir", inputs=inputs, force=a.force, owner=outputs.owned_by_marker("report"),
+                     command="report")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -135,6 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("input", help="CSV with time_s,displacement_m,current_a[,velocity_m_s], or a bag "
                                  "(its measured displacement and current drive the model)")
     s.add_argument("--out", required=True, help="output CSV (*.csv), or a new bag directory the workbench reads")
+    s.add_argument("--force", action="store_true", help=FORCE_HELP)
     s.add_argument("--params", default="identified", help="initial | identified | FILE.yaml")
     s.add_argument("--effects", default="", help="comma-separated effect names")
     s.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a parameter (SI)")
@@ -150,7 +234,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(func=cmd_inspect)
 
     s = sub.add_parser("campaign", help="write the paper's campaign excitations as CSV")
-    s.add_argument("--out", required=True)
+    s.add_argument("--out", required=True, help="a new directory for the CSV files")
+    s.add_argument("--force", action="store_true", help=FORCE_HELP)
     s.set_defaults(func=cmd_campaign)
 
     for name, helptext in (("validate", "fit the model and show where it fails"),
@@ -160,37 +245,91 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("paths", nargs="+", help="bags, CSV files or directories of runs")
         s.add_argument("--params", default="identified", help="starting parameters: initial | identified | FILE")
         s.add_argument("--effects", default="", help="effects to include (comma-separated)")
-        s.add_argument("--json", default=None, help="write machine-readable results here")
+        if name != "report":
+            s.add_argument("--json", default=None, help="write machine-readable results here (a new file)")
         s.add_argument("--no-fit", action="store_true", help="compare with the given parameters, no fitting")
         s.add_argument("--quiet", action="store_true", help="no progress bars")
         s.add_argument("--raw-displacement", action="store_true",
                        help="drive the model with the displacement as measured (as the live observer does), "
                             "not denoised")
         if name == "report":
-            s.add_argument("--out", required=True, help="output directory for index.html and figures")
+            s.add_argument("--out", required=True, help="a new directory for index.html and figures")
+        s.add_argument("--force", action="store_true", help=FORCE_HELP)
         s.set_defaults(func=_workbench(name))
 
     s = sub.add_parser("demo", help="the main job: campaign on the sim twin with a hidden effect, then the loop")
     s.add_argument("--hidden", default="minor_loss", help="effect hidden in the twin's truth")
-    s.add_argument("--out", default="out/demo", help="working directory")
+    s.add_argument("--out", default=None, help=f"working directory (default {DEMO_DEFAULT_OUT}, replaced on each run "
+                                               "when it holds only the demo's earlier output)")
+    s.add_argument("--force", action="store_true", help=FORCE_HELP)
     s.add_argument("--quiet", action="store_true")
-    s.set_defaults(func=_workbench("demo"))
+    s.set_defaults(func=cmd_demo)
     return ap
+
+
+def _one_line(exc: BaseException) -> str:
+    """An exception as ``PATH: FAULT`` (OSError) or its first line."""
+    if isinstance(exc, OSError):
+        fault = exc.strerror or type(exc).__name__
+        if exc.filename is not None and exc.filename2 is not None:
+            return f"{exc.filename} -> {exc.filename2}: {fault}"
+        if exc.filename is not None:
+            return f"{exc.filename}: {fault}"
+        return str(exc).splitlines()[0] if str(exc) else fault
+    if isinstance(exc, UnicodeDecodeError):
+        return f"not UTF-8 text ({exc.reason} at byte {exc.start})"
+    text = str(exc).strip()
+    return " ".join(text.split()) if text else type(exc).__name__
+
+
+EXPECTED_ERRORS = ("BagError", "FrameError", "WorkbenchError", "TopicsError", "HwConfigError")
+
+
+def guarded(prog: str, run: Callable[[], int]) -> int:
+    """Run a command on the one error path: its deferred outputs renamed into place when it
+    succeeds, every temporary removed when it does not; bad input, any OSError or decoding
+    failure one line on stderr and exit 2; SIGINT or SIGTERM one line and exit 128 + signal.
+    An unforeseen exception is one line and exit 1 (MR_STRUT_TRACEBACK=1 shows its traceback)."""
+    restore = outputs.install_signal_handlers()
+    try:
+        rc = int(run())
+        if rc == 0:
+            outputs.commit_pending()
+        return rc
+    except KeyboardInterrupt as exc:
+        outputs.discard_pending()
+        signum = exc.signum if isinstance(exc, outputs.Interrupted) else 2
+        name = "SIGTERM" if signum == 15 else "SIGINT"
+        print(f"{prog}: interrupted ({name}); no partial output left", file=sys.stderr)
+        return 128 + signum
+    except (ConfigError, DataError, UsageError, outputs.OutputError, OSError, UnicodeError) as exc:
+        outputs.discard_pending()
+        print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)
+        return 2
+    except SystemExit:
+        outputs.discard_pending()
+        raise
+    except Exception as exc:
+        outputs.discard_pending()
+        if type(exc).__name__ in EXPECTED_ERRORS:
+            print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)
+            return 2
+        if os.environ.get("MR_STRUT_TRACEBACK"):
+            raise
+        print(f"{prog}: internal error: {type(exc).__name__}: {_one_line(exc)} "
+              "(a defect: please report it; MR_STRUT_TRACEBACK=1 shows where)", file=sys.stderr)
+        return 1
+    finally:
+        outputs.discard_pending()
+        outputs.forget_plans()
+        sys.stdout.flush()
+        restore()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = build_parser()
     a = ap.parse_args(argv)
-    try:
-        return int(a.func(a))
-    except (ConfigError, DataError, UsageError) as exc:
-        print(f"mr-strut {a.command}: error: {exc}", file=sys.stderr)
-        return 2
-    except Exception as exc:  # bag errors and frame errors from optional modules
-        if type(exc).__name__ in ("BagError", "FrameError", "WorkbenchError"):
-            print(f"mr-strut {a.command}: error: {exc}", file=sys.stderr)
-            return 2
-        raise
+    return guarded(f"mr-strut {a.command}", lambda: a.func(a))
 
 
 if __name__ == "__main__":

@@ -11,8 +11,6 @@ from __future__ import annotations
 import csv
 import itertools
 import math
-import os
-import tempfile
 from collections.abc import Iterable
 from pathlib import Path
 
@@ -26,6 +24,12 @@ OPTIONAL = ("force_n", "current_cmd_a", "velocity_m_s")
 # A gauge pressure channel of a working strut reads 0.1 - 21 MPa; a channel whose largest
 # magnitude stays below this is in bar or MPa, not Pa (21 MPa = 210 bar).
 MIN_PLAUSIBLE_PEAK_PA = 2.0e3
+# An MR valve's coil takes a few amperes (the paper's rig: 2.39 A at most, Table 1): a current
+# channel above this is in mA.
+MAX_PLAUSIBLE_CURRENT_A = 20.0
+# The model needs the strut's dynamics sampled (its yield-stress lag is 1.8 ms; rigs log at
+# 1-10 kHz): a median sample interval above this is a time base in ms (or us), not s.
+MAX_PLAUSIBLE_SAMPLE_INTERVAL_S = 0.02
 
 
 class DataError(ValueError):
@@ -71,8 +75,14 @@ def _open_rows(fh, path: Path) -> tuple[list[str], Iterable[list[str]]]:
     header = _split(line)
     if "time_s" not in header and commented:
         # the header was a comment and this line is the first data row
-        return _split(commented), csv.reader(itertools.chain([line], fh), delimiter=_delimiter(commented))
-    return header, csv.reader(fh, delimiter=_delimiter(line))
+        header, rows = _split(commented), csv.reader(itertools.chain([line], fh), delimiter=_delimiter(commented))
+    else:
+        rows = csv.reader(fh, delimiter=_delimiter(line))
+    for k, name in enumerate(header):
+        if name and name in header[:k]:
+            raise DataError(f"{path}: column {name} appears twice in the header (columns {header.index(name) + 1} "
+                            f"and {k + 1})")
+    return header, rows
 
 
 def read_header(path: str | Path) -> list[str]:
@@ -83,8 +93,12 @@ def read_header(path: str | Path) -> list[str]:
             return _open_rows(fh, path)[0]
     except FileNotFoundError:
         raise DataError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise DataError(f"{path}: is a directory, not a CSV file") from None
     except UnicodeDecodeError:
         raise DataError(f"{path}: not a text CSV file") from None
+    except csv.Error as exc:
+        raise DataError(f"{path}: not a CSV file ({exc})") from None
 
 
 def read_columns(path: str | Path, required: Iterable[str],
@@ -111,6 +125,10 @@ def read_columns(path: str | Path, required: Iterable[str],
                     continue  # a comment line among the data (an event marker); no number starts with '#'
                 if len(row) < len(header):
                     raise DataError(f"{path}: row {row_no} has {len(row)} fields, header has {len(header)}")
+                if len(row) > len(header) and any(cell.strip() for cell in row[len(header):]):
+                    # a value without a column (a shifted row, a lost header cell): nothing says which
+                    # column each value belongs to; empty trailing cells (a trailing delimiter) are fine
+                    raise DataError(f"{path}: row {row_no} has {len(row)} fields, header has {len(header)}")
                 for c, i in idx.items():
                     cell = row[i].strip()
                     try:
@@ -122,8 +140,12 @@ def read_columns(path: str | Path, required: Iterable[str],
                     cols[c].append(v)
     except FileNotFoundError:
         raise DataError(f"{path}: file not found") from None
+    except IsADirectoryError:
+        raise DataError(f"{path}: is a directory, not a CSV file") from None
     except UnicodeDecodeError:
         raise DataError(f"{path}: not a text CSV file") from None
+    except csv.Error as exc:
+        raise DataError(f"{path}: not a CSV file ({exc})") from None
     out = {c: np.asarray(v, dtype=float) for c, v in cols.items()}
     n = out["time_s"].size
     if n < 2:
@@ -146,6 +168,25 @@ def check_pressure_units(path: Path, cols: dict[str, np.ndarray]) -> None:
                 raise DataError(f"{path}: column {c} peaks at {peak:g}: looks like {unit}, expected gauge Pa")
 
 
+def check_time_units(where: object, time_s: np.ndarray) -> None:
+    """Refuse a time base in ms or us (DataError naming ``where``): its median step is too long
+    for a sampled strut (``MAX_PLAUSIBLE_SAMPLE_INTERVAL_S``)."""
+    if time_s.size < 2:
+        return
+    dt = float(np.median(np.diff(time_s)))
+    if dt > MAX_PLAUSIBLE_SAMPLE_INTERVAL_S:
+        raise DataError(f"{where}: time_s steps by {dt:g} (median), {1.0 / dt:.3g} samples per second: looks like "
+                        "ms (or us), expected s")
+
+
+def check_current_units(where: object, current_a: np.ndarray, column: str = "current_a") -> None:
+    """Refuse a coil current in mA (DataError naming ``where``)."""
+    if current_a.size:
+        peak = float(np.max(np.abs(current_a)))
+        if peak > MAX_PLAUSIBLE_CURRENT_A:
+            raise DataError(f"{where}: {column} reaches {peak:g}: looks like mA, expected A")
+
+
 def read_run(path: str | Path, kind: str | None = None) -> TestRun:
     """A measured run from CSV (velocity estimated from displacement when absent)."""
     path = Path(path)
@@ -165,6 +206,8 @@ def read_excitation(path: str | Path) -> TestRun:
     """An excitation (time, displacement, current, optional velocity) for ``simulate``."""
     path = Path(path)
     cols = read_columns(path, EXCITATION_REQUIRED)
+    check_time_units(path, cols["time_s"])
+    check_current_units(path, cols["current_a"])
     t = cols["time_s"]
     vel = cols.get("velocity_m_s")
     if vel is None:
@@ -173,26 +216,30 @@ def read_excitation(path: str | Path) -> TestRun:
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
-    """Write a file atomically: a temporary sibling renamed over the target on success."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    """Write a text file as an output (:func:`..outputs.write_text`): complete or not at all,
+    with the user's umask, never over an input or an existing file (unless the command line's
+    ``--force`` plan for it says so)."""
+    from .outputs import write_text
+
+    write_text(path, text)
 
 
-def write_columns(path: str | Path, columns: dict[str, np.ndarray]) -> None:
-    """Write equal-length columns as CSV (full float precision), atomically."""
+def columns_text(columns: dict[str, np.ndarray]) -> str:
+    """Equal-length columns as CSV text (header line, full float precision)."""
     names = list(columns)
     data = np.column_stack([np.asarray(columns[c], dtype=float) for c in names])
     lines = [",".join(names)]
     lines.extend(",".join(repr(float(v)) for v in row) for row in data)
-    atomic_write_text(path, "\n".join(lines) + "\n")
+    return "\n".join(lines) + "\n"
+
+
+def write_columns(path: str | Path, columns: dict[str, np.ndarray]) -> None:
+    """Write equal-length columns as CSV (full float precision), atomically.  A command's output
+    follows the command line's plan for it (new, never over an input); a library caller's
+    existing file is replaced."""
+    from .outputs import write_text
+
+    write_text(path, columns_text(columns), replace=True)
 
 
 def write_run(path: str | Path, run: TestRun) -> None:

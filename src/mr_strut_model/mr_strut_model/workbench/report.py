@@ -17,14 +17,13 @@ from __future__ import annotations
 import argparse
 import html
 import math
-import os
-import shutil
 import time
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
+from .. import outputs
 from ..dataset import TestRun
 from ..params import ParameterSet, load_parameter_set
 from . import sensitivity as S
@@ -240,10 +239,10 @@ def write_report(runs: Sequence[TestRun], out: str | Path, models: Sequence[tupl
     ladder = [(label, _campaign_nrmse(runs, p)) for label, p in preds_all]
     # overlays show the first and the last rung: the baseline and the final model
     shown = [preds_all[0]] + ([preds_all[-1]] if len(preds_all) > 1 else [])
-    tmp = out.parent / f".{out.name}.tmp{os.getpid()}"
-    if tmp.exists():
-        shutil.rmtree(tmp)
-    tmp.mkdir(parents=True)
+    # a new directory beside the target, moved into place complete (outputs.py: never over an
+    # input or another directory; with --force only over an earlier report, by its marker)
+    stage = outputs.stage_directory(out, marker="report", command="report")
+    tmp = stage.path
     figs: list[tuple[str, str]] = []
 
     def save(fig, name: str, caption: str) -> None:
@@ -316,12 +315,7 @@ NRMSE = ||y - yhat|| / ||y - mean(y)|| pooled over the campaign; fit % = 100 (1 
 </body></html>
 """
     (tmp / "index.html").write_text(page)
-    old = out.parent / f".{out.name}.old{os.getpid()}"
-    if out.exists():
-        out.rename(old)
-    tmp.rename(out)
-    if old.exists():
-        shutil.rmtree(old)
+    stage.commit()
     if not quiet:
         print(f"report: {len(figs)} figures in {time.perf_counter() - t0:.1f} s -> {out / 'index.html'}")
     return out

@@ -1,0 +1,603 @@
+"""Where the workbench's commands write: one discipline for every output (DESIGN.md, "outputs are
+written atomically, never half, never over an input, an existing file or a non-empty directory").
+
+* An output is created new: it is written into a temporary beside the target (a hidden
+  ``.NAME.tmp-XXXX`` file, or a hidden directory holding the new ``NAME``) and renamed into place
+  only when complete, so an interrupted or failed command leaves either the complete output or
+  nothing.  Files and directories get the user's umask (``0666`` / ``0777`` masked), as ``open``
+  and ``mkdir`` would give them.
+* Never over an input of the same run: the target is compared with every input by resolved path
+  and by inode (hard links), and may not lie inside an input bag directory nor hold an input.
+* Never over an existing file or a non-empty directory, unless ``force``; and then only over the
+  command's own earlier output, recognised by what it wrote (a marker file in the directories it
+  makes, a bag's ``custom_data``, a JSON object's keys, a CSV header): anything else is refused
+  with the reason, ``--force`` or not.  A directory the command makes holds nothing but its output.
+
+The command line plans its outputs before any long work (:func:`plan`: refused at once, not after
+a fit); the writers (:func:`write_text`, :func:`stage_directory`) follow the plan registered for
+their target, or the default one (create new, no ``--force``) when there is none.  A plan may be
+``deferred``: the writer then leaves its complete temporary in place and the command line renames
+it only once the command has succeeded (:func:`commit_pending`), so a command that fails after
+writing leaves nothing behind.  Every problem is an :class:`OutputError`, one line naming the path.
+
+Signals: :func:`install_signal_handlers` turns SIGINT and SIGTERM into :class:`Interrupted`
+(a ``KeyboardInterrupt``), so the temporaries are removed on the way out; a signal that arrives
+while an output is being renamed into place is held until the rename is done.
+"""
+
+from __future__ import annotations
+
+import atexit
+import json
+import os
+import shutil
+import signal
+import tempfile
+import threading
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager, suppress
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+MARKER_FILE = ".mr-strut-output.json"
+BAG_SUFFIXES = (".mcap", ".db3")
+RUN_SUFFIXES = (".csv",) + BAG_SUFFIXES
+
+#: "is this existing path the command's own earlier output?": None if it is, else the reason not
+Owner = Callable[[Path], "str | None"]
+
+
+class OutputError(ValueError):
+    """An output that cannot be written; one line naming the path and the reason."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM arrived; ``signum`` says which."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+# -- the user's umask ---------------------------------------------------------------------------
+def umask() -> int:
+    """The process's umask (from /proc where it is shown, else read by setting it back)."""
+    with suppress(OSError, ValueError):
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("Umask:"):
+                return int(line.split()[1], 8)
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+def file_mode() -> int:
+    return 0o666 & ~umask()
+
+
+def dir_mode() -> int:
+    return 0o777 & ~umask()
+
+
+# -- signals ------------------------------------------------------------------------------------
+_held = 0  # depth of hold_signals() blocks
+_pending_signal: int | None = None
+
+
+def _on_signal(signum: int, frame: FrameType | None) -> None:
+    global _pending_signal
+    if _held:
+        _pending_signal = signum
+        return
+    raise Interrupted(signum)
+
+
+def install_signal_handlers() -> Callable[[], None]:
+    """SIGINT and SIGTERM raise :class:`Interrupted` (main thread only; elsewhere nothing is
+    changed).  Returns the function that puts the previous handlers back."""
+    if threading.current_thread() is not threading.main_thread():
+        return lambda: None
+    previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+
+    def restore() -> None:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+    return restore
+
+
+@contextmanager
+def hold_signals() -> Iterator[None]:
+    """A signal arriving inside the block is raised when the block ends (renames into place are
+    not cut in half)."""
+    global _held, _pending_signal
+    _held += 1
+    try:
+        yield
+    finally:
+        _held -= 1
+        if not _held and _pending_signal is not None:
+            signum, _pending_signal = _pending_signal, None
+            raise Interrupted(signum)
+
+
+# -- paths --------------------------------------------------------------------------------------
+def _fault(exc: OSError) -> str:
+    return exc.strerror or type(exc).__name__
+
+
+def resolved(path: str | os.PathLike[str]) -> Path:
+    """The absolute path with symlinks followed (as far as they exist); OutputError on a loop."""
+    try:
+        return Path(os.path.realpath(Path(path).expanduser(), strict=False))
+    except (OSError, RuntimeError) as exc:
+        reason = _fault(exc) if isinstance(exc, OSError) else "symlink loop"
+        raise OutputError(f"{path}: {reason}") from None
+
+
+def _inside(child: Path, parent: Path) -> bool:
+    return child == parent or parent in child.parents
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _is_bag_dir(p: Path) -> bool:
+    return p.is_dir() and (p / "metadata.yaml").is_file()
+
+
+@dataclass(frozen=True)
+class _Input:
+    path: Path  # resolved
+    tree: bool  # a bag directory: nothing may be written inside it either
+    named: str  # as the user named it
+
+
+def input_sources(paths: Iterable[str | os.PathLike[str]]) -> list[_Input]:
+    """What the commands read under ``paths``: each file, each bag directory, and the runs under
+    a directory (CSV files, bag files, bag directories), as the loader finds them."""
+    out: list[_Input] = []
+
+    def walk(p: Path, named: str, depth: int) -> None:
+        if depth > 40:
+            return
+        if _is_bag_dir(p):
+            out.append(_Input(resolved(p), True, named))
+        elif p.is_dir():
+            out.append(_Input(resolved(p), False, named))
+            with suppress(OSError):
+                for child in sorted(p.iterdir()):
+                    if child.name.startswith("."):
+                        continue
+                    if child.is_dir() or child.suffix.lower() in RUN_SUFFIXES:
+                        walk(child, str(child), depth + 1)
+        elif p.exists():
+            r = resolved(p)
+            out.append(_Input(r, False, named))
+            if r.suffix.lower() in BAG_SUFFIXES and _is_bag_dir(r.parent):
+                out.append(_Input(r.parent, True, str(Path(named).parent)))
+
+    for p in paths:
+        if p is None or str(p) == "":
+            continue
+        walk(Path(p), str(p), 0)
+    return out
+
+
+def _input_conflict(target: Path, named: str, inputs: list[_Input]) -> str | None:
+    for src in inputs:
+        if target == src.path or (target.exists() and _same_file(target, src.path)):
+            return f"{named}: is an input of this run ({src.named}); refusing to write over it"
+        if src.tree and _inside(target, src.path):
+            return f"{named}: is inside the input bag {src.named}; refusing to write into it"
+        if target in src.path.parents:
+            return f"{named}: holds the input {src.named}; refusing to write over it"
+    return None
+
+
+# -- recognising a command's own earlier output --------------------------------------------------
+def read_marker(directory: Path) -> dict[str, Any] | None:
+    try:
+        data = json.loads((directory / MARKER_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) else None
+
+
+def _all_files(directory: Path) -> list[str]:
+    return sorted(str(p.relative_to(directory)) for p in directory.rglob("*") if not p.is_dir())
+
+
+def owned_by_marker(command: str) -> Owner:
+    """A directory this command made: its marker file names the command and lists every file."""
+    def owner(path: Path) -> str | None:
+        marker = read_marker(path)
+        if marker is None or marker.get("written_by") != command:
+            return f"not {command}'s output (no {MARKER_FILE} of it)"
+        listed = set(marker.get("files") or ()) | {MARKER_FILE}
+        extra = [f for f in _all_files(path) if f not in listed]
+        if extra:
+            return f"holds {extra[0]}, which {command} did not write"
+        return None
+
+    return owner
+
+
+def bag_generator(bag_dir: Path) -> tuple[str | None, list[str]]:
+    """(custom_data 'generator', the storage files metadata.yaml lists) of a bag directory."""
+    import yaml
+
+    try:
+        doc = yaml.safe_load((bag_dir / "metadata.yaml").read_text(encoding="utf-8"))
+        info = doc["rosbag2_bagfile_information"]
+    except (OSError, ValueError, TypeError, KeyError, yaml.YAMLError):
+        return None, []
+    custom = info.get("custom_data") or {}
+    gen = custom.get("generator") if isinstance(custom, dict) else None
+    files = [str(f) for f in info.get("relative_file_paths") or ()]
+    return (str(gen) if gen is not None else None), files
+
+
+def owned_bag(generator_prefix: str) -> Owner:
+    """A bag whose custom_data generator starts with ``generator_prefix``, holding only its files."""
+    def owner(path: Path) -> str | None:
+        if not _is_bag_dir(path):
+            return "not a bag directory"
+        gen, files = bag_generator(path)
+        if gen is None or not gen.startswith(generator_prefix):
+            return f"a bag not written by {generator_prefix} (generator {gen or 'unknown'})"
+        extra = [f for f in _all_files(path) if f not in set(files) | {"metadata.yaml"}]
+        if extra:
+            return f"holds {extra[0]}, which is not part of the bag"
+        return None
+
+    return owner
+
+
+def owned_bag_directory(generator_prefix: str) -> Owner:
+    """A directory of bags (a campaign), each written by ``generator_prefix``."""
+    one = owned_bag(generator_prefix)
+
+    def owner(path: Path) -> str | None:
+        for child in sorted(path.iterdir()):
+            if not child.is_dir():
+                return f"holds {child.name}, which is not a bag of {generator_prefix}"
+            why = one(child)
+            if why is not None:
+                return f"{child.name}: {why}"
+        return None
+
+    return owner
+
+
+def owned_json(command: str, keys: Iterable[str]) -> Owner:
+    """A JSON object with the top-level keys this command writes."""
+    keys = tuple(keys)
+
+    def owner(path: Path) -> str | None:
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, ValueError):
+            return f"not {command}'s JSON output"
+        if not isinstance(data, dict) or not all(k in data for k in keys):
+            return f"not {command}'s JSON output (keys {', '.join(keys)})"
+        return None
+
+    return owner
+
+
+def owned_csv(command: str, header: Iterable[str]) -> Owner:
+    """A CSV file whose first line is the header this command writes."""
+    want = ",".join(header)
+
+    def owner(path: Path) -> str | None:
+        try:
+            with path.open(encoding="utf-8") as fh:
+                first = fh.readline().rstrip("\r\n")
+        except (OSError, ValueError):
+            return f"not {command}'s CSV output"
+        return None if first == want else f"not {command}'s CSV output (header {want})"
+
+    return owner
+
+
+# -- plans --------------------------------------------------------------------------------------
+@dataclass
+class Plan:
+    """Where one output goes and on what terms (see the module docstring)."""
+
+    path: Path  # as named (absolute)
+    kind: str  # "file" | "dir"
+    force: bool = False
+    owner: Owner | None = None
+    inputs: list[_Input] = field(default_factory=list)
+    deferred: bool = False
+    command: str = "mr-strut"
+
+    @property
+    def key(self) -> Path:
+        return resolved(self.path)
+
+
+_plans: dict[Path, Plan] = {}
+_pending: list[Any] = []  # complete deferred files and open staged directories, in order
+_lock = threading.Lock()
+
+
+def check(p: Plan) -> None:
+    """Refuse (OutputError) what the plan may not write over; nothing is written."""
+    named = str(p.path)
+    if not str(p.path) or p.path.name in ("", ".", ".."):
+        raise OutputError(f"{named}: name a new {'file' if p.kind == 'file' else 'directory'}")
+    target = p.key
+    why = _input_conflict(target, named, p.inputs)
+    if why:
+        raise OutputError(why)
+    # the nearest existing ancestor must be a directory
+    for anc in target.parents:
+        if anc.exists():
+            if not anc.is_dir():
+                raise OutputError(f"{named}: {anc} is not a directory")
+            break
+    try:
+        cwd = Path.cwd().resolve()
+    except OSError:
+        cwd = None
+    if p.kind == "dir" and cwd is not None and _inside(cwd, target):
+        raise OutputError(f"{named}: is the current directory (or holds it); name a new directory")
+    try:
+        st_exists = os.path.lexists(p.path)
+    except OSError as exc:
+        raise OutputError(f"{named}: {_fault(exc)}") from None
+    if not st_exists:
+        return
+    try:
+        is_dir = p.path.is_dir()
+    except OSError as exc:
+        raise OutputError(f"{named}: {_fault(exc)}") from None
+    if p.kind == "file":
+        if is_dir:
+            raise OutputError(f"{named}: is a directory; name a file")
+    else:
+        if not is_dir:
+            raise OutputError(f"{named}: exists and is not a directory; refusing to overwrite it")
+        try:
+            if not any(p.path.iterdir()):
+                return
+        except OSError as exc:
+            raise OutputError(f"{named}: {_fault(exc)}") from None
+    if not p.force:
+        what = "exists" if p.kind == "file" else "exists and is not empty"
+        raise OutputError(f"{named}: {what}; refusing to overwrite (--force replaces only {p.command}'s own "
+                          "earlier output)")
+    why = p.owner(p.path) if p.owner is not None else f"not {p.command}'s output"
+    if why:
+        raise OutputError(f"{named}: exists and is {why}; not replaced, even with --force"
+                          if why.startswith("not ") else f"{named}: {why}; not replaced, even with --force")
+
+
+def plan(path: str | os.PathLike[str], kind: str, *, inputs: Iterable[str | os.PathLike[str]] = (),
+         force: bool = False, owner: Owner | None = None, deferred: bool = False,
+         command: str = "mr-strut") -> Plan:
+    """Check an output now and register the terms its writer will follow; returns the plan."""
+    if kind not in ("file", "dir"):
+        raise ValueError(kind)
+    p = Plan(Path(os.path.abspath(Path(path).expanduser())), kind, force, owner, input_sources(inputs), deferred,
+             command)
+    check(p)
+    _plans[p.key] = p
+    return p
+
+
+def forget_plans() -> None:
+    _plans.clear()
+
+
+def _plan_for(path: str | os.PathLike[str], kind: str, owner: Owner | None, command: str,
+              replace: bool = False) -> Plan:
+    p = _plans.get(resolved(path))
+    if p is None or p.kind != kind:
+        if replace:  # a library caller that owns the path: an existing file of it is replaced
+            owner = _anything
+        p = Plan(Path(os.path.abspath(Path(path).expanduser())), kind, replace, owner, [], False, command)
+    elif p.owner is None:
+        p.owner = owner
+    return p
+
+
+def _anything(path: Path) -> str | None:
+    return None
+
+
+def _mkparents(p: Plan) -> None:
+    try:
+        p.path.parent.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise OutputError(f"{p.path}: cannot create its directory: {_fault(exc)}") from None
+
+
+# -- files --------------------------------------------------------------------------------------
+@dataclass
+class _StagedFile:
+    plan: Plan
+    tmp: Path
+    done: bool = False
+
+    def commit(self) -> None:
+        p = self.plan
+        with hold_signals():
+            check(p)  # again: the target may have appeared while the command ran
+            try:
+                if os.path.lexists(p.path):
+                    os.replace(self.tmp, p.path)  # only with --force, over its own output (checked)
+                else:
+                    try:
+                        os.link(self.tmp, p.path)  # fails if the target appeared meanwhile
+                        os.unlink(self.tmp)
+                    except FileExistsError:
+                        raise OutputError(f"{p.path}: appeared while writing; not overwritten") from None
+                    except OSError:  # a file system without hard links
+                        os.rename(self.tmp, p.path)
+            except OSError as exc:
+                raise OutputError(f"{p.path}: cannot write: {_fault(exc)}") from None
+            self.done = True
+
+    def discard(self) -> None:
+        if not self.done:
+            with suppress(OSError):
+                self.tmp.unlink()
+            self.done = True
+
+
+def write_text(path: str | os.PathLike[str], text: str, *, owner: Owner | None = None,
+               command: str = "mr-strut", replace: bool = False) -> Path:
+    """Write a text file as an output: complete, with the user's umask, never over what the plan
+    for ``path`` protects.  With a deferred plan the file is renamed into place by
+    :func:`commit_pending`.  ``replace``: when no plan is registered for ``path`` (a library
+    caller, not a command), an existing file is replaced.  Returns the path."""
+    p = _plan_for(path, "file", owner, command, replace)
+    check(p)
+    _mkparents(p)
+    try:
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{p.path.name}.tmp-", dir=p.path.parent)
+    except OSError as exc:
+        raise OutputError(f"{p.path}: cannot write in {p.path.parent}: {_fault(exc)}") from None
+    staged = _StagedFile(p, Path(tmp_name))
+    with _lock:
+        _pending.append(staged)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
+            os.fchmod(fh.fileno(), file_mode())
+            fh.write(text)
+        if not p.deferred:
+            staged.commit()
+    except OSError as exc:
+        staged.discard()
+        raise OutputError(f"{p.path}: cannot write: {_fault(exc)}") from None
+    except BaseException:
+        staged.discard()
+        raise
+    finally:
+        if staged.done:
+            with _lock, suppress(ValueError):
+                _pending.remove(staged)
+    return p.path
+
+
+# -- directories --------------------------------------------------------------------------------
+class StagedDirectory:
+    """A new directory built at :attr:`path` (inside a hidden temporary beside the target) and
+    moved onto the target by :meth:`commit`.  Until then, :func:`discard_pending` (which the
+    command line runs on any failure or interrupt) and interpreter exit remove it."""
+
+    def __init__(self, plan_: Plan, marker: str | None, create: bool) -> None:
+        self.plan = plan_
+        self.marker = marker
+        _mkparents(plan_)
+        try:
+            self.holder = Path(tempfile.mkdtemp(prefix=f".{plan_.path.name}.tmp-", dir=plan_.path.parent))
+            os.chmod(self.holder, dir_mode())
+            self.path = self.holder / plan_.path.name
+            if create:
+                self.path.mkdir(mode=dir_mode())
+                os.chmod(self.path, dir_mode())
+        except OSError as exc:
+            raise OutputError(f"{plan_.path}: cannot create: {_fault(exc)}") from None
+        self.done = False
+        with _lock:
+            _pending.append(self)
+
+    def commit(self) -> Path:
+        """Move the complete directory into place (with --force over its own earlier output)."""
+        p = self.plan
+        if self.done:
+            return p.path
+        try:
+            if not self.path.is_dir():
+                raise OutputError(f"{p.path}: nothing was written")
+            if self.marker is not None:
+                files = _all_files(self.path)
+                (self.path / MARKER_FILE).write_text(json.dumps(
+                    {"written_by": self.marker, "files": files}, indent=1) + "\n", encoding="utf-8")
+                os.chmod(self.path / MARKER_FILE, file_mode())
+            with hold_signals():
+                check(p)
+                old = self.holder / ".replaced"
+                replaced = False
+                if p.path.is_dir():
+                    if any(p.path.iterdir()):
+                        os.rename(p.path, old)  # its own earlier output (checked above)
+                        replaced = True
+                    else:
+                        p.path.rmdir()
+                try:
+                    os.rename(self.path, p.path)
+                except OSError:
+                    if replaced:
+                        os.rename(old, p.path)
+                    raise
+                self.done = True
+        except OSError as exc:
+            self.discard()
+            raise OutputError(f"{p.path}: cannot write: {_fault(exc)}") from None
+        except BaseException:
+            self.discard()
+            raise
+        shutil.rmtree(self.holder, ignore_errors=True)
+        with _lock, suppress(ValueError):
+            _pending.remove(self)
+        return p.path
+
+    def discard(self) -> None:
+        shutil.rmtree(self.holder, ignore_errors=True)
+        self.done = True
+        with _lock, suppress(ValueError):
+            _pending.remove(self)
+
+
+def stage_directory(path: str | os.PathLike[str], *, marker: str | None = None, owner: Owner | None = None,
+                    create: bool = True, command: str = "mr-strut") -> StagedDirectory:
+    """Begin a new output directory for ``path`` (checked against its plan, or the default one).
+    ``marker``: the command's name, written with the list of its files into the directory so that
+    ``--force`` can recognise it (and the owner defaults to that marker).  ``create=False`` leaves
+    :attr:`StagedDirectory.path` to be created by the writer (a bag writer makes its own)."""
+    if owner is None and marker is not None:
+        owner = owned_by_marker(marker)
+    p = _plan_for(path, "dir", owner, command)
+    check(p)
+    return StagedDirectory(p, marker, create)
+
+
+# -- what the command line does at the end --------------------------------------------------------
+def commit_pending() -> None:
+    """Rename the complete deferred files into place (the command succeeded)."""
+    with _lock:
+        items = list(_pending)
+    for item in items:
+        if isinstance(item, _StagedFile) and not item.done:
+            item.commit()
+            with _lock, suppress(ValueError):
+                _pending.remove(item)
+
+
+def discard_pending() -> None:
+    """Remove every temporary not yet renamed into place (the command failed or was interrupted)."""
+    with _lock:
+        items = list(_pending)
+        _pending.clear()
+    for item in items:
+        with suppress(Exception):
+            item.discard()
+
+
+def _discard_at_exit() -> None:
+    discard_pending()
+
+
+atexit.register(_discard_at_exit)
