@@ -12,15 +12,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
 from mr_strut_model import frames
 
 rclpy = pytest.importorskip("rclpy")
 
-from mr_strut_model.observer_node import block_msg  # noqa: E402
+from mr_strut_model.node_common import block_msg  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
 SAFE_A = 0.3
 PASSIVE_A = 1.2
 
@@ -31,13 +29,11 @@ def node(tmp_path):
 
     from mr_strut_controller.controller_node import ControllerNode
 
-    cfg = yaml.safe_load((ROOT / "src/mr_strut_controller/config/controller.yaml").read_text())
-    cfg.update(mode="passive", passive_current_a=PASSIVE_A, safe_current_a=SAFE_A, wait_for_state=True,
-               stale_timeout_s=0.2, rate_limit_a_per_s=1e6)
-    path = tmp_path / "ctl.yaml"
-    path.write_text(yaml.safe_dump(cfg))
+    values = {"mode": "passive", "passive_current_a": PASSIVE_A, "safe_current_a": SAFE_A, "wait_for_state": True,
+              "stale_timeout_s": 0.2, "rate_limit_a_per_s": 1e6}
     ctx = Context()
-    rclpy.init(context=ctx, domain_id=96, args=["--ros-args", "-p", f"config_file:={path}"])
+    rclpy.init(context=ctx, domain_id=96, args=["--ros-args", *[a for k, v in values.items()
+                                                                for a in ("-p", f"{k}:={str(v).lower()}")]])
     n = ControllerNode(context=ctx)
     sent: list[tuple[float, bool]] = []  # (sample time answered, answered with the safe current)
     n._publish = lambda out, t_s, *rest: sent.append((t_s, bool(out.safe)))

@@ -21,8 +21,18 @@ import time
 
 import numpy as np
 import pytest
-import yaml
-from test_live_common import ROOT, NodeProc, Recorder, domain_id, hw_params, lifecycle, module_proc, ros_env, wait_graph
+from test_live_common import (
+    ROOT,
+    NodeProc,
+    Recorder,
+    controller_params,
+    domain_id,
+    hw_params,
+    lifecycle,
+    module_proc,
+    ros_env,
+    wait_graph,
+)
 
 from mr_strut_model import frames
 
@@ -50,7 +60,7 @@ def _wait_until_live(rec: Recorder, lockstep: bool, timeout_s: float = 20.0) -> 
 
 def _run(tmp_path, offset: int, lag_comp: bool, lockstep: bool) -> dict[str, np.ndarray]:
     env = ros_env(offset)
-    cfg = yaml.safe_load((ROOT / "src/mr_strut_controller/config/controller.yaml").read_text())
+    cfg: dict[str, object] = {}
     # control quality is measured here (the timeout itself in test_live_safety): a loaded 2-core
     # machine may let the observer fall behind for a moment, which must not end the run in safe mode
     ref = {"kind": "sine", "offset_pa": 0.9e6, "amplitude_pa": 0.3e6, "frequency_hz": 20.0, "start_s": 0.0}
@@ -60,12 +70,11 @@ def _run(tmp_path, offset: int, lag_comp: bool, lockstep: bool) -> dict[str, np.
     if lockstep:  # data time runs behind the wall clock: frame age says nothing about staleness;
         # each frame answered with the observer's state for that same sample: deterministic
         cfg.update(max_frame_age_s=60.0, wait_for_state=True)
-    cfg_path = tmp_path / f"ctl_{offset}.yaml"
-    cfg_path.write_text(yaml.safe_dump(cfg))
+    cfg_path = controller_params(tmp_path / f"ctl_{offset}.yaml", **cfg)
     tag = "on" if lag_comp else "off"
     obs = module_proc("mr_strut_model.observer_node", [], env, tmp_path / f"obs_{tag}.log")
     ctl = module_proc("mr_strut_controller.controller_node",
-                      ["-p", f"config_file:={cfg_path}", "-p", f"lag_compensation:={str(lag_comp).lower()}"],
+                      ["--params-file", str(cfg_path), "-p", f"lag_compensation:={str(lag_comp).lower()}"],
                       env, tmp_path / f"ctl_{tag}.log")
     rec = Recorder(domain_id(offset), {"daq/frames": "frames", "controller/status": "frames"})
     hw = None

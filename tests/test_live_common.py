@@ -53,6 +53,15 @@ def hw_params(path: Path, **values: object) -> Path:
     return path
 
 
+def controller_params(path: Path, **values: object) -> Path:
+    """A controller_node params file: the installed defaults (config/controller.yaml, a ROS
+    parameter file) with these values changed (references as nested mappings)."""
+    base = yaml.safe_load((ROOT / "src/mr_strut_controller/config/controller.yaml").read_text())
+    base["/**"]["ros__parameters"].update(values)
+    path.write_text(yaml.safe_dump(base))
+    return path
+
+
 class Recorder:
     """In-test subscriber (own rclpy context, own thread) collecting frames and commands."""
 
@@ -63,7 +72,7 @@ class Recorder:
 
         from mr_strut_hw.hw_client import SpinThread
         from mr_strut_model import frames
-        from mr_strut_model.observer_node import FRAMES_QOS, msg_data, msg_dims
+        from mr_strut_model.node_common import FRAMES_QOS, msg_data, msg_dims
 
         self.rclpy = rclpy
         self.ctx = Context()

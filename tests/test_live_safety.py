@@ -11,8 +11,18 @@ import time
 
 import numpy as np
 import pytest
-import yaml
-from test_live_common import ROOT, NodeProc, Recorder, domain_id, hw_params, lifecycle, module_proc, ros_env, wait_graph
+from test_live_common import (
+    ROOT,
+    NodeProc,
+    Recorder,
+    controller_params,
+    domain_id,
+    hw_params,
+    lifecycle,
+    module_proc,
+    ros_env,
+    wait_graph,
+)
 
 from mr_strut_model import frames
 
@@ -94,13 +104,11 @@ def _set_param(rec: Recorder, node: str, name: str, value: str):
 def test_staleness_fallbacks_and_bad_input(tmp_path):
     offset = 41
     env = ros_env(offset)
-    cfg = yaml.safe_load((ROOT / "src/mr_strut_controller/config/controller.yaml").read_text())
-    cfg.update(mode="passive", passive_current_a=PASSIVE_A, safe_current_a=SAFE_A, stale_timeout_s=STALE_S)
-    cfg_path = tmp_path / "ctl.yaml"
-    cfg_path.write_text(yaml.safe_dump(cfg))
+    cfg_path = controller_params(tmp_path / "ctl.yaml", mode="passive", passive_current_a=PASSIVE_A,
+                                 safe_current_a=SAFE_A, stale_timeout_s=STALE_S)
     rec = Recorder(domain_id(offset), {"daq/frames": "frames", "controller/status": "frames"})
     obs = module_proc("mr_strut_model.observer_node", [], env, tmp_path / "obs.log")
-    ctl = module_proc("mr_strut_controller.controller_node", ["-p", f"config_file:={cfg_path}"], env,
+    ctl = module_proc("mr_strut_controller.controller_node", ["--params-file", str(cfg_path)], env,
                       tmp_path / "ctl.log")
     hw = NodeProc([str(ROOT / ".venv/bin/python"), "-m", "mr_strut_hw.hw_node", "--ros-args", "--params-file",
                    str(hw_params(tmp_path / "hw.yaml", protocol="hold", hold_x_m=0.02, autostart="", frame_samples=20,
@@ -121,7 +129,7 @@ def test_staleness_fallbacks_and_bad_input(tmp_path):
         # bad frames straight to the controller (wrong labels, NaN): rejected, command stays in limits
         from std_msgs.msg import Float64MultiArray
 
-        from mr_strut_model.observer_node import block_msg
+        from mr_strut_model.node_common import block_msg
         pub = rec.node.create_publisher(Float64MultiArray, "daq/frames", 10)
         t_match = time.monotonic() + 10.0  # a new publisher: let the controller and observer match it first
         while pub.get_subscription_count() < 2 and time.monotonic() < t_match:

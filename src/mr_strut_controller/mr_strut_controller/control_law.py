@@ -172,8 +172,16 @@ class ControllerConfig:
 
     @classmethod
     def from_yaml(cls, path: str | Path) -> ControllerConfig:
+        """A flat settings mapping, or a ROS parameter file (``NODE: ros__parameters: {...}``,
+        as config/controller.yaml is): its sections' parameters, merged in file order."""
         p = Path(path)
-        return cls.from_mapping(read_yaml_mapping(p, ControllerConfigError), str(p))
+        data = read_yaml_mapping(p, ControllerConfigError)
+        if data and all(isinstance(v, Mapping) and "ros__parameters" in v for v in data.values()):
+            merged: dict[str, Any] = {}
+            for section in data.values():
+                merged.update(section["ros__parameters"] or {})
+            data = merged
+        return cls.from_mapping(data, str(p))
 
 
 def _num(v: Any, key: str, where: str) -> float:

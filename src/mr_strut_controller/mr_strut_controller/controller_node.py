@@ -10,9 +10,11 @@ costs a Python node ~0.1-0.25 ms of CPU here, and the status is for logging, not
 Safety: if no ``daq/frames`` or no ``model/state`` arrived for ``stale_timeout_s`` (wall clock)
 the node commands the safe current (from a 200 Hz timer when the DAQ itself is silent); NaN or
 malformed frames are rejected and counted.  The hardware node's watchdog covers a dead
-controller.  Parameters: ``config_file`` (YAML, default the installed config/controller.yaml),
-``mode`` (switchable at run time; unknown modes are rejected), ``lag_compensation`` (bool).
-The law itself is ROS-free: :mod:`mr_strut_controller.control_law`.
+controller.  Parameters: every setting of the control law as a ROS parameter (PARAMETERS, with
+descriptions and ranges; defaults from the installed ROS parameter file config/controller.yaml,
+``--params-file`` and ``-p`` override them); ``mode`` (unknown modes are rejected) and
+``lag_compensation`` can be changed while the node runs.  The law itself is ROS-free:
+:mod:`mr_strut_controller.control_law`.
 """
 
 from __future__ import annotations
@@ -26,34 +28,99 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64, Float64MultiArray
 
 from mr_strut_model import frames
-from mr_strut_model.observer_node import (
+from mr_strut_model.node_common import (
+    COMMAND_QOS,
+    DIAGNOSTICS_DEPTH,
     FRAMES_QOS,
+    NAMESPACE,
+    NEWEST_QOS,
+    Param,
     apply_rt_priority,
     block_msg,
+    declare_parameters,
     diagnostic,
+    format_limits,
     msg_data,
     msg_dims,
+    params_file_values,
     run_node,
 )
 from mr_strut_model.params import ConfigError, load_parameter_set
 
-from .control_law import MODES, ControllerConfig, ControllerConfigError, CurrentController, Measurement
+from .control_law import (
+    MODES,
+    REFERENCE_KINDS,
+    ControllerConfig,
+    ControllerConfigError,
+    CurrentController,
+    Measurement,
+)
 from .valve_inverse import ValveInverse
 
-NAMESPACE = "/strut"
 STATUS_CHANNELS = ("time_s", "sample_index", "dp_ref_pa", "dp_meas_pa", "tau_target_pa", "tau_cmd_pa",
                    "current_cmd_a", "saturation", "cavitation_guard", "safe", "q_m3_s")
 STATUS_MAX_AGE_S = 0.01  # a status row waits at most this long (wall clock) for its message
 DAQ_NEEDED = ("time_s", "sample_index", "displacement_m", "velocity_m_s", "p_fluid_pa", "p_gas_pa")
 
 
+def _reference_params(key: str, unit: str, what: str) -> dict[str, Param]:
+    return {
+        f"{key}.kind": Param("constant", f"{what} reference wave: {' | '.join(REFERENCE_KINDS)}"),
+        f"{key}.offset_{unit}": Param(0.0, f"{what} reference offset [{unit.upper() if unit == 'n' else 'Pa'}]",
+                                      (-1e8, 1e8)),
+        f"{key}.amplitude_{unit}": Param(0.0, f"{what} reference amplitude [{unit.upper() if unit == 'n' else 'Pa'}]",
+                                         (-1e8, 1e8)),
+        f"{key}.frequency_hz": Param(0.0, f"{what} reference frequency [Hz] (0: constant)", (0.0, 1e4)),
+        f"{key}.start_s": Param(0.0, f"{what} reference start after the mode is entered [s]", (0.0, 1e6)),
+    }
+
+
+# The controller's ROS parameters: every ControllerConfig setting (the references as dotted
+# names) plus the node's own.  Defaults are the installed config/controller.yaml's values.
+PARAMETERS: dict[str, Param] = {
+    "mode": Param("passive", f"control mode: {' | '.join(MODES)} (may change while running)", dynamic=True),
+    "model_params": Param("identified", "parameter set for the inverted valve map: initial | identified | FILE"),
+    "passive_current_a": Param(0.5, "passive mode: constant coil current [A]", (0.0, 10.0)),
+    "safe_current_a": Param(0.0, "current commanded when the observer or the DAQ goes stale [A]", (0.0, 10.0)),
+    "i_min_a": Param(0.0, "current clamp, low [A]", (0.0, 10.0)),
+    "i_max_a": Param(2.39, "current clamp, high [A]", (0.0, 10.0)),
+    "rate_limit_a_per_s": Param(2000.0, "current slew limit [A/s]", (1e-3, 1e7)),
+    "stale_timeout_s": Param(0.05, "observer or DAQ silent this long -> safe current [s]", (1e-4, 60.0)),
+    "max_frame_age_s": Param(0.01, "sample older than this on arrival -> feed-forward only [s]", (1e-5, 3600.0)),
+    "wait_for_state": Param(False, "answer each frame only once the observer's state for it is in (lockstep runs)"),
+    "lag_compensation": Param(True, "invert the 1.8 ms yield-stress lag (Eq 7) (may change while running)",
+                              dynamic=True),
+    "tau_m_s": Param(1.8e-3, "yield-stress lag time constant [s]", (1e-6, 1.0)),
+    "lag_horizon_s": Param(1.0e-3, "horizon of the lag inverse [s] (= control period: deadbeat)", (1e-6, 1.0)),
+    "preview_s": Param(1.5e-3, "reference look-ahead covering the sample -> coil delay [s]", (0.0, 1.0)),
+    "flow_source": Param("observer", "valve flow from: observer (model/state q_m3_s) | velocity (a2i * xdot)"),
+    "kp": Param(0.3, "PI proportional gain on the pressure-drop error, in yield-stress units [1]", (0.0, 1e3)),
+    "ki_per_s": Param(150.0, "PI integral gain [1/s]", (0.0, 1e6)),
+    "q_min_m3_s": Param(2e-6, "below this flow no feedback (the plug holds) [m^3/s]", (0.0, 1.0)),
+    "cavitation_guard": Param(True, "cap the current on extension so chamber 2 stays above p_min_abs_pa"),
+    "p_min_abs_pa": Param(50e3, "chamber 2 not below this absolute pressure on extension [Pa]", (0.0, 1e7)),
+    **_reference_params("dp_reference", "pa", "dp_tracking: pressure-drop"),
+    **_reference_params("force_reference", "n", "force_tracking: force"),
+    "absorber_mass_kg": Param(50.0, "constant_force: effective landing mass [kg]", (1e-3, 1e5)),
+    "absorber_x_end_m": Param(0.055, "constant_force: stroke by which the energy is absorbed [m]", (1e-4, 1.0)),
+    "absorber_v_min_m_s": Param(0.01, "constant_force: no force demanded below this velocity [m/s]", (0.0, 10.0)),
+    "status_rows": Param(10, "control updates per controller/status message (1 = one message per update)",
+                         (1, 10_000)),
+    "rt_priority": Param(0, "SCHED_FIFO priority of the node's threads, 1-99 (0: normal scheduling); "
+                            "needs CAP_SYS_NICE or root", (0, 99)),
+}
+NODE_ONLY = ("status_rows", "rt_priority")
+LIMITS = ("i_min_a", "i_max_a", "safe_current_a", "passive_current_a", "rate_limit_a_per_s", "stale_timeout_s",
+          "max_frame_age_s")
+
+
 def default_config() -> Path:
+    """The installed config/controller.yaml (the source tree's when not installed through colcon)."""
     try:
         from ament_index_python.packages import get_package_share_directory
         p = Path(get_package_share_directory("mr_strut_controller")) / "config" / "controller.yaml"
@@ -64,26 +131,32 @@ def default_config() -> Path:
     return Path(__file__).resolve().parents[1] / "config" / "controller.yaml"
 
 
+def config_from_parameters(values: dict[str, Any]) -> ControllerConfig:
+    """The ControllerConfig of these parameter values (dotted reference names nested), validated."""
+    nested: dict[str, Any] = {}
+    for name, v in values.items():
+        if name in NODE_ONLY:
+            continue
+        head, dot, tail = name.partition(".")
+        if dot:
+            nested.setdefault(head, {})[tail] = v
+        else:
+            nested[name] = v
+    return ControllerConfig.from_mapping(nested, "controller parameters")
+
+
 class ControllerNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("mr_strut_controller", namespace=NAMESPACE, **kwargs)
-        path = self.declare_parameter("config_file", str(default_config())).value
-        self.cfg = ControllerConfig.from_yaml(path)
-        mode = self.declare_parameter("mode", self.cfg.mode,
-                                      ParameterDescriptor(description=" | ".join(MODES))).value
-        lagc = self.declare_parameter("lag_compensation", self.cfg.lag_compensation).value
-        self.status_rows = int(self.declare_parameter(
-            "status_rows", 10, ParameterDescriptor(description="control updates per controller/status message "
-                                                   "(1 = one message per update)")).value)
-        if self.status_rows < 1:
-            raise ControllerConfigError(f"parameter status_rows: {self.status_rows} must be >= 1")
-        rt = int(self.declare_parameter(
-            "rt_priority", 0, ParameterDescriptor(description="SCHED_FIFO priority of the node's threads, 1-99 "
-                                                  "(0: normal scheduling); needs CAP_SYS_NICE or root")).value)
-        if mode not in MODES:
-            raise ControllerConfigError(f"parameter mode: unknown mode '{mode}'; known: {', '.join(MODES)}")
-        self.cfg.mode = mode
-        self.cfg.lag_compensation = bool(lagc)
+        defaults = params_file_values(default_config(), ControllerConfigError)
+        unknown = sorted(set(defaults) - set(PARAMETERS))
+        if unknown:
+            raise ControllerConfigError(f"{default_config()}: unknown parameter(s) {', '.join(unknown)}")
+        p = declare_parameters(self, PARAMETERS, defaults)
+        if p["mode"] not in MODES:
+            raise ControllerConfigError(f"parameter mode: unknown mode '{p['mode']}'; known: {', '.join(MODES)}")
+        self.cfg = config_from_parameters(p)
+        self.status_rows = int(p["status_rows"])
         ps = load_parameter_set(self.cfg.model_params)
         self.ctl = CurrentController(self.cfg, ValveInverse.from_params(ps, self.cfg.i_max_a))
         self.patm = ps["p_atm_pa"]
@@ -91,14 +164,12 @@ class ControllerNode(Node):
         self.ctl.valve.dp_sensitivity(1e-4, 1e4)
         self.ctl.valve.dp_range_pa(1e-4)
         self.add_on_set_parameters_callback(self._on_params)
-        self.cmd_pub = self.create_publisher(Float64, "current/command",
-                                             QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+        self.cmd_pub = self.create_publisher(Float64, "current/command", COMMAND_QOS)
         self.status_pub = self.create_publisher(Float64MultiArray, "controller/status", FRAMES_QOS)
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_DEPTH)
         # depth 1: a controller that falls behind answers the newest sample, never a queue of old ones
-        newest = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE)
-        self.create_subscription(Float64MultiArray, "daq/frames", self._on_frame, newest)
-        self.create_subscription(Float64MultiArray, "model/state", self._on_state, newest)
+        self.create_subscription(Float64MultiArray, "daq/frames", self._on_frame, NEWEST_QOS)
+        self.create_subscription(Float64MultiArray, "model/state", self._on_state, NEWEST_QOS)
         self.create_timer(0.005, self._watch)
         self.create_timer(1.0, self._diagnostics)
         self.state: dict[str, float] | None = None
@@ -111,9 +182,10 @@ class ControllerNode(Node):
                        "mode_rejected": 0}
         self.last_error = ""
         self.last_out = None
-        why = apply_rt_priority(rt)  # after the publishers and subscriptions: DDS threads exist now
+        why = apply_rt_priority(int(p["rt_priority"]))  # after the publishers and subscriptions: DDS threads exist
         if why:
             self.get_logger().warn(why)
+        self.get_logger().info(f"running with: {format_limits(vars(self.cfg), LIMITS)}; model {self.cfg.model_params}")
         self.get_logger().info(f"controller ready: mode {self.cfg.mode}, lag compensation "
                                f"{'on' if self.cfg.lag_compensation else 'off'}")
 
@@ -128,14 +200,14 @@ class ControllerNode(Node):
                     return SetParametersResult(successful=False, reason=reason)
             elif p.name == "lag_compensation" and not isinstance(p.value, bool):
                 return SetParametersResult(successful=False, reason="lag_compensation must be a bool")
-            elif p.name == "config_file":
-                return SetParametersResult(successful=False, reason="config_file is read at start-up only")
         for p in params:
             if p.name == "mode":
                 self.ctl.set_mode(p.value)
+                self.cfg.mode = p.value
                 self.get_logger().info(f"mode -> {p.value}")
             elif p.name == "lag_compensation":
                 self.ctl.lag.enabled = bool(p.value)
+                self.get_logger().info(f"lag compensation -> {'on' if p.value else 'off'}")
         return SetParametersResult(successful=True)
 
     # -- inputs -------------------------------------------------------------------------------

@@ -27,17 +27,28 @@ from collections.abc import Sequence
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor, ParameterType
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
 from std_srvs.srv import Trigger
 
 from mr_strut_model.frames import DAQ_CHANNELS, pack
 from mr_strut_model.io_csv import DataError
-from mr_strut_model.observer_node import apply_rt_priority, freeze_startup_heap, gc_health
-from mr_strut_model.observer_node import run_node as _run_node
+from mr_strut_model.node_common import (
+    COMMAND_QOS,
+    DAQ_FRAMES_PUB_QOS,
+    DIAGNOSTICS_DEPTH,
+    NAMESPACE,
+    SENSOR_QOS,
+    Param,
+    apply_rt_priority,
+    declare_parameters,
+    format_limits,
+    freeze_startup_heap,
+    gc_health,
+    guard_change_state,
+)
+from mr_strut_model.node_common import run_node as _run_node
 from mr_strut_model.workbench.standard_topics import P_ATM_PA  # FluidPressure is absolute: gauge + this
 
 from .acquisition import CH, CURRENT_SOURCES, Acquisition
@@ -49,68 +60,44 @@ from .protocols import by_name
 from .safety import Fault, SafetyLimits, SafetySupervisor
 
 NODE_NAME = "mr_strut_hw"
-NAMESPACE = "/strut"
-# DESIGN.md: daq/frames reliable.  Keep-last with 10 s of frames: a reliable subscriber that falls
-# behind (a recorder on a loaded PC) still gets every frame, and the publisher never blocks.
-FRAMES_QOS = QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE)
-COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 FAULT_POLL_S = 0.02  # the lifecycle follows a fault within this (the coil is at 0 A at once)
 
-# name: (default, description, range) -- the type is the default's type
-PARAMETERS: dict[str, tuple[Any, str, tuple[float, float] | None]] = {
-    "backend": ("sim", f"hardware backend: {' | '.join(BACKENDS)}", None),
-    "sample_rate_hz": (10000.0, "DAQ sample rate [Hz]", (100.0, 100000.0)),
-    "frame_samples": (10, "samples per daq/frames message", (1, 10000)),
-    "state_every_frames": (1, "publish joint_states and pressure/* every n frames", (1, 100000)),
-    "truth_config": ("truth_default.yaml", "sim: truth + sensor config (share/mr_strut_hw/config name or path)", None),
-    "ideal_sensor": (False, "sim: bypass the sensor model (no noise, no quantisation)", None),
-    "realtime": (True, "sim: pace by the wall clock (false: as fast as possible)", None),
-    "lockstep": (False, "sim, active: after each frame wait for the controller's command (up to "
-                        "watchdog_timeout_s) before the next frame -- a one-frame command delay whatever "
-                        "the machine's load (with realtime, also never ahead of the clock)", None),
-    "nidaq_config": ("nidaq.yaml", "nidaq: channel map and scaling (share/mr_strut_hw/config name or path)", None),
-    "protocol": ("hold", "actuator demand: 'hold' or a campaign test name (mr_strut_hw.protocols)", None),
-    "hold_x_m": (0.0, "position held by the 'hold' protocol [m]", (-0.1, 0.1)),
-    "current_source": ("topic", f"coil current from: {' | '.join(CURRENT_SOURCES)}", None),
-    "exit_when_done": (False, "leave the process when the protocol has run to its end", None),
-    "autostart": ("", "'' (lifecycle services drive the node) | inactive | active", None),
-    "i_max_a": (2.39, "current clamp [A] (paper Table 1)", (0.0, 10.0)),
-    "watchdog_timeout_s": (0.1, "command watchdog: 0 A when commands stop this long [s]", (1e-3, 60.0)),
-    "p_max_gauge_pa": (21e6, "over-pressure fault threshold [Pa gauge]", (1e5, 1e8)),
-    "x_min_m": (-0.002, "over-travel fault below this displacement [m]", (-1.0, 1.0)),
-    "x_max_m": (0.058, "over-travel fault above this displacement [m]", (-1.0, 1.0)),
-    "force_max_n": (25000.0, "actuator force limit [N]", (1.0, 1e6)),
-    "velocity_max_m_s": (1.0, "actuator velocity limit [m/s]", (1e-3, 100.0)),
-    "rt_priority": (0, "SCHED_FIFO priority of the node's threads, 1-99 (0: normal scheduling); "
-                       "needs CAP_SYS_NICE or root", (0, 99)),
+PARAMETERS: dict[str, Param] = {
+    "backend": Param("sim", f"hardware backend: {' | '.join(BACKENDS)}"),
+    "sample_rate_hz": Param(10000.0, "DAQ sample rate [Hz]", (100.0, 100000.0)),
+    "frame_samples": Param(10, "samples per daq/frames message", (1, 10000)),
+    "state_every_frames": Param(1, "publish joint_states and pressure/* every n frames", (1, 100000)),
+    "truth_config": Param("truth_default.yaml", "sim: truth + sensor config (share/mr_strut_hw/config name or path)"),
+    "ideal_sensor": Param(False, "sim: bypass the sensor model (no noise, no quantisation)"),
+    "realtime": Param(True, "sim: pace by the wall clock (false: as fast as possible)"),
+    "lockstep": Param(False, "sim, active: after each frame wait for the controller's command (up to "
+                             "watchdog_timeout_s) before the next frame -- a one-frame command delay whatever "
+                             "the machine's load (with realtime, also never ahead of the clock)"),
+    "nidaq_config": Param("nidaq.yaml", "nidaq: channel map and scaling (share/mr_strut_hw/config name or path)"),
+    "protocol": Param("hold", "actuator demand: 'hold' or a campaign test name (mr_strut_hw.protocols)"),
+    "hold_x_m": Param(0.0, "position held by the 'hold' protocol [m]", (-0.1, 0.1)),
+    "current_source": Param("topic", f"coil current from: {' | '.join(CURRENT_SOURCES)}"),
+    "command_topic": Param("current/command", "the only topic current commands are taken from (std_msgs/Float64 "
+                                              "[A]; relative names are in the node's namespace)"),
+    "exit_when_done": Param(False, "leave the process when the protocol has run to its end"),
+    "autostart": Param("", "'' (lifecycle services drive the node) | inactive | active"),
+    "i_max_a": Param(2.39, "current clamp [A] (paper Table 1)", (0.0, 10.0)),
+    "watchdog_timeout_s": Param(0.1, "command watchdog: 0 A when commands stop this long [s]", (1e-3, 60.0)),
+    "p_max_gauge_pa": Param(21e6, "over-pressure fault threshold [Pa gauge]", (1e5, 1e8)),
+    "x_min_m": Param(-0.002, "over-travel fault below this displacement [m]", (-1.0, 1.0)),
+    "x_max_m": Param(0.058, "over-travel fault above this displacement [m]", (-1.0, 1.0)),
+    "force_max_n": Param(25000.0, "actuator force limit [N]", (1.0, 1e6)),
+    "velocity_max_m_s": Param(1.0, "actuator velocity limit [m/s]", (1e-3, 100.0)),
+    "rt_priority": Param(0, "SCHED_FIFO priority of the node's threads, 1-99 (0: normal scheduling); "
+                            "needs CAP_SYS_NICE or root", (0, 99)),
 }
-
-
-def _descriptor(name: str, default: Any, text: str, rng: tuple[float, float] | None) -> ParameterDescriptor:
-    d = ParameterDescriptor(name=name, description=text, read_only=True)
-    if isinstance(default, bool):
-        d.type = ParameterType.PARAMETER_BOOL
-    elif isinstance(default, int):
-        d.type = ParameterType.PARAMETER_INTEGER
-        if rng:
-            d.integer_range = [IntegerRange(from_value=int(rng[0]), to_value=int(rng[1]), step=1)]
-    elif isinstance(default, float):
-        d.type = ParameterType.PARAMETER_DOUBLE
-        if rng:
-            d.floating_point_range = [FloatingPointRange(from_value=float(rng[0]), to_value=float(rng[1]), step=0.0)]
-    else:
-        d.type = ParameterType.PARAMETER_STRING
-    return d
+LIMITS = ("i_max_a", "watchdog_timeout_s", "p_max_gauge_pa", "x_min_m", "x_max_m", "force_max_n", "velocity_max_m_s")
 
 
 class HwNode(LifecycleNode):
     def __init__(self, defaults_file: str = "hw_node.yaml", **kwargs: Any):
         super().__init__(NODE_NAME, namespace=NAMESPACE, **kwargs)
-        defaults = load_defaults(defaults_file, PARAMETERS)
-        self.cfg: dict[str, Any] = {}
-        for name, (default, text, rng) in PARAMETERS.items():
-            desc = _descriptor(name, default, text, rng)
-            self.cfg[name] = self.declare_parameter(name, defaults[name], desc).value
+        self.cfg: dict[str, Any] = declare_parameters(self, PARAMETERS, load_defaults(defaults_file, PARAMETERS))
         self._validate()
         self.supervisor = SafetySupervisor(self._limits())
         self.backend: Backend | None = self._make_backend()  # validates the configs up front
@@ -127,23 +114,28 @@ class HwNode(LifecycleNode):
         self.exit_requested = threading.Event()
         # Endpoints live as long as the node (subscribers stay matched across configure/cleanup);
         # nothing is published unless acquiring, commands are ignored unless active.
-        self.frames_pub = self.create_publisher(Float64MultiArray, "daq/frames", FRAMES_QOS)
-        self.state_pub = self.create_publisher(JointState, "joint_states", qos_profile_sensor_data)
-        self.pf_pub = self.create_publisher(FluidPressure, "pressure/fluid", qos_profile_sensor_data)
-        self.pg_pub = self.create_publisher(FluidPressure, "pressure/gas", qos_profile_sensor_data)
-        self.cmd_sub = self.create_subscription(Float64, "current/command", self._on_command, COMMAND_QOS)
+        self.frames_pub = self.create_publisher(Float64MultiArray, "daq/frames", DAQ_FRAMES_PUB_QOS)
+        self.state_pub = self.create_publisher(JointState, "joint_states", SENSOR_QOS)
+        self.pf_pub = self.create_publisher(FluidPressure, "pressure/fluid", SENSOR_QOS)
+        self.pg_pub = self.create_publisher(FluidPressure, "pressure/gas", SENSOR_QOS)
+        # commands from this one topic only (a replay publishes its recorded commands elsewhere)
+        self.cmd_sub = self.create_subscription(Float64, self.cfg["command_topic"], self._on_command, COMMAND_QOS)
         self.frames_published = 0
         self.last_error = ""
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_DEPTH)
         self.create_timer(1.0, self._publish_diagnostics)
         self.create_service(Trigger, "~/reset_fault", self._on_reset_fault)
+        guard_change_state(self)  # an invalid transition request answers success: false
         why = apply_rt_priority(int(self.cfg["rt_priority"]))  # the acquisition thread inherits it
         if why:
             self.get_logger().warn(why)
         if self.cfg["autostart"]:
             self._autostart_timer = self.create_timer(0.05, self._autostart)
-        self.get_logger().info(f"ready: backend {self.cfg['backend']}, {self.cfg['sample_rate_hz']:g} Hz, "
-                               f"frames of {self.cfg['frame_samples']}, protocol {self.cfg['protocol']}")
+        c = self.cfg
+        self.get_logger().info(f"running with: {format_limits(c, LIMITS)}; commands from "
+                               f"{self.cmd_sub.topic_name} (current_source {c['current_source']})")
+        self.get_logger().info(f"ready: backend {c['backend']}, {c['sample_rate_hz']:g} Hz, "
+                               f"frames of {c['frame_samples']}, protocol {c['protocol']}")
 
     # -- configuration ----------------------------------------------------------------------
     def _validate(self) -> None:
@@ -154,6 +146,8 @@ class HwNode(LifecycleNode):
         if c["current_source"] not in CURRENT_SOURCES:
             raise HwConfigError(f"parameter current_source: '{c['current_source']}' is not one of "
                                 f"{', '.join(CURRENT_SOURCES)}")
+        if not str(c["command_topic"]).strip():
+            raise HwConfigError("parameter command_topic: give the topic current commands come from")
         if c["autostart"] not in ("", "inactive", "active"):
             raise HwConfigError(f"parameter autostart: '{c['autostart']}' is not '', 'inactive' or 'active'")
         if c["lockstep"] and c["backend"] != "sim":
@@ -400,14 +394,20 @@ class HwNode(LifecycleNode):
             "watchdog_ok": str(sup.watchdog_ok(now)).lower(),
             "faults": json.dumps([f.message for f in sup.faults]), "fault_latched": str(sup.faulted).lower(),
             "protocol": acq.protocol.name if acq else self.cfg["protocol"],
+            "command_topic": self.cmd_sub.topic_name,
             **gc_health(),
         }
+        others = self.count_publishers(self.frames_pub.topic_name) - 1
         if sup.faulted:
             st.level = DiagnosticStatus.ERROR
             st.message = "FAULT latched: " + "; ".join(f.message for f in sup.faults)
         elif self.last_error:
             st.level = DiagnosticStatus.ERROR
             st.message = self.last_error
+        elif state in ("inactive", "active") and others > 0:
+            st.level = DiagnosticStatus.WARN
+            st.message = (f"{state}: {others} other publisher(s) on {self.frames_pub.topic_name} (a replay?): "
+                          "a controller would answer their frames")
         elif state in ("inactive", "active") and rate < 0.9 * nominal and acq and acq.stats.samples > nominal:
             st.level = DiagnosticStatus.WARN
             st.message = f"rate {rate:.0f} Hz below {nominal:g} Hz"
@@ -430,7 +430,7 @@ class HwNode(LifecycleNode):
             self._stop_acquisition()
 
 
-def load_defaults(spec: str, table: dict[str, tuple[Any, str, Any]]) -> dict[str, Any]:
+def load_defaults(spec: str, table: dict[str, Param]) -> dict[str, Any]:
     """Declared defaults from a ROS parameter YAML (``/**: ros__parameters: {...}``), type-checked.
 
     The file's values become the defaults of the declared parameters, so ``-p`` and
@@ -443,11 +443,11 @@ def load_defaults(spec: str, table: dict[str, tuple[Any, str, Any]]) -> dict[str
         if not isinstance(body, dict) or not isinstance(body.get("ros__parameters"), dict):
             raise HwConfigError(f"{path}: '{key}' has no 'ros__parameters' mapping")
         params.update(body["ros__parameters"])
-    out = {name: default for name, (default, _, _) in table.items()}
+    out = {name: p.default for name, p in table.items()}
     for name, value in params.items():
         if name not in table:
             raise HwConfigError(f"{path}: unknown parameter '{name}' (known: {', '.join(table)})")
-        default = table[name][0]
+        default = table[name].default
         if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
             value = float(value)
         if type(value) is not type(default):
@@ -458,7 +458,7 @@ def load_defaults(spec: str, table: dict[str, tuple[Any, str, Any]]) -> dict[str
 
 
 def run_node(node_cls: type, prog: str, argv: Sequence[str] | None = None) -> int:
-    """The shared node main (:func:`mr_strut_model.observer_node.run_node`) with this package's
+    """The shared node main (:func:`mr_strut_model.node_common.run_node`) with this package's
     configuration errors (exit 2, one line)."""
     return _run_node(node_cls, prog, argv, (HwConfigError, BackendError, DataError))
 
