@@ -319,6 +319,7 @@ class Plan:
     inputs: list[_Input] = field(default_factory=list)
     deferred: bool = False
     command: str = "mr-strut"
+    named: str = ""  # as the user named it (for messages)
 
     @property
     def key(self) -> Path:
@@ -332,8 +333,8 @@ _lock = threading.Lock()
 
 def check(p: Plan) -> None:
     """Refuse (OutputError) what the plan may not write over; nothing is written."""
-    named = str(p.path)
-    if not str(p.path) or p.path.name in ("", ".", ".."):
+    named = p.named
+    if not p.named or p.path.name in ("", ".", ".."):
         raise OutputError(f"{named}: name a new {'file' if p.kind == 'file' else 'directory'}")
     target = p.key
     why = _input_conflict(target, named, p.inputs)
@@ -389,7 +390,7 @@ def plan(path: str | os.PathLike[str], kind: str, *, inputs: Iterable[str | os.P
     if kind not in ("file", "dir"):
         raise ValueError(kind)
     p = Plan(Path(os.path.abspath(Path(path).expanduser())), kind, force, owner, input_sources(inputs), deferred,
-             command)
+             command, str(path))
     check(p)
     _plans[p.key] = p
     return p
@@ -405,7 +406,7 @@ def _plan_for(path: str | os.PathLike[str], kind: str, owner: Owner | None, comm
     if p is None or p.kind != kind:
         if replace:  # a library caller that owns the path: an existing file of it is replaced
             owner = _anything
-        p = Plan(Path(os.path.abspath(Path(path).expanduser())), kind, replace, owner, [], False, command)
+        p = Plan(Path(os.path.abspath(Path(path).expanduser())), kind, replace, owner, [], False, command, str(path))
     elif p.owner is None:
         p.owner = owner
     return p
@@ -419,7 +420,7 @@ def _mkparents(p: Plan) -> None:
     try:
         p.path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
-        raise OutputError(f"{p.path}: cannot create its directory: {_fault(exc)}") from None
+        raise OutputError(f"{p.named}: cannot create its directory: {_fault(exc)}") from None
 
 
 # -- files --------------------------------------------------------------------------------------
@@ -441,11 +442,11 @@ class _StagedFile:
                         os.link(self.tmp, p.path)  # fails if the target appeared meanwhile
                         os.unlink(self.tmp)
                     except FileExistsError:
-                        raise OutputError(f"{p.path}: appeared while writing; not overwritten") from None
+                        raise OutputError(f"{p.named}: appeared while writing; not overwritten") from None
                     except OSError:  # a file system without hard links
                         os.rename(self.tmp, p.path)
             except OSError as exc:
-                raise OutputError(f"{p.path}: cannot write: {_fault(exc)}") from None
+                raise OutputError(f"{p.named}: cannot write: {_fault(exc)}") from None
             self.done = True
 
     def discard(self) -> None:
@@ -467,7 +468,7 @@ def write_text(path: str | os.PathLike[str], text: str, *, owner: Owner | None =
     try:
         fd, tmp_name = tempfile.mkstemp(prefix=f".{p.path.name}.tmp-", dir=p.path.parent)
     except OSError as exc:
-        raise OutputError(f"{p.path}: cannot write in {p.path.parent}: {_fault(exc)}") from None
+        raise OutputError(f"{p.named}: cannot write in {p.path.parent}: {_fault(exc)}") from None
     staged = _StagedFile(p, Path(tmp_name))
     with _lock:
         _pending.append(staged)
@@ -479,7 +480,7 @@ def write_text(path: str | os.PathLike[str], text: str, *, owner: Owner | None =
             staged.commit()
     except OSError as exc:
         staged.discard()
-        raise OutputError(f"{p.path}: cannot write: {_fault(exc)}") from None
+        raise OutputError(f"{p.named}: cannot write: {_fault(exc)}") from None
     except BaseException:
         staged.discard()
         raise
@@ -508,7 +509,7 @@ class StagedDirectory:
                 self.path.mkdir(mode=dir_mode())
                 os.chmod(self.path, dir_mode())
         except OSError as exc:
-            raise OutputError(f"{plan_.path}: cannot create: {_fault(exc)}") from None
+            raise OutputError(f"{plan_.named}: cannot create: {_fault(exc)}") from None
         self.done = False
         with _lock:
             _pending.append(self)
@@ -520,7 +521,7 @@ class StagedDirectory:
             return p.path
         try:
             if not self.path.is_dir():
-                raise OutputError(f"{p.path}: nothing was written")
+                raise OutputError(f"{p.named}: nothing was written")
             if self.marker is not None:
                 files = _all_files(self.path)
                 (self.path / MARKER_FILE).write_text(json.dumps(
@@ -545,7 +546,7 @@ class StagedDirectory:
                 self.done = True
         except OSError as exc:
             self.discard()
-            raise OutputError(f"{p.path}: cannot write: {_fault(exc)}") from None
+            raise OutputError(f"{p.named}: cannot write: {_fault(exc)}") from None
         except BaseException:
             self.discard()
             raise

@@ -15,6 +15,7 @@ set effect parameters; effect parameters are declared by the effect plug-ins.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -155,15 +156,32 @@ def all_declarations(effects: tuple[str, ...] = ()) -> dict[str, Parameter]:
     return decls
 
 
+class NumberLoader(yaml.SafeLoader):
+    """YAML's safe loader reading numbers as a user writes them: YAML 1.1 (PyYAML) takes ``1e308``,
+    ``3e8`` or ``1.5e-3`` (no dot, or no exponent sign) for strings; here they are floats, as in
+    YAML 1.2 and every other tool.  Quoted text stays text."""
+
+
+NumberLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(r"^[-+]?(?:[0-9][0-9_]*(?:\.[0-9_]*)?|\.[0-9_]+)[eE][-+]?[0-9]+$"),
+    list("-+0123456789."))
+
+
 def read_yaml_mapping(path: str | Path, error: type[Exception] = ConfigError,
                       empty_ok: bool = False) -> Mapping[str, Any]:
     """A YAML file whose top level is a mapping; any problem raises ``error`` with one line naming
-    the file.  ``empty_ok``: an empty file reads as an empty mapping."""
+    the file.  ``empty_ok``: an empty file reads as an empty mapping.  Numbers in exponent form
+    read as floats (:class:`NumberLoader`)."""
     path = Path(path)
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(encoding="utf-8"), Loader=NumberLoader)  # noqa: S506 - a safe loader
     except FileNotFoundError:
         raise error(f"{path}: file not found") from None
+    except UnicodeDecodeError:
+        raise error(f"{path}: not a text (UTF-8) YAML file") from None
+    except OSError as exc:
+        raise error(f"{path}: {exc.strerror or type(exc).__name__}") from None
     except yaml.YAMLError as exc:
         raise error(f"{path}: not valid YAML ({str(exc).splitlines()[0]})") from None
     if data is None and empty_ok:

@@ -5,22 +5,22 @@ The bag holds one ``/strut/daq/frames`` topic in the layout of :mod:`.frames` (b
 the channels the workbench needs and the model's predicted
 ``p_fluid_pa, p_gas_pa, force_n``), so a simulated test can be inspected, validated, diagnosed
 and replayed like a recorded one.  The bag's custom_data says what made it (``generator``,
-``params``, ``effects``, ``source``).  Written atomically: into a hidden sibling first, renamed
-onto ``DIR`` when complete; an existing ``DIR`` is refused, never overwritten.
+``params``, ``effects``, ``source``).  Written as an output of :mod:`.outputs`: the bag is made
+as ``NAME`` inside a hidden temporary beside ``DIR`` (so its storage file is ``NAME.mcap``, as
+``metadata.yaml`` lists it) and moved onto ``DIR`` when complete; an existing ``DIR`` is refused,
+and replaced only with ``--force`` when it is simulate's own earlier bag (its custom_data
+``generator``) holding nothing else.
 """
 
 from __future__ import annotations
 
 import json
 import os
-import shutil
-from pathlib import Path
 
 import numpy as np
 
-from . import frames
+from . import frames, outputs
 from .bagio import FLOAT64_MULTIARRAY, BagWriter, encode_float64_multiarray
-from .io_csv import DataError
 
 FRAME_SAMPLES = 10
 CHANNELS = ("time_s", "sample_index", "displacement_m", "velocity_m_s", "current_a", "p_fluid_pa", "p_gas_pa",
@@ -28,38 +28,32 @@ CHANNELS = ("time_s", "sample_index", "displacement_m", "velocity_m_s", "current
 TOPIC = "/strut/daq/frames"
 
 
-def refuse_existing(path: str | os.PathLike[str]) -> None:
-    """Raise DataError if the output bag ``path`` exists (simulate never overwrites a bag)."""
-    if Path(path).exists():
-        raise DataError(f"{path}: exists; simulate writes a new bag and never overwrites one")
-
-
 def write_prediction_bag(path: str | os.PathLike[str], columns: dict[str, np.ndarray], start_time_s: float,
                          custom_data: dict[str, object]) -> None:
     """Write ``columns`` (``CHANNELS`` but ``sample_index``, equal lengths; time relative [s]) as a bag.
 
     ``start_time_s`` [s since the epoch] makes the frames' absolute time (and receive stamps).
+    ``custom_data['generator']`` is what ``--force`` recognises the bag by.
     """
-    target = Path(path)
-    refuse_existing(target)
+    generator = str(custom_data.get("generator", "mr-strut simulate"))
+    stage = outputs.stage_directory(path, owner=outputs.owned_bag(generator), create=False, command="simulate")
     n = int(np.asarray(columns["time_s"]).size)
     block = np.vstack([np.asarray(columns["time_s"], float) + start_time_s, np.arange(n, dtype=float)]
                       + [np.asarray(columns[c], float) for c in CHANNELS[2:]])
     per = max(d for d in range(1, FRAME_SAMPLES + 1) if n % d == 0)
-    tmp = target.with_name(f".{target.name}.simulating")
-    shutil.rmtree(tmp, ignore_errors=True)
+    w = BagWriter(stage.path, {k: v if isinstance(v, str) else json.dumps(v) for k, v in custom_data.items()})
     try:
-        with BagWriter(tmp, {k: v if isinstance(v, str) else json.dumps(v) for k, v in custom_data.items()}) as w:
-            w.add_topic(TOPIC, FLOAT64_MULTIARRAY, qos="reliable")
-            stamps, payloads = [], []
-            for k0 in range(0, n, per):
-                blk = block[:, k0:k0 + per]
-                dims, flat = frames.pack(CHANNELS, blk)
-                stamps.append(int(round(blk[0, -1] * 1e9)))  # received when its last sample is taken
-                payloads.append(encode_float64_multiarray(dims, flat))
-            w.write_many(TOPIC, stamps, payloads)
-        os.rename(tmp, target)
+        w.add_topic(TOPIC, FLOAT64_MULTIARRAY, qos="reliable")
+        stamps, payloads = [], []
+        for k0 in range(0, n, per):
+            blk = block[:, k0:k0 + per]
+            dims, flat = frames.pack(CHANNELS, blk)
+            stamps.append(int(round(blk[0, -1] * 1e9)))  # received when its last sample is taken
+            payloads.append(encode_float64_multiarray(dims, flat))
+        w.write_many(TOPIC, stamps, payloads)
+        w.close()
     except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        shutil.rmtree(tmp.with_name(tmp.name + ".partial"), ignore_errors=True)
+        w.abort()
+        stage.discard()
         raise
+    stage.commit()
