@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import ast
 import json
+import os
 from collections.abc import Iterable, Sequence
 from functools import lru_cache
 from pathlib import Path
@@ -30,7 +31,7 @@ import numpy as np
 
 from ..dataset import TEST_KINDS, TestRun, estimate_velocity
 from ..displacement import denoise
-from ..io_csv import MIN_PLAUSIBLE_PEAK_PA, DataError, read_run
+from ..io_csv import MIN_PLAUSIBLE_PEAK_PA, DataError, check_current_units, check_time_units, read_run
 from ..params import ParameterSet, load_parameter_set
 from ..strut import outside_stroke, stroke_hint
 from . import standard_topics
@@ -41,8 +42,9 @@ BAG_SUFFIXES = (".mcap", ".db3")
 # channel above this is in mA.  A charged strut's gas pressure alone holds it at kN (the rig:
 # 0.75 MPa gauge on 8 cm^2, 600 N at full extension): a force channel that never reaches this is
 # in kN (or a load cell that is not there).
-MAX_PLAUSIBLE_CURRENT_A = 20.0
 MIN_PLAUSIBLE_FORCE_N = 50.0
+# No transducer of a strut reads 1 GPa (the rig's: 21 MPa): a channel beyond it is not pressure in Pa.
+MAX_PLAUSIBLE_PRESSURE_PA = 1.0e9
 
 
 class WorkbenchError(ValueError):
@@ -56,6 +58,7 @@ def _is_bag_dir(p: Path) -> bool:
 def _find(path: Path) -> list[Path]:
     """Run sources under a path: bag dirs, bag files, CSV files."""
     if not path.exists():
+        os.stat(path)  # a symlink loop or no permission: the OSError says which
         raise WorkbenchError(f"{path}: no such file or directory")
     if path.is_file():
         return [path]
@@ -110,9 +113,13 @@ def check_run(run: TestRun, where: str) -> None:
     if np.max(np.abs(run.displacement_m)) > 1.0:
         raise WorkbenchError(f"{where}: displacement_m reaches {np.max(np.abs(run.displacement_m)):g}: "
                              "looks like mm, expected m")
-    i_peak = float(np.max(np.abs(run.current_a)))
-    if i_peak > MAX_PLAUSIBLE_CURRENT_A:
-        raise WorkbenchError(f"{where}: current_a reaches {i_peak:g}: looks like mA, expected A")
+    for name in ("p_fluid_pa", "p_gas_pa"):
+        peak = float(np.max(np.abs(getattr(run, name))))
+        if peak > MAX_PLAUSIBLE_PRESSURE_PA:
+            raise WorkbenchError(f"{where}: {name} reaches {peak:g} Pa: no strut transducer reads that, "
+                                 "expected gauge Pa")
+    check_time_units(where, run.time_s)
+    check_current_units(where, run.current_a)
     if run.force_n is not None:
         f_peak = float(np.max(np.abs(run.force_n)))
         if f_peak < MIN_PLAUSIBLE_FORCE_N:
@@ -301,6 +308,7 @@ def load_campaign(paths: Iterable[str | Path], denoise_displacement: bool = True
     if not sources:
         raise WorkbenchError(f"{', '.join(str(p) for p in paths)}: no bags or CSV files found")
     runs: list[TestRun] = []
+    raw: list[TestRun] = []
     for src in sources:
         try:
             loaded = load_source(src, denoise_displacement)
@@ -308,8 +316,10 @@ def load_campaign(paths: Iterable[str | Path], denoise_displacement: bool = True
             raise
         except (OSError, UnicodeDecodeError) as exc:
             raise WorkbenchError(f"{src}: unreadable ({exc.__class__.__name__}: {exc})") from None
+        raw.extend(loaded)
         for r in loaded:
             runs.extend(segment_run(r))
+    refuse_duplicates(raw)
     seen: dict[str, int] = {}
     for r in runs:
         if r.name in seen:
@@ -318,3 +328,32 @@ def load_campaign(paths: Iterable[str | Path], denoise_displacement: bool = True
         else:
             seen[r.name] = 1
     return runs
+
+def run_digest(run: TestRun) -> str:
+    """A hash of a run's samples (time from its start, displacement, current, pressures): equal
+    for two copies of one recording, whatever their file names or formats."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for a in (run.time_s - run.time_s[0] if run.time_s.size else run.time_s, run.displacement_m, run.current_a,
+              run.p_fluid_pa, run.p_gas_pa):
+        if a is not None:
+            h.update(np.ascontiguousarray(a, dtype="<f8").tobytes())
+    return h.hexdigest()
+
+
+def refuse_duplicates(runs: Sequence[TestRun]) -> None:
+    """Refuse a run given twice (the same file twice, or two copies of one recording): counted
+    twice it would shrink every standard error by sqrt 2."""
+    first: dict[str, str] = {}
+    for r in runs:
+        where = str(r.meta.get("source", r.name))
+        if r.time_s.size == 0:
+            continue
+        d = run_digest(r)
+        if d in first:
+            other = first[d]
+            same = Path(other).resolve() == Path(where).resolve()
+            why = "is given twice" if same else f"holds the same run as {other}"
+            raise WorkbenchError(f"{where}: {why} (identical samples); pass each run once")
+        first[d] = where
