@@ -12,6 +12,12 @@ custom_data of every bag: test_name, test_kind, excitation, currents_a, test_met
 
     python -m mr_strut_hw.campaign --out DIR [--truth truth_default.yaml] [--tests a,b] [--jobs 2]
     python -m mr_strut_hw.campaign --reference --out bags      # the reference bags of the repo
+
+``--out`` follows ``mr_strut_model.outputs``: the bags are recorded into a new directory inside a
+hidden temporary beside ``DIR`` and moved onto ``DIR`` once every test is recorded, so an
+interrupted or failed campaign leaves nothing; an existing non-empty ``DIR`` is refused, and with
+``--force`` replaced only when it holds nothing but this generator's bags.  Errors and signals
+take ``mr_strut_model.cli.guarded``'s path (one line; exit 2, or 130 / 143 on SIGINT / SIGTERM).
 """
 
 from __future__ import annotations
@@ -33,11 +39,10 @@ import numpy as np
 
 from mr_strut_model.frames import DAQ_CHANNELS, pack
 from mr_strut_model.io_csv import DataError
-from mr_strut_model.params import RIG_PARAMETERS, ConfigError
+from mr_strut_model.params import RIG_PARAMETERS
 
 from .acquisition import CH, Acquisition
 from .backends.sim import SimBackend
-from .errors import HwConfigError
 from .protocols import Protocol, campaign_protocols
 from .safety import SafetyLimits, SafetySupervisor
 from .twin import TruthConfig, load_truth, make_model
@@ -167,13 +172,32 @@ def run_fast(tests: list[str], truth_spec: str, out_dir: Path, jobs: int, fs_hz:
     length = {p.name: p.n for p in campaign_protocols(fs_hz, list(tests))}
     order = sorted(range(len(todo)), key=lambda k: -length[todo[k][0]])
     done: dict[int, dict[str, Any]] = {}
-    with ProcessPoolExecutor(max_workers=jobs, mp_context=ctx) as pool:
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_signals)
+    try:
         futures = {pool.submit(_worker, todo[k]): k for k in order}
         for fut in as_completed(futures):
             done[futures[fut]] = fut.result()
             if not quiet:
                 _progress(done[futures[fut]])
+    except BaseException:
+        # interrupted or failed: stop the workers now (not after their tests), so that the
+        # caller can remove what they were writing
+        workers = list(getattr(pool, "_processes", {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        for w in workers:
+            w.terminate()
+        for w in workers:
+            w.join(10.0)
+        raise
+    pool.shutdown(wait=True)
     return [done[k] for k in range(len(todo))]
+
+
+def _worker_signals() -> None:
+    """A worker leaves SIGINT (a terminal's Ctrl-C reaches the whole process group) to the parent,
+    which stops it; SIGTERM ends it at once."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _progress(res: dict[str, Any]) -> None:
@@ -244,7 +268,9 @@ def bags_size_bytes(out_dir: Path) -> int:
 
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="campaign", description=__doc__.split("\n")[0])
-    ap.add_argument("--out", required=True, help="directory for the bags (one per test); must be new or empty")
+    ap.add_argument("--out", required=True, help="a new directory for the bags (one per test)")
+    ap.add_argument("--force", action="store_true",
+                    help="replace this generator's own earlier campaign (a directory of its bags and nothing else)")
     ap.add_argument("--truth", default=None, help="truth config (name in share/mr_strut_hw/config or path); "
                     "default truth_default.yaml, or truth_reference.yaml with --reference")
     ap.add_argument("--reference", action="store_true",
@@ -258,39 +284,49 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+GENERATOR = "mr_strut_hw.campaign"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
+    from mr_strut_model.cli import guarded
+
     a = build_parser().parse_args(argv)
+    return guarded("campaign", lambda: _campaign(a))
+
+
+def _campaign(a: argparse.Namespace) -> int:
+    from mr_strut_model import outputs
+
     fs_hz, frame_samples = 10_000.0, 10
-    out = Path(a.out)
-    try:
-        if out.exists() and (not out.is_dir() or any(out.iterdir())):
-            raise HwConfigError(f"{out}: exists and is not an empty directory; refusing to overwrite bags")
-        truth_spec = a.truth or (REFERENCE_TRUTH if a.reference else "truth_default.yaml")
-        all_names = [p.name for p in campaign_protocols(fs_hz)]
-        if a.tests:
-            tests = [t.strip() for t in a.tests.split(",") if t.strip()]
-            campaign_protocols(fs_hz, tests)  # unknown names refused
-        else:
-            tests = all_names
-        t0 = a.t0 if a.t0 is not None else (REFERENCE_T0_S if a.reference else None)
-        load_truth(truth_spec)
-        out.mkdir(parents=True, exist_ok=True)
-        if not a.quiet:
-            print(f"campaign: {len(tests)} tests, truth {truth_spec}, {'over DDS' if a.ros else 'fast path'} -> {out}")
-        t_start = time.perf_counter()
-        if a.ros:
-            results = run_ros(tests, truth_spec, out, fs_hz, frame_samples, a.quiet)
-        else:
-            results = run_fast(tests, truth_spec, out, max(1, a.jobs), fs_hz, frame_samples, t0, a.ideal_sensor,
-                               a.quiet)
-        wall = time.perf_counter() - t_start
-    except (ConfigError, DataError) as exc:
-        print(f"campaign: error: {exc}", file=sys.stderr)
-        return 2
+    truth_spec = a.truth or (REFERENCE_TRUTH if a.reference else "truth_default.yaml")
+    owner = outputs.owned_bag_directory(GENERATOR)
+    outputs.plan(a.out, "dir", inputs=[a.truth] if a.truth and Path(a.truth).exists() else [], force=a.force,
+                 owner=owner, command="campaign")
+    all_names = [p.name for p in campaign_protocols(fs_hz)]
+    if a.tests:
+        tests = [t.strip() for t in a.tests.split(",") if t.strip()]
+        campaign_protocols(fs_hz, tests)  # unknown names refused
+    else:
+        tests = all_names
+    t0 = a.t0 if a.t0 is not None else (REFERENCE_T0_S if a.reference else None)
+    load_truth(truth_spec)
+    stage = outputs.stage_directory(a.out, owner=owner, command="campaign")
+    if not a.quiet:
+        print(f"campaign: {len(tests)} tests, truth {truth_spec}, {'over DDS' if a.ros else 'fast path'} -> {a.out}")
+    t_start = time.perf_counter()
+    if a.ros:
+        results = run_ros(tests, truth_spec, stage.path, fs_hz, frame_samples, a.quiet)
+    else:
+        results = run_fast(tests, truth_spec, stage.path, max(1, a.jobs), fs_hz, frame_samples, t0, a.ideal_sensor,
+                           a.quiet)
+    wall = time.perf_counter() - t_start
+    out = stage.commit()
+    for r in results:  # where the bags are now
+        r["bag"] = str(out / Path(r["bag"]).name)
     rig_s = sum(r["duration_s"] for r in results)
     size = bags_size_bytes(out)
     print(f"campaign: {len(results)} bags, {rig_s:.2f} s of rig time in {wall:.2f} s ({rig_s / wall:.1f}x real time), "
-          f"{size / 1e6:.2f} MB in {out}")
+          f"{size / 1e6:.2f} MB in {a.out}")
     return 0
 
 
