@@ -14,8 +14,19 @@ setup(
         ("share/ament_index/resource_index/packages", ["resource/" + PACKAGE]),
         ("share/" + PACKAGE, ["package.xml"]),
         ("share/" + PACKAGE + "/config", glob("config/*.yaml")),
+        ("share/" + PACKAGE + "/launch", glob("launch/*.launch.py")),
     ],
-    install_requires=["setuptools"],
+    python_requires=">=3.10",
+    install_requires=[
+        "mr_strut_model",
+        "mr_strut_controller",  # bringup starts the controller
+        "numpy>=1.26",
+        "ros-jazzy-rclpy[fastrtps]",
+        "ros-jazzy-common-interfaces",
+        "ros-jazzy-lifecycle-msgs",
+        "ros-jazzy-ament-index-python",
+    ],
+    extras_require={"nidaq": ["nidaqmx>=0.9"]},
     zip_safe=False,
     maintainer="MR strut maintainers",
     maintainer_email="maintainers@example.com",
@@ -26,6 +37,12 @@ setup(
             'hw_node = mr_strut_hw.hw_node:main',
             'recorder_node = mr_strut_hw.recorder_node:main',
             'campaign = mr_strut_hw.campaign:main',
+            'bringup = mr_strut_hw.bringup:main',
+        ],
+        # the demo of mr_strut_model records its campaign on this twin (mr_strut_model does not
+        # import mr_strut_hw: this package depends on it)
+        "mr_strut_model.campaign_recorders": [
+            'twin = mr_strut_hw.campaign:run_fast',
         ],
     },
 )

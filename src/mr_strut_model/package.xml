@@ -11,9 +11,15 @@
   <exec_depend>sensor_msgs</exec_depend>
   <exec_depend>diagnostic_msgs</exec_depend>
   <exec_depend>rosgraph_msgs</exec_depend>
+  <exec_depend>rcl_interfaces</exec_depend>
+  <exec_depend>lifecycle_msgs</exec_depend>
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-matplotlib</exec_depend>
+  <exec_depend>python3-lz4</exec_depend>
+  <exec_depend>python3-numba</exec_depend>
+  <!-- no rosdep key: rosbags, mcap, plotly, backports.zstd (Python < 3.14) come from pip (setup.py install_requires) -->
   <test_depend>python3-pytest</test_depend>
   <export>
     <build_type>ament_python</build_type>

@@ -23,14 +23,14 @@ from pathlib import Path
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
 from mr_strut_model.bagio import BagError, BagWriter
 from mr_strut_model.frames import FrameError, unpack
+from mr_strut_model.node_common import DIAGNOSTICS_DEPTH, NAMESPACE, SENSOR_QOS, Param, declare_parameters
 
 from .errors import HwConfigError
 from .gaps import GapCounter
@@ -43,10 +43,19 @@ KNOWN_TYPES = {
     "model/state": "std_msgs/msg/Float64MultiArray", "joint_states": "sensor_msgs/msg/JointState",
     "pressure/fluid": "sensor_msgs/msg/FluidPressure", "pressure/gas": "sensor_msgs/msg/FluidPressure",
     "current/command": "std_msgs/msg/Float64", "/diagnostics": "diagnostic_msgs/msg/DiagnosticArray",
+    "controller/status": "std_msgs/msg/Float64MultiArray",
     "/clock": "rosgraph_msgs/msg/Clock",
 }
 SENSOR_TOPICS = ("joint_states", "pressure/fluid", "pressure/gas")
 FRAMES_DEPTH = 10_000  # 10 s of 1 kHz frames: a slow disk write never drops a sample
+
+PARAMETERS: dict[str, Param] = {
+    "bag_path": Param("", "bag directory to create (must not exist; required)"),
+    "topics": Param(list(DEFAULT_TOPICS), "topics to record (relative names are under /strut)"),
+    "custom_data_json": Param("{}", "JSON object (str -> str) for the bag's custom_data"),
+    "frames_topics": Param(["/strut/daq/frames"], "Float64MultiArray frame topics whose sample_index is checked "
+                                                  "for gaps"),
+}
 
 
 def get_message(msgtype: str) -> Any:
@@ -80,16 +89,10 @@ def frame_indices(raw: bytes, where: str) -> Any:
 
 class RecorderNode(Node):
     def __init__(self, **kwargs: Any):
-        super().__init__("mr_strut_recorder", namespace="/strut", **kwargs)
-        d = ParameterDescriptor
-        self.bag_path = self.declare_parameter("bag_path", "", d(description="bag directory to create (must not exist)",
-                                                                 read_only=True)).value
-        topics = self.declare_parameter("topics", DEFAULT_TOPICS, d(description="topics to record",
-                                                                   read_only=True)).value
-        custom = self.declare_parameter("custom_data_json", "{}", d(
-            description="JSON object (str -> str) for the bag's custom_data", read_only=True)).value
-        frames = self.declare_parameter("frames_topics", ["/strut/daq/frames"], d(
-            description="Float64MultiArray frame topics whose sample_index is checked for gaps", read_only=True)).value
+        super().__init__("mr_strut_recorder", namespace=NAMESPACE, **kwargs)
+        p = declare_parameters(self, PARAMETERS)
+        self.bag_path = p["bag_path"]
+        topics, custom, frames = p["topics"], p["custom_data_json"], p["frames_topics"]
         if not self.bag_path:
             raise HwConfigError("parameter bag_path: required (the bag directory to create)")
         try:
@@ -116,11 +119,13 @@ class RecorderNode(Node):
                 self._subscribe(t, mt)
         self._writer_thread = threading.Thread(target=self._write_loop, name="bag-writer", daemon=True)
         self._writer_thread.start()
-        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", 10)
+        self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_DEPTH)
         self.create_timer(1.0, self._diagnostics)
         if self._pending:
             self.create_timer(0.5, self._discover)
         self.write_errors = 0
+        self.get_logger().info(f"running with: bag {self.writer.path}, topics {', '.join(self.topics)}; "
+                               f"sample-index gaps counted on {', '.join(sorted(self.gaps)) or 'none'}")
         self.get_logger().info(f"recording {len(self.topics)} topics to {self.writer.path}")
 
     def _subscribe(self, topic: str, msgtype: str) -> None:
@@ -129,10 +134,10 @@ class RecorderNode(Node):
         if topic in self.frames_topics:
             qos = QoSProfile(depth=FRAMES_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
         elif any(topic.endswith(s) for s in SENSOR_TOPICS) or name in SENSOR_TOPICS:
-            qos = qos_profile_sensor_data
+            qos = SENSOR_QOS
         else:
             qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
-        preset = "sensor_data" if qos is qos_profile_sensor_data else "reliable"
+        preset = "sensor_data" if qos is SENSOR_QOS else "reliable"
         self.writer.add_topic(topic, msgtype, preset)
 
         def cb(raw: bytes, topic: str = topic) -> None:

@@ -16,7 +16,7 @@ import math
 import shutil
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -141,13 +141,23 @@ def write_truth_yaml(truth: ParameterSet, path: Path, seed: int) -> None:
     path.write_text("# written by mr-strut demo: the hidden truth of the sim twin\n" + yaml.safe_dump(data))
 
 
+def _campaign_recorder() -> Callable[..., object] | None:
+    """The first installed campaign recorder, or None: this package never imports the packages
+    that depend on it (mr_strut_hw registers its twin's recorder under this group)."""
+    from importlib.metadata import entry_points
+
+    for ep in sorted(entry_points(group="mr_strut_model.campaign_recorders"), key=lambda e: e.name):
+        try:
+            return ep.load()
+        except Exception:  # a broken or partial install: the demo falls back to its own runs
+            continue
+    return None
+
+
 def _hw_campaign(truth: ParameterSet, out: Path, seed: int, quiet: bool) -> bool:
-    """Bags from the hw package's fast campaign path, when it is installed; False if not."""
-    try:
-        from mr_strut_hw import campaign as hwc  # type: ignore[import-not-found]
-    except Exception:
-        return False
-    run_fast = getattr(hwc, "run_fast", None)
+    """Bags from a sim twin's campaign recorder (entry-point group ``mr_strut_model.campaign_recorders``,
+    which mr_strut_hw fills with its fast campaign path), when one is installed; False if not."""
+    run_fast = _campaign_recorder()
     if run_fast is None:
         return False
     truth_yaml = out.parent / "truth.yaml"
