@@ -1,0 +1,208 @@
+"""The rig survives what a careless user does to it, over DDS (nodes as processes, as `ros2 run`
+starts them): any lifecycle request, a replayed bag with commands, a mistyped parameter."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from mr_strut_hw.hw_client import HwClient
+from mr_strut_hw.testing import ROOT, Proc, domain_id, ros_env
+from mr_strut_model import bagio, frames
+
+# Separate processes over DDS on a 2-core machine: discovery and scheduling jitter can starve a
+# run; a timing miss is retried, a wrong result fails every attempt.
+pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=2)
+
+# the transitions a lifecycle node may take from each primary state (lifecycle_msgs/Transition)
+VALID = {"unconfigured": {1: "configure", 5: "shutdown"},
+         "inactive": {2: "cleanup", 3: "activate", 6: "shutdown"},
+         "active": {4: "deactivate", 7: "shutdown"},
+         "finalized": {}}
+LABELS = ("configure", "cleanup", "activate", "deactivate", "shutdown", "unconfigured_shutdown",
+          "transition_success", "transition_failure", "transition_error", "create", "destroy", "bogus")
+
+
+def _all_transition_ids() -> list[int]:
+    from lifecycle_msgs.msg import Transition
+
+    ids = {int(getattr(Transition, n)) for n in dir(Transition) if n.startswith("TRANSITION_")}
+    return sorted(ids | {0, 99, 200, 255})
+
+
+def _request(c: HwClient, tid: int | None = None, label: str = "") -> bool:
+    from lifecycle_msgs.srv import ChangeState
+
+    req = ChangeState.Request()
+    if tid is not None:
+        req.transition.id = tid
+    req.transition.label = label
+    return bool(c._call(c.change, req, 10.0).success)
+
+
+def _barrage(c: HwClient, state: str) -> int:
+    """Every transition not valid in this state, by id and by label: each must answer False and
+    leave the node where it was.  Returns how many were sent."""
+    bad_ids = [i for i in _all_transition_ids() if i not in VALID[state]]
+    bad_labels = [lab for lab in LABELS if lab not in VALID[state].values()]
+    for tid in bad_ids:
+        assert _request(c, tid=tid) is False, f"{state}: transition id {tid} answered success"
+    for lab in bad_labels:
+        assert _request(c, label=lab) is False, f"{state}: transition '{lab}' answered success"
+    assert c.state() == state
+    return len(bad_ids) + len(bad_labels)
+
+
+def test_every_invalid_lifecycle_request_answers_false_and_the_node_keeps_acquiring(tmp_path):
+    dom = domain_id(61)
+    hw = Proc.module("mr_strut_hw.hw_node", [], ros_env(dom), tmp_path / "hw.log")
+    c = HwClient(dom)
+    try:
+        hw.wait_for("ready")
+        # the limits it runs with are in its start-up log
+        assert "running with: i_max_a 2.39, watchdog_timeout_s 0.1, p_max_gauge_pa 2.1e+07" in hw.text()
+        assert "commands from /strut/current/command" in hw.text()
+        c.wait_services()
+        sent = _barrage(c, "unconfigured")
+        assert c.transition("configure")
+        c.wait(lambda: c.samples().get("sample_index", np.empty(0)).size > 1000, 30, "frames while inactive")
+        sent += _barrage(c, "inactive")
+        assert c.transition("activate")
+        n0 = c.samples()["sample_index"].size
+        sent += _barrage(c, "active")
+        # still acquiring and publishing while the requests were refused: no sample lost
+        c.wait(lambda: c.samples()["sample_index"].size > n0 + 2000, 30, "frames after the refused requests")
+        s = c.samples()
+        assert np.all(np.diff(s["sample_index"]) == 1)
+        assert np.all(s["current_cmd_a"] == 0.0)  # no command came: the coil stayed at 0 A
+        assert c.transition("shutdown") and c.state() == "finalized"
+        sent += _barrage(c, "finalized")
+        assert hw.p.poll() is None, "the node died"
+    finally:
+        c.close()
+        rc = hw.stop()
+    assert rc == 0, hw.text()[-2000:]
+    log = hw.text()
+    assert "Traceback" not in log and "Exception in" not in log and "FATAL" not in log, log[-2000:]
+    assert log.count("refused: not a transition from") == sent
+
+
+def _bag_with_commands(path, seconds: float = 1.0, current_a: float = 0.8) -> int:
+    """A recorder-style bag: daq/frames of a strut at rest and current/command at `current_a`,
+    1 kHz of each (what the recorder keeps by default)."""
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64
+
+    n_frames = int(seconds * 1000)
+    t0 = 1.75e9
+    cmd = serialize_message(Float64(data=current_a))
+    with bagio.BagWriter(path, {"test_kind": "stationary"}) as w:
+        w.add_topic("/strut/daq/frames", bagio.FLOAT64_MULTIARRAY)
+        w.add_topic("/strut/current/command", bagio.FLOAT64)
+        for k in range(n_frames):
+            block = np.zeros((len(frames.DAQ_CHANNELS), 10))
+            block[frames.DAQ_CHANNELS.index("time_s")] = t0 + (10 * k + np.arange(10)) * 1e-4
+            block[frames.DAQ_CHANNELS.index("sample_index")] = 10 * k + np.arange(10)
+            block[frames.DAQ_CHANNELS.index("current_cmd_a")] = current_a
+            dims, flat = frames.pack(frames.DAQ_CHANNELS, block)
+            t_ns = int(round((t0 + (10 * k + 9) * 1e-4) * 1e9))
+            w.write("/strut/daq/frames", t_ns, bagio.encode_float64_multiarray(dims, flat))
+            w.write("/strut/current/command", t_ns + 1000, cmd)
+    return n_frames
+
+
+def test_a_replayed_bag_with_commands_leaves_the_coil_at_zero(tmp_path):
+    """Replayed into an active hw node, the bag's 0.8 A commands go to /strut/replay/current/command
+    (seen there) and the coil stays at 0 A; only publish_real_commands:=true sends them to the
+    real topic, where the same hw node applies them (so the test can see a leak)."""
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64
+
+    n = _bag_with_commands(tmp_path / "bag")
+    dom = domain_id(62)
+    env = ros_env(dom)
+    hw = Proc.module("mr_strut_hw.hw_node", ["-p", "autostart:=active", "-p", "watchdog_timeout_s:=0.1"], env,
+                     tmp_path / "hw.log")
+    c = HwClient(dom)
+    seen: list[float] = []
+    c.node.create_subscription(Float64, "/strut/replay/current/command", lambda m: seen.append(m.data),
+                               QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE))
+    reps = []
+    try:
+        hw.wait_for("active: current commands accepted")
+
+        def replay(tag: str, *extra: str) -> Proc:
+            rep = Proc.module("mr_strut_model.replay_node", ["-p", f"bag:={tmp_path / 'bag'}", *extra], env,
+                              tmp_path / f"rep_{tag}.log")
+            reps.append(rep)
+            rep.p.wait(60)
+            assert rep.p.returncode == 0, rep.text()[-2000:]
+            return rep
+
+        c.wait(lambda: c.node.count_subscribers("/strut/replay/current/command") >= 1
+               and c.samples().get("sample_index", np.empty(0)).size > 1000, 30, "the client matched")
+        t_start = time.time()
+        rep = replay("default", "-p", "wait_for_subscribers:=1")
+        assert "/strut/current/command -> /strut/replay/current/command" in rep.text()
+        time.sleep(0.3)
+        s = c.samples()
+        during = s["time_s"] >= t_start
+        assert during.sum() > 8000, "the twin kept publishing during the replay"
+        assert np.all(s["current_cmd_a"][during] == 0.0), "a replayed command reached the coil"
+        assert len(seen) == n and set(seen) == {0.8}, "the bag's commands went out on the replay topic"
+        # asked for explicitly, the recorded commands do reach the coil
+        t_real = time.time()
+        rep = replay("real", "-p", "publish_real_commands:=true", "-p", "topics:=/strut/current/command",
+                     "-p", "wait_for_subscribers:=1")
+        assert "publish_real_commands" in rep.text()
+        time.sleep(0.3)
+        s = c.samples()
+        assert np.any(np.isclose(s["current_cmd_a"][s["time_s"] >= t_real], 0.8)), "publish_real_commands"
+    finally:
+        c.close()
+        rc = hw.stop()
+        for r in reps:
+            r.stop()
+    assert rc == 0, hw.text()[-2000:]
+
+
+NODE_MAINS = ("mr_strut_hw.recorder_node", "mr_strut_model.observer_node", "mr_strut_model.replay_node",
+              "mr_strut_controller.controller_node")
+
+
+def test_unknown_parameters_are_refused_in_one_line(tmp_path, capsys):
+    """`-p i_max:=1.0` (for i_max_a) and a mistyped key in a --params-file: exit 2, one line
+    naming the parameter, before anything starts (rclpy alone would run on the default).  The hw
+    node as a process; the other nodes through their main() in this process (the same path)."""
+    import importlib
+    import signal
+
+    env = ros_env(domain_id(63))
+    typo = tmp_path / "typo.yaml"
+    typo.write_text("/strut/mr_strut_hw:\n  ros__parameters:\n    i_max_a: 1.0\n    watchdog_timout_s: 0.2\n")
+    cases = [(["-p", "i_max:=1.0"], "unknown parameter i_max"),
+             (["--params-file", str(typo)], "unknown parameter watchdog_timout_s"),
+             (["-p", "i_max_a:=11.0"], "i_max_a")]  # out of its range
+    procs = [(subprocess.Popen([sys.executable, "-m", "mr_strut_hw.hw_node", "--ros-args", *a], env=env, cwd=ROOT,
+                               text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE), want) for a, want in cases]
+    handlers = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    try:
+        for module in NODE_MAINS:
+            main = importlib.import_module(module).main
+            capsys.readouterr()
+            assert main([module, "--ros-args", "-p", "i_max:=1.0"]) == 2, module
+            err = capsys.readouterr().err.strip().splitlines()
+            assert len(err) == 1 and "unknown parameter i_max" in err[0], (module, err)
+    finally:
+        signal.signal(signal.SIGINT, handlers[0])
+        signal.signal(signal.SIGTERM, handlers[1])
+    for p, want in procs:
+        out, err = p.communicate(timeout=120)
+        assert p.returncode == 2, (out[-500:], err[-500:])
+        lines = err.strip().splitlines()
+        assert len(lines) == 1 and want in lines[0], err
+        assert "Traceback" not in out + err
