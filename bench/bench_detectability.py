@@ -1,6 +1,6 @@
 """Smallest detectable magnitude of each hidden effect (issue 4), beside a null baseline.
 
-For each effect of physics.md section 4 the demo's compact campaign (20 tests) is synthesised
+For each effect of docs/effects.md the demo's compact campaign (20 tests) is synthesised
 with that effect hidden at a fraction of its plausible magnitude (``demo.DEMO_MAGNITUDE``; the
 strength parameter is scaled about its neutral value: neutral + f (m - neutral)), the baseline
 moved 10-20 % from ``identified`` and 4 kPa / 10 N transducer noise (see :func:`magnitudes` for

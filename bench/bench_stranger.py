@@ -3,7 +3,7 @@ this team generated), through the documented CSV format and the ``mr-strut diagn
 
 Unlike the tests' and the demo's campaigns, each campaign here is:
 
-* the whole paper campaign of physics.md section 3 (``excitation.paper_campaign``, 30 tests),
+* the whole paper campaign of docs/model.md section 3 (``excitation.paper_campaign``, 30 tests),
 * written with the documented columns only (no ``velocity_m_s``: the workbench must estimate it),
   one CSV per test under a neutral name (``run_07.csv``) in a shuffled order, so that the test
   kinds come from segmentation alone,

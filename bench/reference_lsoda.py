@@ -1,6 +1,6 @@
 """A second, independent implementation of the baseline model for checks and benchmarks.
 
-Plain NumPy/SciPy: the same equations as physics.md section 1 in the mass-conserving form
+Plain NumPy/SciPy: the same equations as docs/model.md section 1 in the mass-conserving form
 (states m1, m2, tau_y), integrated by ``scipy.integrate.solve_ivp`` (LSODA), with
 ``scipy.interpolate.CubicHermiteSpline`` for the displacement input.  It shares only the valve
 map with the kernel (which is checked against a bracketed root-finder on its own).

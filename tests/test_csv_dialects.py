@@ -1,5 +1,5 @@
 """CSV written by other labs' tools: what the reader accepts besides the documented form, and
-what it still refuses (DESIGN.md "Measurements from elsewhere"; the workbench is tried on data
+what it still refuses (docs/formats.md, CSV; the workbench is tried on data
 no one on this team generated)."""
 
 import numpy as np

@@ -1,7 +1,7 @@
-"""The nine effect plug-ins of physics.md section 4 (src/mr_strut_model/mr_strut_model/effects/).
+"""The nine effect plug-ins of docs/effects.md (src/mr_strut_model/mr_strut_model/effects/).
 
 For every effect: (a) at its neutral value the model equals the baseline to round-off, and
-(b) switched on it changes the test kind physics.md says it shows in, by the amount its
+(b) switched on it changes the test kind docs/effects.md says it shows in, by the amount its
 equation predicts in a case computed here by hand (formulas written out independently of the
 hooks).  Samples at 10 kHz; SI units throughout; pressures gauge unless named ``*_abs``.
 """
@@ -81,7 +81,7 @@ def test_all_nine_effects_registered_with_complete_declarations():
     assert set(NINE) <= set(effects)
     for name in NINE:
         eff = effects[name]
-        assert eff.physics and eff.equations and eff.signature and "physics.md" in eff.equations
+        assert eff.physics and eff.equations and eff.signature and "docs/effects.md" in eff.equations
         assert eff.shows_in and set(eff.shows_in) <= set(KINDS), name
         assert eff.channels, name
         names = [p.name for p in eff.parameters]
@@ -376,7 +376,7 @@ def test_fluid_inertia_converges_in_the_step_through_stick_and_break_away():
 
 
 def _beta_mixture(p_abs: np.ndarray, phi: float) -> np.ndarray:
-    """1/beta_e = (1 - phi')/beta + phi'/(1.4 P), phi' the local air fraction (physics.md section 4)."""
+    """1/beta_e = (1 - phi')/beta + phi'/(1.4 P), phi' the local air fraction (docs/effects.md)."""
     beta = V["beta_pa"]
     liq = np.exp(-(p_abs - PATM) / beta)
     air = phi * (PATM / p_abs) ** (1 / 1.4)

@@ -39,7 +39,7 @@ def test_mass_conserving_form_does_not_drift(hundred_cycles):
 
 
 def test_constant_density_form_drifts_measurably(hundred_cycles):
-    """The paper's Eqs 3-5 lose mass each pass through the valve (physics.md, Drift)."""
+    """The paper's Eqs 3-5 lose mass each pass through the valve (docs/model.md section 5)."""
     pr = hundred_cycles["constant_density"]
     means = _cycle_means(pr.p_gas_pa)
     drift_pa = means[-1] - means[1]

@@ -97,7 +97,7 @@ def test_null_campaign_via_cli_gives_empty_missing(tmp_path):
     velocity), neutral file names, 5 um of LVDT noise on the displacement.  The verdict is 'none'
     and no candidate comes near it (score-test p > 1e-6: fed the raw noisy displacement, the
     model's predicted pressure carried ~15 kPa of input noise and a bias, and minor_loss and
-    seal_friction scored p ~ 1e-24 and 1e-31 here); the JSON has exactly DESIGN.md's keys."""
+    seal_friction scored p ~ 1e-24 and 1e-31 here); the JSON has exactly the keys of docs/formats.md."""
     from mr_strut_model.cli import main
     from mr_strut_model.io_csv import write_columns
 

@@ -1,6 +1,6 @@
 """Identification (issue 4): the paper's staged identification plus the output-error refinement.
 
-The campaign is the paper's (physics.md section 3) with fewer quasi-steady speeds, simulated by
+The campaign is the paper's (docs/model.md section 3) with fewer quasi-steady speeds, simulated by
 StrutModel with the baseline parameters moved 10-20 % from ``identified`` (the twin's truth),
 plus white sensor noise (5 kPa on each pressure, 10 N on force).  Stated tolerances
 (relative error of the refined estimate against the truth):
@@ -179,7 +179,7 @@ def test_rig_like_data_noisy_lvdt_and_adiabatic_holds(truth):
 
 @pytest.mark.parametrize("k_minor", [1.0, 2.5])
 def test_quadratic_dp_growth_is_separated_from_mu_and_reported(k_minor):
-    """A hidden minor loss (physics.md section 4): the dP-v fit's velocity-squared nuisance term
+    """A hidden minor loss (docs/effects.md): the dP-v fit's velocity-squared nuisance term
     keeps mu and tau_y(1 A) at the truth (within 3 %), reports the minor-loss equivalent K (within
     20 %), and the baseline refinement holds them instead of trading them against the effect."""
     truth = load_parameter_set("identified", effects=["minor_loss"], overrides={**MOVED, "k_minor": k_minor})

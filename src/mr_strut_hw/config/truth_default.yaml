@@ -1,8 +1,8 @@
 # Sim twin truth: what the "real" strut does.  The model side never reads this file.
-# Values: provenance tags as physics.md section 2 (paper / derived / assumed).
+# Values: provenance tags as docs/model.md section 2 (paper / derived / assumed).
 truth:
   params: identified          # base set of mr_strut_model (the paper's Part 2 identified values)
-  effects: []                 # physical effects switched on in the truth (physics.md section 4)
+  effects: []                 # physical effects switched on in the truth (docs/effects.md)
   parameters: {}              # overrides / effect parameters, e.g. {k_minor: {value: 2.5, provenance: paper}}
   form: mass                  # mass-conserving continuity
   max_step_s: 2.5e-5          # RK4 step: the model default (stable at 1.7 GPa, and for fluid inertia at the plug)

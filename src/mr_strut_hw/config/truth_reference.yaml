@@ -1,4 +1,4 @@
-# Reference truth of bags/: the sim twin reproducing what the paper saw (physics.md section 4):
+# Reference truth of bags/: the sim twin reproducing what the paper saw (docs/effects.md):
 # minor losses around K = 2.5, fluid inertia, gas heat transfer and seal friction, on top of the
 # paper's identified parameters.  The model side never reads this file.
 truth:

@@ -100,7 +100,7 @@ def _planned(fs_hz: float) -> tuple[TestRun, ...]:
 
 
 def campaign_protocols(fs_hz: float = FS_HZ, names: list[str] | None = None) -> list[Protocol]:
-    """The paper's campaign (physics.md section 3) as protocols; ``names`` selects a subset, in order."""
+    """The paper's campaign (docs/model.md section 3) as protocols; ``names`` selects a subset, in order."""
     runs = _planned(float(fs_hz))
     if names is None:
         return [from_run(r, fs_hz) for r in runs]

@@ -24,7 +24,7 @@ FAULT_KINDS = ("over_pressure", "over_travel", "actuator_limit", "backend")
 
 @dataclass(frozen=True)
 class SafetyLimits:
-    """Limits (SI).  Defaults: physics.md section 2 (rig limits and the paper's Table 1)."""
+    """Limits (SI).  Defaults: docs/model.md section 2 (rig limits and the paper's Table 1)."""
 
     i_max_a: float = 2.39                  # paper Table 1: current for the maximum yield stress
     watchdog_timeout_s: float = 0.1        # assumed

@@ -2,7 +2,7 @@
 
 Per channel: additive Gaussian noise (std in the channel's unit), an ADC of ``bits`` bits over the
 transducer range [low, high] (LSB = (high - low) / (2^bits - 1)), saturation at the range ends.
-The pressure transducers are 0-21 MPa gauge (physics.md section 2, paper section 4); a channel
+The pressure transducers are 0-21 MPa gauge (docs/model.md section 2, paper section 4); a channel
 with ``bits: 0`` and ``noise_std: 0`` passes the truth through untouched.  Seedable: the same seed
 gives the same noise sample for sample, however the samples are chunked.
 """

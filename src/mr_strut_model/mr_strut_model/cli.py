@@ -1,4 +1,4 @@
-"""``mr-strut``: the workbench command line (DESIGN.md, "The workbench loop").
+"""``mr-strut``: the workbench command line (docs/workbench.md).
 
 Subcommands: simulate, inspect, validate, diagnose, report, campaign, demo.
 

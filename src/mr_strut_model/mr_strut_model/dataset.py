@@ -3,7 +3,7 @@
 A :class:`TestRun` holds one run of the rig at a uniform sample rate: the excitation
 (displacement, velocity, coil current) and, when measured, the three output channels.
 Pressures are gauge Pa as the transducers read; displacement is compression-positive
-from full extension (DESIGN.md, CSV import).
+from full extension (docs/formats.md, CSV).
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The paper's experiments as excitation generators (physics.md section 3), at 10 kHz.
+"""The paper's experiments as excitation generators (docs/model.md section 3), at 10 kHz.
 
 Every test starts at full extension (x = 0) at rest, the model's initial state.  Each generator
 returns a :class:`~mr_strut_model.dataset.TestRun` with displacement, velocity and current and
@@ -125,7 +125,7 @@ QS_CURRENTS_A = (0.0, 0.5, 1.0, 2.0)
 
 def paper_campaign(fs_hz: float = FS_HZ, qs_speeds: tuple[float, ...] = QS_SPEEDS_M_S,
                    qs_currents: tuple[float, ...] = QS_CURRENTS_A) -> list[TestRun]:
-    """The campaign of physics.md section 3 (about 45 s of rig time at 10 kHz)."""
+    """The campaign of docs/model.md section 3 (about 45 s of rig time at 10 kHz)."""
     runs: list[TestRun] = [stationary(fs_hz=fs_hz)]
     for i in qs_currents:
         for v in qs_speeds:

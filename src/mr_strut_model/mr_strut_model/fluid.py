@@ -1,4 +1,4 @@
-"""MR fluid equation of state: constant bulk modulus (physics.md section 1, drift paragraph).
+"""MR fluid equation of state: constant bulk modulus (docs/model.md section 5).
 
 rho = rho0 exp((P - Patm) / beta), so that d rho / rho = dP / beta exactly; pressures absolute.
 """

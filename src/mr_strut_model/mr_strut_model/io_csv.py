@@ -1,4 +1,4 @@
-"""CSV import/export of runs (DESIGN.md, "Measurements from elsewhere").
+"""CSV import/export of runs (docs/formats.md, CSV).
 
 Required columns of a measured run: ``time_s,displacement_m,current_a,p_fluid_pa,p_gas_pa``;
 optional ``force_n``, ``current_cmd_a``, ``velocity_m_s``.  An excitation for ``simulate``

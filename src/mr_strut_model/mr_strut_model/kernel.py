@@ -17,7 +17,7 @@ bit-identical.  The one zero divisor valid input could bring, a repeated sample 
 rejected by ``StrutModel.simulate`` / ``Simulator.step`` before the kernel runs.
 
 Integration: classical RK4 at a fixed internal step (default <= 25 us, the stability limit
-for beta = 1.7 GPa, physics.md section 1), inputs between output samples reconstructed by
+for beta = 1.7 GPa, docs/model.md section 1), inputs between output samples reconstructed by
 cubic Hermite interpolation of displacement with its velocity (so x and xdot stay
 consistent) and linear interpolation of current.
 

@@ -1,4 +1,4 @@
-"""Where the workbench's commands write: one discipline for every output (DESIGN.md, "outputs are
+"""Where the workbench's commands write: one discipline for every output (docs/workbench.md, "outputs are
 written atomically, never half, never over an input, an existing file or a non-empty directory").
 
 * An output is created new: it is written into a temporary beside the target (a hidden

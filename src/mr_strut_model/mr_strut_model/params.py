@@ -1,7 +1,7 @@
 """Parameter sets: the reference rig and the paper's two model parameter sets.
 
 Every value carries a unit, bounds, and a provenance tag (``paper``, ``derived``
-or ``assumed``) exactly as ``physics.md`` section 2 classifies it.  Files live in
+or ``assumed``) exactly as docs/model.md section 2 classifies it.  Files live in
 ``config/`` of this package (installed to ``share/mr_strut_model/config``):
 
 * ``rig.yaml``        geometry and fluid constants (never refitted),
@@ -59,7 +59,7 @@ class Parameter:
         return v
 
 
-# Base model parameters: the ones the paper identifies (physics.md section 2/3).
+# Base model parameters: the ones the paper identifies (docs/model.md sections 2-3).
 MODEL_PARAMETERS: tuple[Parameter, ...] = (
     Parameter("mu_pa_s", "Pa s", 0.14, 1e-3, 5.0, "paper", "plastic viscosity of the MR fluid"),
     Parameter("tau_y_1a_pa", "Pa", 43e3, 0.0, 2e5, "paper",
@@ -75,7 +75,7 @@ MODEL_PARAMETERS: tuple[Parameter, ...] = (
     Parameter("tau_m_s", "s", 1.8e-3, 1e-4, 0.1, "paper", "yield-stress lag time constant (Eq 7)"),
 )
 
-# Rig geometry and constants: known, never refitted (physics.md section 2).
+# Rig geometry and constants: known, never refitted (docs/model.md section 2).
 RIG_PARAMETERS: tuple[Parameter, ...] = (
     Parameter("l_m", "m", 14e-3, 1e-4, 1.0, "paper", "valve length"),
     Parameter("la_m", "m", 5.78e-3, 0.0, 1.0, "paper", "active (magnetised) valve length = 2 t_b"),
@@ -140,7 +140,7 @@ class ParameterSet:
         return self.values["tau_y_1a_pa"] / math.tanh(1.0 / self.values["i_sat_a"])
 
     def tau_ss_pa(self, current_a: float) -> float:
-        """Steady yield stress at a coil current [Pa] (physics.md section 2 curve)."""
+        """Steady yield stress at a coil current [Pa] (docs/model.md section 2 curve)."""
         return self.tau_sat_pa() * math.tanh(abs(current_a) / self.values["i_sat_a"])
 
     def pa0_abs_pa(self) -> float:

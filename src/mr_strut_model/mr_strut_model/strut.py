@@ -3,7 +3,7 @@
 ``StrutModel(params).simulate(t, x, xdot, current)`` returns gauge pressures and force at the
 sample times; :class:`Simulator` does the same chunk by chunk with the state carried over
 (the sim twin and the live observer use it).  Physics: Eqs 1-7 of the paper
-(physics.md section 1) plus the enabled effects.
+(docs/model.md section 1) plus the enabled effects.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ from .gaps import fill_gaps
 from .kernel import load_kernel
 from .params import ConfigError, ParameterSet
 
-MAX_STEP_S = 25e-6  # internal RK4 step limit: stable at beta = 1.7 GPa (physics.md section 1)
+MAX_STEP_S = 25e-6  # internal RK4 step limit: stable at beta = 1.7 GPa (docs/model.md section 1)
 # integrators of the kernel: classical RK4 (four evaluations per step, the default) and the
 # two-step Adams-Bashforth method (one evaluation per step, ~3x faster at the same step)
 METHODS = ("rk4", "ab2")
@@ -36,7 +36,7 @@ def smallest_v2_m3(ps: ParameterSet, x_max_m: float | None = None) -> float:
 
 
 def chamber_pole_s(ps: ParameterSet, x_max_m: float | None = None) -> float:
-    """The fastest pole tau_c = v2 R_N / beta [s] (physics.md section 1), R_N = 12 mu l / (b h^3),
+    """The fastest pole tau_c = v2 R_N / beta [s] (docs/model.md section 1), R_N = 12 mu l / (b h^3),
     at the smallest chamber-2 volume (:func:`smallest_v2_m3`)."""
     v = ps.values
     r_n = 12.0 * v["mu_pa_s"] * v["l_m"] / (v["b_m"] * v["h_m"] ** 3)
@@ -150,7 +150,7 @@ class StrutModel:
 
     # -- initial state -----------------------------------------------------------------
     def initial_state(self, x0_m: float = 0.0, current_a: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-        """State at rest at displacement x0 (physics.md: x = 0, both chambers at Pa0).
+        """State at rest at displacement x0 (docs/model.md section 1: x = 0, both chambers at Pa0).
 
         Away from x = 0 the strut is taken at rest with the same fluid mass and gas charge, both
         chambers at the equal pressure the gas law gives there.

@@ -1,7 +1,7 @@
 """Yield stress versus coil current and its first-order lag (Eq 7).
 
 tau_ss(I) = tau_sat tanh(|I| / i_sat): an assumed shape through the paper's identified
-43 kPa at 1 A and its "18 % above 55 kPa" maximum (physics.md section 2).  The field, hence
+43 kPa at 1 A and its "18 % above 55 kPa" maximum (docs/model.md section 2).  The field, hence
 the yield stress, follows the current demand through G(s) = 1 / (tau_m s + 1), tau_m = 1.8 ms.
 """
 

@@ -2,7 +2,7 @@
 # params/effects/overrides: the same model the workbench validates offline; switch an effect
 # found offline on here (e.g. effects: [minor_loss]) and its fitted values under overrides.
 params: identified            # initial | identified | FILE (a parameter YAML, e.g. from mr-strut validate)
-effects: []                   # effect plug-ins switched on (physics.md section 4 names)
+effects: []                   # effect plug-ins switched on (docs/effects.md names)
 overrides: {}                 # NAME: VALUE, SI, e.g. {k_minor: 2.5}
 current_source: measured      # measured (DAQ current_a) | command (the current/command topic)
 sigma_p_fluid_pa: 5.0e+3      # EKF measurement noise std, fluid pressure

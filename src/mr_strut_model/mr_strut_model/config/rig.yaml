@@ -1,4 +1,4 @@
-# Reference rig: lab-scale RALLYE strut with one MR valve stage (physics.md section 2).
+# Reference rig: lab-scale RALLYE strut with one MR valve stage (docs/model.md section 2).
 # Provenance: paper = Batterbee et al. (2007) Part 2 / Table 1; derived = arithmetic on paper
 # values (shown); assumed = the paper is silent.  SI units throughout.
 parameters:

@@ -63,7 +63,7 @@ class StateDecl:
 
 @dataclass(frozen=True)
 class Effect:
-    """A physical effect the baseline model leaves out (physics.md section 4)."""
+    """A physical effect the baseline model leaves out (docs/effects.md)."""
 
     name: str
     physics: str

@@ -1,6 +1,6 @@
 """A Newtonian leak path in parallel with the MR valve (piston seal, bypass clearance).
 
-physics.md section 4, row ``bypass_leakage``.  Fluid that bypasses the magnetised gap (past the
+docs/effects.md, ``bypass_leakage``.  Fluid that bypasses the magnetised gap (past the
 piston ring, through a clearance around the valve) is not held by the plug.  Laminar, it carries
 a flow proportional to the pressure difference:
 
@@ -36,7 +36,7 @@ EFFECT = Effect(
     physics=("A Newtonian leak path in parallel with the MR valve (piston seal, clearances) is not held "
              "by the plug, so some flow passes even below the yield pressure: the strut creeps under a "
              "held load and pressure differences decay while the piston stands still."),
-    equations=("Q_total = Q_valve(dP) + g_leak dP, g_leak = 1/R_leak (physics.md section 4, "
+    equations=("Q_total = Q_valve(dP) + g_leak dP, g_leak = 1/R_leak (docs/effects.md, "
                "bypass_leakage); steady creep dP = a2i v / g_leak below yield; hold decay time "
                "constant 1/(g_leak (1/C1 + 1/C2))"),
     signature="flow, hence creep and pressure decay, below the yield pressure",
@@ -51,5 +51,5 @@ EFFECT = Effect(
     strength="g_leak_m3_s_pa",
     neutral=0.0,
     fit=("g_leak_m3_s_pa",),
-    reference="physics.md section 4 (bypass_leakage)",
+    reference="docs/effects.md (bypass_leakage)",
 )

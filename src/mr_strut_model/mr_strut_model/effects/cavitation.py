@@ -1,6 +1,6 @@
 """Cavitation: the fluid's absolute pressure cannot fall below its vapour pressure.
 
-physics.md section 4, row ``cavitation``.  In fast extension at high current the plug holds the
+docs/effects.md, ``cavitation``.  In fast extension at high current the plug holds the
 fluid back and chamber 2 expands faster than fluid can refill it; the baseline's liquid then
 goes into tension (negative absolute pressure), which a real fluid cannot sustain: it releases
 vapour and dissolved gas and the pressure stays at the vapour pressure p_vap while a cavity
@@ -43,7 +43,7 @@ EFFECT = Effect(
     physics=("A liquid cannot sustain tension: when the model's absolute pressure would fall below the "
              "vapour (gas-release) pressure, vapour forms and the pressure stays at p_vap until the "
              "cavity collapses again."),
-    equations="P_abs = max(P_abs, p_vap) in both chambers (physics.md section 4, cavitation)",
+    equations="P_abs = max(P_abs, p_vap) in both chambers (docs/effects.md, cavitation)",
     signature="pressure floors during fast extension",
     shows_in=("sinusoid", "half_sine"),
     channels=("p_fluid", "force"),
@@ -56,5 +56,5 @@ EFFECT = Effect(
     strength="p_vap_pa",
     neutral=P_VAP_OFF_PA,
     fit=("p_vap_pa",),
-    reference="physics.md section 4 (cavitation)",
+    reference="docs/effects.md (cavitation)",
 )

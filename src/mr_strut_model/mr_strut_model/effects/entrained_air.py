@@ -1,10 +1,10 @@
 """Entrained free air in the MR fluid: a pressure-dependent bulk modulus.
 
-physics.md section 4, row ``entrained_air``.  Undissolved air bubbles carried by the fluid
+docs/effects.md, ``entrained_air``.  Undissolved air bubbles carried by the fluid
 compress far more than the liquid, and more so at low pressure.  With phi the free-air volume
 per unit liquid volume at atmospheric pressure Patm (the volume fraction, for small phi), the
 bubbles compressing adiabatically (exponent 1.4) and the liquid at constant bulk modulus beta
-(the baseline's law, physics.md section 1), the mixture's specific volume is
+(the baseline's law, docs/model.md section 1), the mixture's specific volume is
 
     vs(P) = (1/rho0) [exp(-(P - Patm)/beta) + phi (Patm/P)^(1/1.4)]                (A1)
 
@@ -39,7 +39,7 @@ from ..params import Parameter
 from .base import Effect
 
 I_PHI = 0
-GAMMA_AIR = 1.4   # bubbles compress adiabatically (physics.md section 4: phi / (1.4 P))
+GAMMA_AIR = 1.4   # bubbles compress adiabatically (docs/effects.md: phi / (1.4 P))
 P_MIN_PA = 1.0    # evaluation floor of the power law [Pa abs]
 
 
@@ -110,7 +110,7 @@ EFFECT = Effect(
              "pressure, so pressure transients are slower near the charge pressure than at high pressure."),
     equations=("vs(P) = (1/rho0)[exp(-(P - Patm)/beta) + phi (Patm/P)^(1/1.4)], rho = 1/vs; "
                "1/beta_e = (1 - phi')/beta + phi'/(1.4 P) with phi' the local air fraction "
-               "(physics.md section 4, entrained_air)"),
+               "(docs/effects.md, entrained_air)"),
     signature="transients slower at low pressure than at high pressure",
     shows_in=("step_velocity", "current_step", "stationary"),
     channels=("p_fluid", "p_gas", "force"),
@@ -123,5 +123,5 @@ EFFECT = Effect(
     strength="phi_air",
     neutral=0.0,
     fit=("phi_air",),
-    reference="physics.md section 4 (entrained_air)",
+    reference="docs/effects.md (entrained_air)",
 )

@@ -1,13 +1,13 @@
 """Inertia of the fluid column in the valve: the valve flow becomes a state.
 
-physics.md section 4, row ``fluid_inertia``.  The fluid in the annular gap (length l, section
+docs/effects.md, ``fluid_inertia``.  The fluid in the annular gap (length l, section
 b h) must be accelerated by the pressure difference, so the valve law holds only for the part
 of P2 - P1 not spent on accelerating it:
 
     I_h dQ/dt = (P2 - P1) - dP_valve(Q)                                          (F1)
 
 with the inertance of a uniform duct I_h = rho l / A, A = b h.  The entry and exit regions
-(vena contracta, the fluid pushed ahead of the gap) add to it; physics.md takes
+(vena contracta, the fluid pushed ahead of the gap) add to it; docs/effects.md takes
 I_h ~ 1.2 rho l / (b h):
 
     I_h = 1.2 * 2370 kg/m^3 * 14e-3 m / (64.15e-3 m * 0.6e-3 m) = 1.03e6 kg/m^4    (F2)
@@ -54,7 +54,7 @@ EFFECT = Effect(
              "that rings after fast changes of velocity or current."),
     equations=("I_h dQ/dt = (P2 - P1) - dP_valve(Q); I_h ~ 1.2 rho l/(b h) = 1.03e6 kg/m^4; "
                "ringing at f = (1/2 pi) sqrt((1/C1 + 1/C2)/I_h), C2 = v2/beta, C1 = va/(m P1) + v1/beta "
-               "(physics.md section 4, fluid_inertia)"),
+               "(docs/effects.md, fluid_inertia)"),
     signature="underdamped pressure transients after velocity steps (about 300 Hz at 0.3 GPa)",
     shows_in=("step_velocity", "current_step", "half_sine"),
     channels=("p_fluid", "force"),
@@ -69,5 +69,5 @@ EFFECT = Effect(
     strength="inertance_kg_m4",
     neutral=0.0,
     fit=("inertance_kg_m4",),
-    reference="physics.md section 4 (fluid_inertia)",
+    reference="docs/effects.md (fluid_inertia)",
 )

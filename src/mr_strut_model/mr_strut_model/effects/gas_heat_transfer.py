@@ -1,6 +1,6 @@
 """Heat exchange between the nitrogen charge and the strut wall (a gas temperature state).
 
-physics.md section 4, row ``gas_heat_transfer``.  The baseline's polytropic law (Eq 2) with one
+docs/effects.md, ``gas_heat_transfer``.  The baseline's polytropic law (Eq 2) with one
 exponent m cannot be both adiabatic for fast motion and isothermal for long holds.  Here the
 gas is ideal with ratio of specific heats gamma and exchanges heat with the wall (temperature
 Tw, that of the charge at x = 0) by Newton cooling, h A (T - Tw).
@@ -85,7 +85,7 @@ EFFECT = Effect(
              "so the gas pressure depends on the history of the motion, not on the displacement alone."),
     equations=("P va^gamma = C, d ln C/dt = (Pa0 va0/(P va) - 1)/tau_th, T/Tw = P va/(Pa0 va0), "
                "gamma = m_poly (1.4 for nitrogen); apparent exponent n_eff = gamma - (gamma - 1)/"
-               "(1 + j omega tau_th) (physics.md section 4, gas_heat_transfer; replaces Eq 2)"),
+               "(1 + j omega tau_th) (docs/effects.md, gas_heat_transfer; replaces Eq 2)"),
     signature="hysteresis in gas pressure vs displacement; m appears to change with frequency",
     shows_in=("sinusoid", "stationary", "half_sine"),
     channels=("p_gas", "p_fluid", "force"),
@@ -102,5 +102,5 @@ EFFECT = Effect(
     strength="tau_th_s",
     neutral=TAU_OFF_S,
     fit=("tau_th_s",),
-    reference="physics.md section 4 (gas_heat_transfer)",
+    reference="docs/effects.md (gas_heat_transfer)",
 )

@@ -1,6 +1,6 @@
 """Herschel-Bulkley fluid in the active gap (Lee & Wereley 1999) instead of Bingham.
 
-physics.md section 4, row ``herschel_bulkley``.  Above the yield stress the MR fluid's shear
+docs/effects.md, ``herschel_bulkley``.  Above the yield stress the MR fluid's shear
 stress need not grow linearly with shear rate.  The Herschel-Bulkley law, written about a
 reference shear rate gamma_ref so that mu keeps its meaning and n = 1 is exactly Bingham:
 
@@ -130,7 +130,7 @@ EFFECT = Effect(
     equations=("tau = tau_y + mu gamma_ref (gamma/gamma_ref)^n; slit flow per width "
                "q = 2/(G^2 K'^(1/n)) [S^(2+1/n)/(2+1/n) + tau_y S^(1+1/n)/(1+1/n)], G = dpa/la, "
                "tau_w = G h/2, S = tau_w - tau_y, K' = mu gamma_ref^(1-n), Q = b q, no flow while "
-               "tau_w <= tau_y (Lee & Wereley 1999; physics.md section 4). n = 1 is Eq 6 exactly."),
+               "tau_w <= tau_y (Lee & Wereley 1999; docs/effects.md). n = 1 is Eq 6 exactly."),
     signature=("like minor_loss (dP grows non-linearly with velocity), but scales with the fluid's shear "
                "rate and interacts with the plug: its share depends on current"),
     shows_in=("quasi_steady", "half_sine", "sinusoid"),
@@ -149,5 +149,5 @@ EFFECT = Effect(
     fit=("n_hb",),
     reference=("Lee, D.Y., Wereley, N.M. (1999) Quasi-steady Herschel-Bulkley analysis of electro- and "
                "magneto-rheological flow mode dampers, J. Intell. Mater. Syst. Struct. 10, 761-769; "
-               "physics.md section 4"),
+               "docs/effects.md"),
 )

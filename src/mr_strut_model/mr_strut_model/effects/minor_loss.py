@@ -1,6 +1,6 @@
 """Minor (entry, exit and spider) losses of the MR valve: a dynamic-pressure series drop.
 
-physics.md section 4, row ``minor_loss``.  The Buckingham valve law (Eq 6) is purely viscous
+docs/effects.md, ``minor_loss``.  The Buckingham valve law (Eq 6) is purely viscous
 and plastic, so its pressure drop grows at most linearly with flow at 0 A.  The sudden
 contraction into the annular gap, the sudden expansion out of it and the spiders that carry
 the core lose a fraction K of the gap's dynamic pressure rho u^2 / 2 with u = Q / (b h):
@@ -44,19 +44,19 @@ EFFECT = Effect(
     physics=("Entry, exit and spider losses of the annular gap: a fraction K of the dynamic pressure "
              "rho u^2/2 of the gap velocity u = Q/(b h) is lost in series with the Bingham valve, so the "
              "pressure drop grows quadratically with velocity even at 0 A."),
-    equations=("dP = dPa(Q) + dPi(Q) + K rho Q|Q| / (2 (b h)^2)  (physics.md section 4, minor_loss; "
+    equations=("dP = dPa(Q) + dPi(Q) + K rho Q|Q| / (2 (b h)^2)  (docs/effects.md, minor_loss; "
                "Eq 6 for dPa, dPi)"),
     signature="dP grows faster than linearly with velocity, even at 0 A",
     shows_in=("quasi_steady", "half_sine", "sinusoid"),
     channels=("p_fluid", "force"),
     parameters=(
         Parameter("k_minor", "1", 1.5, 0.0, 10.0, "assumed",
-                  "minor-loss coefficient on the gap dynamic pressure; physics.md gives K ~ 1-3; "
+                  "minor-loss coefficient on the gap dynamic pressure; docs/effects.md gives K ~ 1-3; "
                   "default = sharp entry (0.5) + full exit loss (1.0); 0 switches the effect off"),
     ),
     hooks={"series_dp": series_dp, "series_ddp_dq": series_ddp_dq},
     strength="k_minor",
     neutral=0.0,
     fit=("k_minor",),
-    reference="physics.md section 4 (minor_loss)",
+    reference="docs/effects.md (minor_loss)",
 )

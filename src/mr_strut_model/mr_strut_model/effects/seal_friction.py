@@ -1,6 +1,6 @@
 """Seal and bearing friction on the strut force channel.
 
-physics.md section 4, row ``seal_friction``.  Eq 1 neglects friction: the force follows from the
+docs/effects.md, ``seal_friction``.  Eq 1 neglects friction: the force follows from the
 pressures alone.  Rod seals, piston seals and bearings add a Coulomb force, smoothed over a
 small velocity band v_eps so that the model stays a smooth ODE, and a viscous part:
 
@@ -35,7 +35,7 @@ EFFECT = Effect(
     name="seal_friction",
     physics=("Seals and bearings add a friction force, Coulomb (smoothed) plus viscous, that the strut "
              "structure carries: the measured force differs from Eq 1 while the pressures agree."),
-    equations="F += F_c tanh(xdot/v_eps) + c xdot (physics.md section 4, seal_friction; added to Eq 1)",
+    equations="F += F_c tanh(xdot/v_eps) + c xdot (docs/effects.md, seal_friction; added to Eq 1)",
     signature="force disagrees with Eq 1 while the pressures agree",
     shows_in=("sinusoid", "quasi_steady", "half_sine"),
     channels=("force",),
@@ -51,5 +51,5 @@ EFFECT = Effect(
     strength="f_coulomb_n",
     neutral=0.0,
     fit=("f_coulomb_n", "c_visc_n_s_m"),
-    reference="physics.md section 4 (seal_friction)",
+    reference="docs/effects.md (seal_friction)",
 )

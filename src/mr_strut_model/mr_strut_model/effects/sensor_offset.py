@@ -1,6 +1,6 @@
 """Constant offsets of the pressure transducers.
 
-physics.md section 4, row ``sensor_offset``.  A transducer's zero may be off (mounting, the
+docs/effects.md, ``sensor_offset``.  A transducer's zero may be off (mounting, the
 atmospheric reference, amplifier drift): the measured gauge pressure is the true one plus a
 constant,
 
@@ -39,7 +39,7 @@ EFFECT = Effect(
     name="sensor_offset",
     physics=("A pressure transducer reads the true gauge pressure plus a constant (zero error, reference "
              "or amplifier offset); the strut's physics is unaffected."),
-    equations="p_meas = p_true + offset, one constant per channel (physics.md section 4, sensor_offset)",
+    equations="p_meas = p_true + offset, one constant per channel (docs/effects.md, sensor_offset)",
     signature="residual constant in time, independent of motion",
     shows_in=("stationary", "quasi_steady", "step_velocity", "sinusoid", "half_sine", "current_step"),
     channels=("p_fluid", "p_gas"),
@@ -54,5 +54,5 @@ EFFECT = Effect(
     strength="offset_fluid_pa",
     neutral=0.0,
     fit=("offset_fluid_pa", "offset_gas_pa"),
-    reference="physics.md section 4 (sensor_offset)",
+    reference="docs/effects.md (sensor_offset)",
 )

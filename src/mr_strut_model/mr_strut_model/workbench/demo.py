@@ -1,11 +1,11 @@
-"""``mr-strut demo``: the main job (DESIGN.md): the paper's campaign on the sim twin with an effect
+"""``mr-strut demo``: the main job (``make run``): the paper's campaign on the sim twin with an effect
 hidden from the model, then the workbench loop on those recordings:
 validate -> diagnose -> add the effect it names -> refit, ending with the error ladder and the
 path of the HTML report.
 
 The campaign comes from the hardware package's campaign generator when it is installed (one bag
 per test, so bag writing, loading and segmentation are all exercised); otherwise from the model
-kernel here with the twin's sensor noise model, written as CSV runs (DESIGN.md CSV import).
+kernel here with the twin's sensor noise model, written as CSV runs (docs/formats.md, CSV).
 """
 
 from __future__ import annotations

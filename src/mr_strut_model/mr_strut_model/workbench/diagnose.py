@@ -1,4 +1,4 @@
-"""``mr-strut diagnose``: which effect of physics.md section 4 does the data need?
+"""``mr-strut diagnose``: which effect of docs/effects.md does the data need?
 
 For each effect, at the current fitted model (the baseline, then the baseline plus the effects
 added so far):
@@ -70,7 +70,7 @@ SCREEN_P = 1.0               # refit every effect (simulations are cheap); set <
 REFIT_SECONDS = math.inf
 MAX_LAG_EVAL = 2000          # longest HAC bandwidth, evaluation samples (2 s at 1 kHz)
 
-# Experiments that separate effects the standard campaign may confuse (physics.md section 4).
+# Experiments that separate effects the standard campaign may confuse (docs/effects.md).
 SEPARATING_TESTS = {
     frozenset({"minor_loss", "herschel_bulkley"}):
         "constant-velocity compressions at several currents (0, 0.5, 1, 2 A) at the same velocities "
@@ -237,7 +237,7 @@ def score_test(r: np.ndarray, x: np.ndarray, z: np.ndarray, slices: Sequence[sli
 
 def nrmse_channels(y: np.ndarray, yhat: np.ndarray, camp: S.Campaign, runs: set[str] | None = None
                    ) -> dict[str, float | None]:
-    """Pooled NRMSE ||y - yhat|| / ||y - mean(y)|| per channel over the runs (DESIGN.md)."""
+    """Pooled NRMSE ||y - yhat|| / ||y - mean(y)|| per channel over the runs (docs/statistics.md)."""
     out: dict[str, float | None] = {c: None for c in CHANNELS}
     for c in camp.channels:
         m = camp.channel_mask(c, runs)
@@ -572,7 +572,7 @@ class Diagnoser:
                                   c["p_value"] if c["p_value"] is not None else 1.0))
         return {
             "candidates": out_c,
-            "verdict": {"missing": missing, "ambiguous": ambiguous},  # DESIGN.md's keys, exactly
+            "verdict": {"missing": missing, "ambiguous": ambiguous},  # the keys of docs/formats.md, exactly
             "untestable": untestable,
             "notes": _notes(missing, model.params),
             "final_parameters": {k: float(v) for k, v in model.params.values.items()
@@ -717,7 +717,7 @@ def ladder_parameter_sets(res: dict, base: ParameterSet | None = None) -> list[t
 
 def diagnose(runs: Sequence[TestRun], start: ParameterSet | None = None,
              progress: Callable[[str], None] | None = None, **kw: object) -> dict:
-    """Diagnose a campaign; returns the JSON-ready result (DESIGN.md keys)."""
+    """Diagnose a campaign; returns the JSON-ready result (keys: docs/formats.md)."""
     d = Diagnoser(runs, start or load_parameter_set("identified"), progress, **kw)  # type: ignore[arg-type]
     return d.run()
 

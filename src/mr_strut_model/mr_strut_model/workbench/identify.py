@@ -1,6 +1,6 @@
 """Identification of the model's parameters from a campaign, the paper's way and then better.
 
-Stages (physics.md section 3), each cheap and each from the tests the paper used:
+Stages (docs/model.md section 3), each cheap and each from the tests the paper used:
 
 1. ``quasi_steady`` (Figs 7-8): mean dP = p_fluid - p_gas over the second half of each
    constant-velocity stroke against the valve flow Q = a2i xdot - (v2 / beta) dP2/dt gives the
@@ -26,7 +26,7 @@ Stages (physics.md section 3), each cheap and each from the tests the paper used
    test, its bandwidth the lag at which the scores' autocorrelation dies out: simulation
    residuals are autocorrelated and the plain (J'J)^-1 s^2 would be far too optimistic.
 
-Known rig geometry (physics.md section 2) is never refitted.  A parameter without a usable
+Known rig geometry (docs/model.md section 2) is never refitted.  A parameter without a usable
 test keeps its start value, a note says why, and it stays out of the refinement.
 """
 
@@ -94,7 +94,7 @@ def run_params(params: ParameterSet, run: TestRun) -> ParameterSet:
 def fit_step_s(params: ParameterSet, runs: Sequence[TestRun], margin: float = 1.5) -> float:
     """Internal RK4 step for fitting: half the fastest pressure pole, capped at 100 us.
 
-    The fastest pole is tau_c = v2 R_N / beta (physics.md section 1) at the smallest chamber-2
+    The fastest pole is tau_c = v2 R_N / beta (docs/model.md section 1) at the smallest chamber-2
     volume the campaign reaches; ``margin`` allows beta to grow during the fit.  At the paper's
     beta = 0.3 GPa this gives 100 us, whose outputs differ from the 25 us reference by ~1e-4 of
     a channel's spread; at 1.7 GPa it gives the 25 us the reference uses.
@@ -104,7 +104,7 @@ def fit_step_s(params: ParameterSet, runs: Sequence[TestRun], margin: float = 1.
 
 
 def fastest_pole_s(params: ParameterSet, runs: Sequence[TestRun]) -> float:
-    """tau_c = v2 R_N / beta [s] at the smallest chamber-2 volume the runs reach (physics.md section 1)."""
+    """tau_c = v2 R_N / beta [s] at the smallest chamber-2 volume the runs reach (docs/model.md section 1)."""
     return chamber_pole_s(params, max((float(np.max(r.displacement_m)) for r in runs), default=0.0))
 
 
@@ -377,7 +377,7 @@ def stage_quasi_steady(runs: Sequence[TestRun], ps: ParameterSet, notes: list[st
             notes.append(f"quasi-steady dP grows faster than linearly with velocity (a c Q|Q| term, K = {k_eq:.2f} "
                          f"as a minor loss, gives up to {100 * share:.0f} % of dP at the highest speed); the Bingham "
                          "model cannot follow it, so mu and tau_y come from the Bingham part of that fit "
-                         "(physics.md section 4: minor_loss or herschel_bulkley)")
+                         "(docs/effects.md: minor_loss or herschel_bulkley)")
     out.update({"mu_pa_s": mu, "tau_y_by_current": tau_by, "levels_a": levels})
     ident: list[str] = []
     if len(speeds) >= 2 or any(lv <= 0.02 for lv in levels):
@@ -709,7 +709,7 @@ def fit_channels(params: ParameterSet) -> tuple[str, ...]:
     """Channels the refinement fits: the two pressures, and the force only when an enabled effect
     acts on the force alone (seal friction).  In the model the force is Eq 1 of the pressures, so
     the measured force adds no information on the fluid parameters, while a force the pressures do
-    not explain (friction the model lacks) would bias them (physics.md section 4, seal_friction)."""
+    not explain (friction the model lacks) would bias them (docs/effects.md, seal_friction)."""
     force_only = any(set(get_effect(e).channels) <= {"force"} for e in params.effects)
     return ("p_fluid", "p_gas", "force") if force_only else ("p_fluid", "p_gas")
 

@@ -1,4 +1,4 @@
-"""Loading a campaign: bags, CSV files and directories of runs (DESIGN.md, CSV import and bags).
+"""Loading a campaign: bags, CSV files and directories of runs (docs/formats.md).
 
 ``load_campaign(paths)`` accepts any mix of
 

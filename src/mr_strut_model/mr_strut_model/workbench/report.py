@@ -1,6 +1,6 @@
 """``mr-strut report PATH... --out DIR``: an HTML page with PNG figures (matplotlib, Agg).
 
-The paper's figures are the templates (physics.md section 3): Fig 8 (quasi-steady mean pressure
+The paper's figures are the templates (docs/model.md section 3): Fig 8 (quasi-steady mean pressure
 drop vs velocity at each current), Fig 10 (step-velocity transient), Fig 11 (gas: stationary
 pressure vs displacement and sinusoid gas pressure vs displacement), Figs 12-14 (pressure vs
 displacement and vs velocity for sinusoids and the half-sine), Fig 15 (current step); then the

@@ -10,7 +10,7 @@ The diagnosis (``diagnose.py``) needs, at a fitted parameter point,
   vapour-pressure floor, the probe is finite so the direction is the plausible alternative).
 
 Everything is evaluated on an :class:`Campaign`: the runs simulated at their full input rate
-(the kernel needs the full-rate excitation, physics.md section 1) and compared at a decimated
+(the kernel needs the full-rate excitation, docs/model.md section 1) and compared at a decimated
 evaluation rate (about 1 kHz: the outputs' bandwidth is set by the 2.5 ms pressure time
 constant, so 1 kHz keeps the information and makes the statistics cheap).
 
@@ -40,7 +40,7 @@ BASE_FREE = ("mu_pa_s", "tau_y_1a_pa", "i_sat_a", "beta_pa", "va0_m3", "m_poly",
 EVAL_RATE_HZ = 1000.0
 MAX_STEP_CAP_S = 100e-6
 
-# Plausible magnitudes of each effect's strength parameter (physics.md section 4 and the
+# Plausible magnitudes of each effect's strength parameter (docs/effects.md and the
 # issue's nominal values); the score-test probe is PROBE_FRACTION of these.  Keyed by effect
 # name so a new effect plug-in can instead declare ``extra={"nominal": value}``.
 NOMINAL_STRENGTH = {
@@ -73,7 +73,7 @@ class Progress:
 
 def stable_step_s(ps: ParameterSet) -> float:
     """Internal RK4 step [s]: ``strut.half_pole_step_s`` (half the fastest chamber pole
-    tau_c = v2 R_N / beta at full stroke, physics.md 1; half the lag; inertia's ringing), capped
+    tau_c = v2 R_N / beta at full stroke, docs/model.md section 1; half the lag; inertia's ringing), capped
     at 100 us, which keeps the step error far below transducer noise (checked against the 25 us
     reference step)."""
     return float(max(5e-6, min(MAX_STEP_CAP_S, half_pole_step_s(ps))))

@@ -1,6 +1,6 @@
 """A run from a bag's standard-message topics, for bags that carry no ``daq/frames``.
 
-DESIGN.md's topics besides the DAQ blocks are standard ROS messages, and a recorder that does
+The topics besides the DAQ blocks (docs/formats.md) are standard ROS messages, and a recorder that does
 not know ``daq/frames`` (another lab's rig, a ``ros2 bag record`` of selected topics) may keep
 only those:
 
@@ -30,7 +30,7 @@ import numpy as np
 
 from ..dataset import TestRun, estimate_velocity
 
-P_ATM_PA = 101325.0  # standard atmosphere [Pa]: FluidPressure absolute -> gauge (physics.md section 2)
+P_ATM_PA = 101325.0  # standard atmosphere [Pa]: FluidPressure absolute -> gauge (docs/model.md section 2)
 JOINT = "strut"
 ROLES = ("joint_states", "pressure/fluid", "pressure/gas", "current/command")
 
