@@ -13,7 +13,7 @@ from pathlib import Path
 
 from mr_strut_hw.testing import ROOT, Proc, domain_id, ros_env
 
-EXES = ("hw_node", "recorder_node", "campaign")
+EXES = ("hw_node", "recorder_node", "campaign", "bringup")
 
 
 def test_installed_executables_start_and_stop(tmp_path):
@@ -39,6 +39,8 @@ def test_installed_executables_start_and_stop(tmp_path):
         assert path.is_file() and os.access(path, os.X_OK), path
     assert (prefix / "share/mr_strut_hw/config/hw_node.yaml").is_file()
     assert (prefix / "share/mr_strut_hw/config/truth_reference.yaml").is_file()
+    assert (prefix / "share/mr_strut_hw/config/rig.yaml").is_file()
+    assert (prefix / "share/mr_strut_hw/launch/rig.launch.py").is_file()
     site = [str(p) for p in install.glob("*/lib/python3*/site-packages")]
     env = ros_env(domain_id(5), pythonpath=site,
                   ament_prefix=[str(install / p) for p in ("mr_strut_hw", "mr_strut_model")])
@@ -60,3 +62,5 @@ def test_installed_executables_start_and_stop(tmp_path):
     assert (tmp_path / "bag" / "metadata.yaml").is_file()
     r = subprocess.run([str(prefix / "lib/mr_strut_hw/campaign"), "--help"], env=env, capture_output=True, text=True)
     assert r.returncode == 0 and "--reference" in r.stdout
+    r = subprocess.run([str(prefix / "lib/mr_strut_hw/bringup"), "--help"], env=env, capture_output=True, text=True)
+    assert r.returncode == 0 and "--params-file" in r.stdout

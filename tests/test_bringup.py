@@ -1,0 +1,125 @@
+"""The rig in one command: `bringup` starts hw node (sim twin), observer, controller and recorder
+from one parameter file, activates the hw node once the others are matched, and on SIGINT stops
+everything in order, leaving a complete bag and 0 A.  The launch file starts the same nodes with
+the same parameters (checked by importing it with a stand-in for the `launch` packages, which
+are not on PyPI)."""
+
+from __future__ import annotations
+
+import importlib.util
+import signal
+import sys
+import time
+import types
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mr_strut_hw import bringup
+from mr_strut_hw.testing import ROOT, Proc, domain_id, ros_env
+from mr_strut_model import bagio
+
+pytestmark = pytest.mark.flaky(reruns=2, reruns_delay=2)
+
+LAUNCH_FILE = ROOT / "src/mr_strut_hw/launch/rig.launch.py"
+
+
+def test_bringup_starts_the_rig_and_sigint_leaves_a_complete_bag_and_zero_amps(tmp_path):
+    bag = tmp_path / "rig_bag"
+    proc = Proc([sys.executable, "-m", "mr_strut_hw.bringup", "--bag", str(bag)], ros_env(domain_id(71)),
+                tmp_path / "bringup.log")
+    try:
+        proc.wait_for("rig up: hw node active", 120)
+        time.sleep(2.0)  # the controller's passive current reaches the coil
+        assert proc.p.poll() is None, proc.text()[-3000:]
+    finally:
+        rc = proc.stop(signal.SIGINT, timeout_s=90)
+    log = proc.text()
+    assert rc == 0, log[-3000:]
+    assert "Traceback" not in log, log[-3000:]
+    # configured and activated only once the others were matched, stopped in order
+    order = [log.index(s) for s in ("matched:", "hw node configure: done", "hw node activate: done",
+                                    "hw node deactivate: done", "controller_node stopped (exit 0)",
+                                    "observer_node stopped (exit 0)", "shut down: coil at 0 A",
+                                    "hw_node stopped (exit 0)", "bag closed:", "recorder_node stopped (exit 0)")]
+    assert order == sorted(order), log[-3000:]
+    for needle in ("[strut.mr_strut_hw]: running with: i_max_a 2.39", "[strut.mr_strut_controller]: running with:",
+                   "[strut.mr_strut_observer]: running with:", "[strut.mr_strut_recorder]: running with:"):
+        assert needle in log
+    # a complete, readable bag: every frame, the commands, 0 A at the end
+    assert (bag / "metadata.yaml").is_file() and not Path(f"{bag}.partial").exists()
+    with bagio.read_bag(bag) as b:
+        assert b.layout == "directory"
+        fr = b.frames("/strut/daq/frames")
+        cmd = b.float64("/strut/current/command")
+        assert "/strut/model/frames" in b.topics and "/strut/controller/status" in b.topics
+    idx, i_cmd = fr["sample_index"], fr["current_cmd_a"]
+    assert idx.size > 20_000 and np.all(np.diff(idx) == 1), "every sample from configure to shutdown"
+    assert len(cmd) > 500 and np.any(np.isclose(cmd.value, 0.5)), "the controller's passive 0.5 A recorded"
+    on = np.flatnonzero(np.isclose(i_cmd, 0.5))
+    assert on.size > 5000, "the hw node applied the controller's current while active"
+    assert np.all(i_cmd[on[-1] + 1:] == 0.0) and i_cmd[on[-1] + 1:].size > 1000, "0 A after deactivation"
+    assert i_cmd[-1] == 0.0
+
+
+class _Recorded:
+    """Stands for a launch / launch_ros action: keeps the arguments it was built with."""
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        self.args, self.kwargs = args, kwargs
+
+
+class _LaunchConfiguration:
+    def __init__(self, name: str) -> None:
+        self.name = name
+
+
+def _load_launch_file(monkeypatch, share: Path) -> list[_Recorded]:
+    """Import the launch file with stand-ins for launch, launch_ros and the ament index."""
+    mods = {
+        "launch": types.ModuleType("launch"), "launch.actions": types.ModuleType("launch.actions"),
+        "launch.substitutions": types.ModuleType("launch.substitutions"),
+        "launch_ros": types.ModuleType("launch_ros"), "launch_ros.actions": types.ModuleType("launch_ros.actions"),
+    }
+    mods["launch"].LaunchDescription = lambda entities: list(entities)
+    mods["launch.actions"].DeclareLaunchArgument = type("DeclareLaunchArgument", (_Recorded,), {})
+    mods["launch.substitutions"].LaunchConfiguration = _LaunchConfiguration
+    mods["launch_ros.actions"].Node = type("Node", (_Recorded,), {})
+    for name, mod in mods.items():
+        monkeypatch.setitem(sys.modules, name, mod)
+    import ament_index_python.packages as aip
+
+    monkeypatch.setattr(aip, "get_package_share_directory", lambda pkg: str(share / pkg))
+    spec = importlib.util.spec_from_file_location("rig_launch", LAUNCH_FILE)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod.generate_launch_description()
+
+
+def test_launch_file_starts_the_same_nodes_with_the_same_parameters(monkeypatch, tmp_path):
+    entities = _load_launch_file(monkeypatch, tmp_path / "share")
+    args = {e.args[0]: e.kwargs["default_value"] for e in entities if type(e).__name__ == "DeclareLaunchArgument"}
+    nodes = [e.kwargs for e in entities if type(e).__name__ == "Node"]
+    assert args["params_file"] == str(tmp_path / "share/mr_strut_hw/config/rig.yaml")  # the installed rig.yaml
+    assert bringup.default_params_file().name == "rig.yaml"
+    rig_nodes = [n for n in nodes if n["executable"] != "bringup"]
+    assert [(n["package"], n["executable"], n["name"], n["namespace"]) for n in rig_nodes] == \
+        [(s.package, s.executable, s.name, bringup.NAMESPACE) for s in bringup.NODES]
+    for spec, n in zip(bringup.NODES, rig_nodes, strict=True):
+        # the bring-up's arguments: the one parameter file, and for the recorder the bag path
+        ros = bringup.node_arguments(spec, Path("PARAMS"), Path("BAG"))
+        files = [p.name for p in n["parameters"] if isinstance(p, _LaunchConfiguration)]
+        extra = {k: (v.name if isinstance(v, _LaunchConfiguration) else v)
+                 for p in n["parameters"] if isinstance(p, dict) for k, v in p.items()}
+        assert files == ["params_file"] and ros[:3] == ["--ros-args", "--params-file", "PARAMS"]
+        want = dict(a.split(":=", 1) for a in ros[4::2])
+        assert extra == {k: "bag" for k in want} and set(want.values()) <= {"BAG"}, (spec, extra, want)
+    (manager,) = [n for n in nodes if n["executable"] == "bringup"]
+    assert manager["package"] == "mr_strut_hw" and "--manage-only" in manager["arguments"]
+    # every executable it names is one `ros2 run` finds: a console script of that package
+    for n in nodes:
+        setup = (ROOT / "src" / n["package"] / "setup.py").read_text()
+        assert f"'{n['executable']} = " in setup, n
+    # and the package installs the launch file
+    assert '"/launch", glob("launch/*.launch.py")' in (ROOT / "src/mr_strut_hw/setup.py").read_text()
