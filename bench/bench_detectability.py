@@ -1,4 +1,4 @@
-"""Smallest detectable magnitude of each hidden effect (issue 4), beside a null baseline.
+"""Smallest detectable magnitude of each hidden effect, beside a null baseline.
 
 For each effect of docs/effects.md the demo's compact campaign (20 tests) is synthesised
 with that effect hidden at a fraction of its plausible magnitude (``demo.DEMO_MAGNITUDE``; the

@@ -1,4 +1,4 @@
-"""Speed of the diagnosis and the report (issue 4 targets: diagnosis over all nine effects < 120 s,
+"""Speed of the diagnosis and the report (targets: diagnosis over all nine effects < 120 s,
 report < 30 s, on the reference campaign, 2 cores).
 
 Reference campaign: the paper's campaign (``paper_campaign()``, 30 tests, ~43 s of rig time at

@@ -1,5 +1,5 @@
 """Garbage-collection pauses in a live node's loop, with the start-up heap frozen against the
-baseline without (issue 5: no missed period; the controller's stale timeout is 50 ms).
+baseline without (target: no missed period; the controller's stale timeout is 50 ms).
 
 Each case runs in a fresh process that imports and builds what the observer node does (rclpy,
 the numba kernels, the model, the EKF), then feeds the observer ``--seconds`` of 10 kHz frames

@@ -1,4 +1,4 @@
-"""Speed of the identification (issue 4 target: < 20 s on the reference campaign, 2 cores).
+"""Speed of the identification (target: < 20 s on the reference campaign, 2 cores).
 
 Builds the reference campaign (``paper_campaign()``, about 43 s of rig time at 10 kHz) measured
 on a twin whose baseline parameters are moved 10-20 % from ``identified`` (plus sensor noise),

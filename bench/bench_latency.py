@@ -20,7 +20,7 @@ second of frames (WARMUP_S) is sent but not counted.  CPU per process from /proc
 phase.  A third phase runs the loop's processes (the rig stand-in, as the hw node's
 ``rt_priority`` would, and the controller) under SCHED_FIFO (``--rt-priority``, default 50),
 the observer at normal priority, and a fourth its floor: the echo node and the rig stand-in
-under SCHED_FIFO at the same priority.  Targets (issue 5): p99 < 3 ms, no missed period.
+under SCHED_FIFO at the same priority.  Targets: p99 < 3 ms, no missed period.
 
 What limits it, per phase: how many missed periods fall in a stall of the rig stand-in's own send
 loop (a frame sent > 1.5 periods late: the machine, not the nodes, stopped), and the host's steal

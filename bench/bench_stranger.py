@@ -1,4 +1,4 @@
-"""Diagnosis on campaigns written the way another lab would write them (issue 4: data no one on
+"""Diagnosis on campaigns written the way another lab would write them (data no one on
 this team generated), through the documented CSV format and the ``mr-strut diagnose`` command.
 
 Unlike the tests' and the demo's campaigns, each campaign here is:

@@ -1,4 +1,4 @@
-"""The decision rules of ``diagnose`` (issue 4), each on its own, without a campaign.
+"""The decision rules of ``diagnose``, each on its own, without a campaign.
 
 The full-campaign cases that made these rules necessary (bench/bench_stranger.py: a null
 campaign naming herschel_bulkley at p 5e-209 for a 1.5 % fall of the error; a hidden gas heat

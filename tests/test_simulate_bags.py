@@ -1,5 +1,5 @@
 """`mr-strut simulate` with bags: a recorded bag as the excitation, a new bag as the output that
-the workbench reads back (issue 2: "CSV in and out now; bags once the recorder exists")."""
+the workbench reads back."""
 
 from __future__ import annotations
 

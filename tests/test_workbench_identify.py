@@ -1,4 +1,4 @@
-"""Identification (issue 4): the paper's staged identification plus the output-error refinement.
+"""Identification: the paper's staged identification plus the output-error refinement.
 
 The campaign is the paper's (docs/model.md section 3) with fewer quasi-steady speeds, simulated by
 StrutModel with the baseline parameters moved 10-20 % from ``identified`` (the twin's truth),

@@ -1,4 +1,4 @@
-"""``mr-strut validate`` (issue 4): loading, segmentation, JSON keys, the ladder, bad input."""
+"""``mr-strut validate``: loading, segmentation, JSON keys, the ladder, bad input."""
 
 from __future__ import annotations
 

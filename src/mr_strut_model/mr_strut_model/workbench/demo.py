@@ -31,10 +31,10 @@ from . import sensitivity as S
 # 0-21 MPa pressure transducers, ~0.02 % FS white noise; load cell ~10 N.
 NOISE_P_PA = 4.0e3
 NOISE_F_N = 10.0
-# Offsets of the baseline parameters in the twin's truth from `identified` (10-20 %, issue 4).
+# Offsets of the baseline parameters in the twin's truth from `identified` (10-20 %).
 TRUTH_SHIFT = {"mu_pa_s": 1.15, "tau_y_1a_pa": 0.88, "beta_pa": 1.18, "va0_m3": 0.9, "m_poly": 1.1,
                "tau_m_s": 1.15, "i_sat_a": 1.0}
-# Plausible hidden magnitudes (issue 4) for the demo's default truth.
+# Plausible hidden magnitudes for the demo's default truth.
 DEMO_MAGNITUDE = {
     "minor_loss": {"k_minor": 2.5},
     "herschel_bulkley": {"n_hb": 1.4},
