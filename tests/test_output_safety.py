@@ -1,0 +1,394 @@
+"""Never lose a user's data, never crash (issue 16): every row of its tables as a test.
+
+Each refusal is exit 2 with exactly one line on stderr and no traceback, and the user's files
+survive byte for byte; each output is created new (no temporary left, the user's umask), and
+``--force`` replaces only the command's own earlier output.  In-process calls of the CLI's main.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mr_strut_model.cli import main
+from mr_strut_model.io_csv import read_columns, write_columns
+
+ROOT = Path(__file__).resolve().parents[1]
+REF_BAG = ROOT / "bags" / "quasi_steady_v0.1_i1"
+MEASURED = ("time_s", "displacement_m", "current_a", "velocity_m_s", "p_fluid_pa", "p_gas_pa", "force_n")
+
+
+def snapshot(root: Path) -> dict[str, bytes | None]:
+    """Every path under ``root`` (hidden ones too) with its bytes (None for a directory)."""
+    out: dict[str, bytes | None] = {}
+    for p in sorted(root.rglob("*")):
+        out[str(p.relative_to(root))] = None if p.is_dir() and not p.is_symlink() else (
+            p.read_bytes() if p.is_file() else b"->" + os.readlink(p).encode())
+    return out
+
+
+def refused(capsys, argv: list[str], needle: str = "") -> str:
+    """Run the CLI, assert exit 2 with one stderr line (containing ``needle``); return it."""
+    capsys.readouterr()
+    rc = main(argv)
+    err = capsys.readouterr().err
+    assert rc == 2, (argv, rc, err)
+    lines = [ln for ln in err.splitlines() if ln.strip()]
+    assert len(lines) == 1, err
+    assert "Traceback" not in err and "error:" in lines[0]
+    assert needle in lines[0], (needle, lines[0])
+    return lines[0]
+
+
+def ok(capsys, argv: list[str]) -> str:
+    capsys.readouterr()
+    rc = main(argv)
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    return cap.out
+
+
+@pytest.fixture(scope="module")
+def measured_csv(tmp_path_factory) -> Path:
+    """A measured run as CSV: the reference bag's stroke, its pressures from the model."""
+    d = tmp_path_factory.mktemp("measured")
+    full = d / "full.csv"
+    assert main(["simulate", str(REF_BAG), "--out", str(full)]) == 0
+    cols = read_columns(full, MEASURED)
+    path = d / "measured.csv"
+    write_columns(path, {c: v[:2500] for c, v in cols.items()})  # 0.25 s: the commands run in a second
+    return path
+
+
+@pytest.fixture
+def work(tmp_path, measured_csv, monkeypatch) -> Path:
+    """A fresh directory with a copy of the measured CSV and of the reference bag; cwd there."""
+    shutil.copy(measured_csv, tmp_path / "run.csv")
+    shutil.copytree(REF_BAG, tmp_path / "bag")
+    monkeypatch.chdir(tmp_path)
+    return tmp_path
+
+
+# -- "Data destroyed" ---------------------------------------------------------------------------
+def test_report_into_a_directory_holding_files_leaves_them(work, capsys):
+    d = work / "results"
+    (d / "sub").mkdir(parents=True)
+    (d / "notes.txt").write_text("my notes\n")
+    (d / "sub" / "fig.png").write_bytes(b"\x89PNG mine")
+    before = snapshot(work)
+    refused(capsys, ["report", "bag", "--out", "results", "--no-fit", "--quiet"], "refusing to overwrite")
+    refused(capsys, ["report", "bag", "--out", "results", "--no-fit", "--quiet", "--force"], "not replaced")
+    assert snapshot(work) == before
+
+
+def test_report_over_its_own_project_directory_leaves_it(work, capsys):
+    proj = work / "proj"
+    proj.mkdir()
+    shutil.move(work / "bag", proj / "bag")
+    (proj / "notes.md").write_text("beside the bags\n")
+    before = snapshot(work)
+    for extra in ([], ["--force"]):
+        refused(capsys, ["report", "proj", "--out", "proj", "--no-fit", "--quiet", *extra], "is an input of this run")
+        refused(capsys, ["report", "proj/bag", "--out", "proj", "--no-fit", "--quiet", *extra], "holds the input")
+    refused(capsys, ["report", "proj", "--out", "proj/bag", "--no-fit", "--quiet", "--force"], "input")
+    assert snapshot(work) == before
+
+
+def test_report_over_a_file_leaves_it_and_nothing_hidden(work, capsys):
+    (work / "summary.txt").write_text("keep me\n")
+    before = snapshot(work)
+    for extra in ([], ["--force"]):
+        refused(capsys, ["report", "bag", "--out", "summary.txt", "--no-fit", "--quiet", *extra], "not a directory")
+    assert snapshot(work) == before  # no .summary.txt.old<pid>
+
+
+def test_validate_json_over_its_input_leaves_it(work, capsys):
+    before = snapshot(work)
+    for extra in ([], ["--force"]):
+        refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "run.csv", *extra], "input")
+        refused(capsys, ["validate", "bag", "--no-fit", "--quiet", "--json", "bag/metadata.yaml", *extra], "input bag")
+        refused(capsys, ["validate", "bag", "--no-fit", "--quiet", "--json", "bag/new.json", *extra], "input bag")
+        refused(capsys, ["diagnose", "run.csv", "--quiet", "--json", "run.csv", *extra], "input")
+    assert snapshot(work) == before
+
+
+def test_validate_json_through_a_link_to_its_input_is_refused(work, capsys):
+    os.link(work / "run.csv", work / "hard.json")
+    (work / "soft.json").symlink_to("run.csv")
+    before = snapshot(work)
+    for name in ("hard.json", "soft.json"):
+        refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", name, "--force"], "input")
+    assert snapshot(work) == before
+
+
+def test_simulate_over_its_input_leaves_it(work, capsys):
+    before = snapshot(work)
+    for extra in ([], ["--force"]):
+        refused(capsys, ["simulate", "run.csv", "--out", "run.csv", *extra], "is an input of this run")
+        refused(capsys, ["simulate", "bag", "--out", "bag", *extra], "input")
+        refused(capsys, ["simulate", "bag", "--out", "bag/pred.csv", *extra], "inside the input bag")
+    assert snapshot(work) == before
+
+
+def test_simulate_over_an_existing_csv_is_refused_and_force_replaces_only_its_own(work, capsys):
+    (work / "existing.csv").write_text("time_s,mine\n0,1\n")
+    before = snapshot(work)
+    refused(capsys, ["simulate", "run.csv", "--out", "existing.csv"], "exists; refusing to overwrite")
+    refused(capsys, ["simulate", "run.csv", "--out", "existing.csv", "--force"], "not replaced, even with --force")
+    assert snapshot(work) == before
+    ok(capsys, ["simulate", "run.csv", "--out", "pred.csv"])
+    first = (work / "pred.csv").read_bytes()
+    refused(capsys, ["simulate", "run.csv", "--out", "pred.csv", "--params", "initial"], "exists")
+    assert (work / "pred.csv").read_bytes() == first
+    ok(capsys, ["simulate", "run.csv", "--out", "pred.csv", "--params", "initial", "--force"])
+    assert (work / "pred.csv").read_bytes() != first  # its own earlier output, replaced
+    assert sorted(p.name for p in work.iterdir()) == ["bag", "existing.csv", "pred.csv", "run.csv"]
+
+
+def test_simulated_bag_force_replaces_only_a_simulated_bag(work, capsys):
+    ok(capsys, ["simulate", "run.csv", "--out", "nb"])
+    assert sorted(p.name for p in (work / "nb").iterdir()) == ["metadata.yaml", "nb.mcap"]  # nothing hidden
+    ok(capsys, ["simulate", "run.csv", "--out", "nb", "--params", "initial", "--force"])
+    (work / "nb" / "notes.txt").write_text("mine\n")
+    before = snapshot(work)
+    refused(capsys, ["simulate", "run.csv", "--out", "nb", "--force"], "notes.txt")
+    shutil.copytree(REF_BAG, work / "recorded")
+    refused(capsys, ["simulate", "run.csv", "--out", "recorded", "--force"], "not written by mr-strut simulate")
+    assert snapshot(work) == {**before, **snapshot_under(work, "recorded")}
+
+
+def snapshot_under(root: Path, name: str) -> dict[str, bytes | None]:
+    return {k: v for k, v in snapshot(root).items() if k == name or k.startswith(name + "/")}
+
+
+def test_report_force_replaces_its_own_earlier_report_only(work, capsys):
+    old = os.umask(0o027)
+    try:
+        ok(capsys, ["report", "run.csv", "--out", "rep", "--no-fit", "--quiet"])
+    finally:
+        os.umask(old)
+    assert (work / "rep").stat().st_mode & 0o777 == 0o750
+    for f in (work / "rep").rglob("*"):
+        assert f.stat().st_mode & 0o777 == (0o750 if f.is_dir() else 0o640), f
+    marker = json.loads((work / "rep" / ".mr-strut-output.json").read_text())
+    assert marker["written_by"] == "report" and "index.html" in marker["files"]
+    refused(capsys, ["report", "run.csv", "--out", "rep", "--no-fit", "--quiet"], "refusing to overwrite")
+    (work / "rep" / "index.html").write_text("an earlier report")
+    ok(capsys, ["report", "run.csv", "--out", "rep", "--no-fit", "--quiet", "--force"])
+    assert (work / "rep" / "index.html").read_text() != "an earlier report"
+    (work / "rep" / "my_notes.txt").write_text("mine\n")
+    before = snapshot(work)
+    refused(capsys, ["report", "run.csv", "--out", "rep", "--no-fit", "--quiet", "--force"], "my_notes.txt")
+    assert snapshot(work) == before
+    assert sorted(p.name for p in work.iterdir()) == ["bag", "rep", "run.csv"]  # no temporary left
+
+
+def test_validate_json_force_replaces_its_own_json_only(work, capsys):
+    ok(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "v.json"])
+    assert "tests" in json.loads((work / "v.json").read_text())
+    refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "v.json"], "exists")
+    ok(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "v.json", "--force"])
+    (work / "other.json").write_text('{"mine": 1}\n')
+    refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "other.json", "--force"],
+            "not validate's JSON output")
+    assert (work / "other.json").read_text() == '{"mine": 1}\n'
+
+
+# -- "Tracebacks instead of a one-line error" ----------------------------------------------------
+def test_simulate_on_a_directory_named_csv_and_a_symlink_loop(work, capsys):
+    (work / "x.csv").mkdir()
+    (work / "loop1").symlink_to("loop2")
+    (work / "loop2").symlink_to("loop1")
+    refused(capsys, ["simulate", "x.csv", "--out", "o.csv"], "x.csv: is a directory, not a CSV file")
+    refused(capsys, ["simulate", "loop1", "--out", "o.csv"], "loop1: Too many levels of symbolic links")
+    refused(capsys, ["validate", "loop1", "--quiet"], "loop1: Too many levels of symbolic links")
+    refused(capsys, ["simulate", "run.csv", "--out", "loop1"], "loop1")
+    assert not (work / "o.csv").exists()
+
+
+def test_output_below_a_regular_file(work, capsys):
+    (work / "f").write_text("a file\n")
+    refused(capsys, ["simulate", "run.csv", "--out", "f/x.csv"], "is not a directory")
+    refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "f/v.json"], "is not a directory")
+    assert (work / "f").read_text() == "a file\n"
+
+
+def test_validate_json_into_a_directory(work, capsys):
+    (work / "D").mkdir()
+    refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "D"], "D: is a directory")
+    assert list((work / "D").iterdir()) == []
+
+
+def test_campaign_out_over_a_file(work, capsys):
+    (work / "FILE").write_text("mine\n")
+    refused(capsys, ["campaign", "--out", "FILE"], "not a directory")
+    refused(capsys, ["campaign", "--out", "FILE/sub"], "not a directory")
+    assert (work / "FILE").read_text() == "mine\n"
+
+
+def test_report_out_dot_leaves_no_temporary(work, capsys):
+    before = snapshot(work)
+    for extra in ([], ["--force"]):
+        refused(capsys, ["report", "run.csv", "--out", ".", "--no-fit", "--quiet", *extra], "holds the input")
+        refused(capsys, ["report", str(work / "run.csv"), "--out", ".", "--no-fit", "--quiet", *extra],
+                "holds the input")
+    (work / "empty").mkdir()
+    os.chdir(work / "empty")
+    for extra in ([], ["--force"]):
+        refused(capsys, ["report", "../run.csv", "--out", ".", "--no-fit", "--quiet", *extra], "current directory")
+    assert snapshot(work) == {**before, "empty": None}
+    assert not [p for p in work.parent.iterdir() if ".tmp" in p.name]  # nothing like ..tmp<pid> beside it
+
+
+def test_a_huge_pressure_is_refused_before_any_output(work, capsys):
+    cols = read_columns(work / "run.csv", MEASURED)
+    cols["p_fluid_pa"][50] = 1e300
+    write_columns(work / "huge.csv", cols)
+    refused(capsys, ["validate", "huge.csv", "--quiet", "--json", "v.json"], "p_fluid_pa reaches 1e+300")
+    assert not (work / "v.json").exists()
+
+
+def test_a_failure_after_the_json_is_written_leaves_no_json(work, capsys, monkeypatch):
+    """The JSON is renamed into place only once the command has succeeded."""
+    from mr_strut_model.workbench import validate
+
+    monkeypatch.setattr(validate, "format_report", lambda out: 1 / 0)
+    capsys.readouterr()
+    assert main(["validate", "run.csv", "--no-fit", "--quiet", "--json", "v.json"]) == 1
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "internal error: ZeroDivisionError" in err and "Traceback" not in err
+    assert sorted(p.name for p in work.iterdir()) == ["bag", "run.csv"]
+
+
+# -- "Taken silently, or said wrongly" -----------------------------------------------------------
+def test_the_same_run_twice_is_refused_naming_both(work, capsys):
+    shutil.copy(work / "run.csv", work / "copy.csv")
+    refused(capsys, ["validate", "run.csv", "run.csv", "--no-fit", "--quiet"], "run.csv: is given twice")
+    line = refused(capsys, ["validate", "run.csv", "copy.csv", "--no-fit", "--quiet"], "holds the same run as")
+    assert "copy.csv" in line and "run.csv" in line
+    shutil.copytree(work / "bag", work / "bag2")
+    line = refused(capsys, ["diagnose", "bag", "bag2", "--quiet"], "holds the same run as")
+    assert "bag2" in line
+
+
+def _rescaled(work: Path, name: str, column: str, factor: float) -> Path:
+    cols = read_columns(work / "run.csv", MEASURED)
+    cols[column] = cols[column] * factor
+    write_columns(work / name, cols)
+    return work / name
+
+
+def test_time_in_ms_and_current_in_ma_are_refused_by_every_command(work, capsys):
+    ms = _rescaled(work, "ms.csv", "time_s", 1e3)
+    ma = _rescaled(work, "ma.csv", "current_a", 1e3)
+    for cmd in (["simulate", "{}", "--out", "o.csv"], ["validate", "{}", "--no-fit", "--quiet"],
+                ["report", "{}", "--out", "r", "--no-fit", "--quiet"], ["diagnose", "{}", "--quiet"]):
+        refused(capsys, [a.replace("{}", str(ms)) for a in cmd], "looks like ms")
+        refused(capsys, [a.replace("{}", str(ma)) for a in cmd], "looks like mA")
+    capsys.readouterr()
+    assert main(["inspect", str(ms)]) == 0 and "looks like ms" in capsys.readouterr().out
+    assert not (work / "o.csv").exists() and not (work / "r").exists()
+
+
+def test_a_duplicated_column_and_an_over_long_row_are_refused(work, capsys):
+    text = (work / "run.csv").read_text().splitlines()
+    (work / "dup.csv").write_text("\n".join([text[0] + ",p_fluid_pa"] + [r + ",1.0" for r in text[1:]]) + "\n")
+    rows = list(text)
+    rows[7] = rows[7] + ",0.5"
+    (work / "long.csv").write_text("\n".join(rows) + "\n")
+    rows[7] = text[7] + ","  # a trailing delimiter adds an empty cell: that is fine
+    (work / "trailing.csv").write_text("\n".join(rows) + "\n")
+    for cmd in ("simulate", "validate"):
+        tail = ["--out", "o.csv"] if cmd == "simulate" else ["--no-fit", "--quiet"]
+        refused(capsys, [cmd, "dup.csv", *tail], "column p_fluid_pa appears twice in the header (columns 5 and 8)")
+        refused(capsys, [cmd, "long.csv", *tail], "row 7 has 8 fields, header has 7")
+    ok(capsys, ["validate", "trailing.csv", "--no-fit", "--quiet"])
+
+
+def test_yaml_numbers_read_as_written(work, capsys):
+    from mr_strut_model.params import load_parameter_set
+
+    text = (ROOT / "src" / "mr_strut_model" / "mr_strut_model" / "config" / "identified.yaml").read_text()
+    assert "beta_pa" in text
+    lines = [("  beta_pa: 3e8" if ln.strip().startswith("beta_pa:") else ln) for ln in text.splitlines()]
+    (work / "p.yaml").write_text("\n".join(lines) + "\n")
+    assert load_parameter_set(work / "p.yaml")["beta_pa"] == 3e8
+    lines = [("  beta_pa: 1e308" if ln.strip().startswith("beta_pa:") else ln) for ln in text.splitlines()]
+    (work / "p2.yaml").write_text("\n".join(lines) + "\n")
+    line = refused(capsys, ["simulate", "run.csv", "--out", "o.csv", "--params", "p2.yaml"], "out of bounds")
+    assert "not a number" not in line
+    ok(capsys, ["simulate", "run.csv", "--out", "o.csv", "--params", "p.yaml"])
+
+
+def test_bag_directory_without_metadata_and_a_foreign_mcap(work, capsys):
+    nometa = work / "nometa"
+    nometa.mkdir()
+    shutil.copy(next(REF_BAG.glob("*.mcap")), nometa)
+    refused(capsys, ["simulate", "nometa", "--out", "o.csv"], "has no metadata.yaml")
+    pytest.importorskip("mcap")
+    from mcap.writer import Writer
+
+    with (work / "foreign.mcap").open("wb") as fh:
+        w = Writer(fh)
+        w.start()
+        sid = w.register_schema(name="foxglove.Log", encoding="jsonschema", data=b'{"type": "object"}')
+        cid = w.register_channel(topic="/log", message_encoding="json", schema_id=sid)
+        for i in range(5):
+            w.add_message(channel_id=cid, log_time=i, publish_time=i, data=b'{"i": 1}')
+        w.finish()
+    for cmd in (["simulate", "foreign.mcap", "--out", "o.csv"], ["validate", "foreign.mcap", "--quiet"]):
+        refused(capsys, cmd, "only 'cdr' (ROS 2) can be read")
+    assert not (work / "o.csv").exists()
+
+
+def test_a_corrupt_mcap_chunk_is_blamed_on_the_file_without_warnings(work, capsys):
+    mcap = next((work / "bag").glob("*.mcap"))
+    data = bytearray(mcap.read_bytes())
+    for k in range(len(data) // 3, len(data) // 3 + 64):
+        data[k] ^= 0x5A
+    mcap.write_bytes(bytes(data))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        line = refused(capsys, ["simulate", "bag", "--out", "o.csv"], "bag")
+    assert "sample_index" not in line
+    assert not [w for w in caught if issubclass(w.category, RuntimeWarning)], [str(w.message) for w in caught]
+
+
+def test_outputs_take_the_users_umask(work, capsys):
+    old = os.umask(0o027)
+    try:
+        ok(capsys, ["simulate", "run.csv", "--out", "pred.csv"])
+        ok(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "v.json"])
+        ok(capsys, ["simulate", "run.csv", "--out", "nb"])
+    finally:
+        os.umask(old)
+    for p in ("pred.csv", "v.json", "nb/metadata.yaml", "nb/nb.mcap"):
+        assert (work / p).stat().st_mode & 0o777 == 0o640, p
+    assert (work / "nb").stat().st_mode & 0o777 == 0o750
+    assert not [p for p in work.rglob(".*") if p.name != ".mr-strut-output.json"]
+
+
+def test_campaign_csv_directory_force_only_over_its_own(work, capsys, monkeypatch):
+    from mr_strut_model import excitation
+
+    runs = [excitation.stationary(step_m=20e-3, hold_s=0.1), excitation.constant_velocity(0.1, 1.0, stroke_m=0.01)]
+    monkeypatch.setattr(excitation, "paper_campaign", lambda: runs)
+    old = os.umask(0o027)
+    try:
+        ok(capsys, ["campaign", "--out", "exc"])
+    finally:
+        os.umask(old)
+    assert (work / "exc").stat().st_mode & 0o777 == 0o750
+    assert all(f.stat().st_mode & 0o777 == 0o640 for f in (work / "exc").iterdir())
+    names = sorted(p.name for p in (work / "exc").iterdir())
+    refused(capsys, ["campaign", "--out", "exc"], "refusing to overwrite")
+    ok(capsys, ["campaign", "--out", "exc", "--force"])
+    assert sorted(p.name for p in (work / "exc").iterdir()) == names
+    refused(capsys, ["campaign", "--out", "bag", "--force"], "not replaced")
+    assert np.isfinite(read_columns(work / "exc" / f"{runs[0].name}.csv", ["time_s"])["time_s"]).all()
