@@ -1,5 +1,6 @@
 """`ros2 run mr_strut_hw <exe>` would find every executable: colcon build into a temporary
-build/install base, then the ament index lookup <prefix>/lib/<pkg>/<exe>; each node starts from
+build/install base (with the controller, which the bring-up starts), then the ament index lookup
+<prefix>/lib/<pkg>/<exe>; each node starts from
 its installed script (config from the installed share/mr_strut_hw/config) and exits 0 on SIGINT."""
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ def test_installed_executables_start_and_stop(tmp_path):
     env = dict(os.environ, PATH=str(Path(sys.executable).parent) + os.pathsep + os.environ.get("PATH", ""))
     r = subprocess.run([colcon, "--log-base", str(tmp_path / "log"), "build", "--base-paths", "src",
                         "--build-base", str(tmp_path / "build"), "--install-base", str(tmp_path / "install"),
-                        "--packages-select", "mr_strut_model", "mr_strut_hw"], cwd=ROOT, env=env,
+                        "--packages-select", "mr_strut_model", "mr_strut_controller", "mr_strut_hw"], cwd=ROOT, env=env,
                        capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     install = tmp_path / "install"
@@ -43,7 +44,7 @@ def test_installed_executables_start_and_stop(tmp_path):
     assert (prefix / "share/mr_strut_hw/launch/rig.launch.py").is_file()
     site = [str(p) for p in install.glob("*/lib/python3*/site-packages")]
     env = ros_env(domain_id(5), pythonpath=site,
-                  ament_prefix=[str(install / p) for p in ("mr_strut_hw", "mr_strut_model")])
+                  ament_prefix=[str(install / p) for p in ("mr_strut_hw", "mr_strut_model", "mr_strut_controller")])
     hw = Proc([str(prefix / "lib/mr_strut_hw/hw_node"), "--ros-args", "-p", "autostart:=active"], env,
               tmp_path / "hw.log")
     rec = Proc([str(prefix / "lib/mr_strut_hw/recorder_node"), "--ros-args", "-p", f"bag_path:={tmp_path / 'bag'}"],

@@ -36,8 +36,8 @@ from mr_strut_model.frames import DAQ_CHANNELS, pack
 from mr_strut_model.io_csv import DataError
 from mr_strut_model.node_common import (
     COMMAND_QOS,
-    DAQ_FRAMES_PUB_QOS,
     DIAGNOSTICS_DEPTH,
+    FRAMES_DEEP_QOS,
     NAMESPACE,
     SENSOR_QOS,
     Param,
@@ -114,7 +114,7 @@ class HwNode(LifecycleNode):
         self.exit_requested = threading.Event()
         # Endpoints live as long as the node (subscribers stay matched across configure/cleanup);
         # nothing is published unless acquiring, commands are ignored unless active.
-        self.frames_pub = self.create_publisher(Float64MultiArray, "daq/frames", DAQ_FRAMES_PUB_QOS)
+        self.frames_pub = self.create_publisher(Float64MultiArray, "daq/frames", FRAMES_DEEP_QOS)
         self.state_pub = self.create_publisher(JointState, "joint_states", SENSOR_QOS)
         self.pf_pub = self.create_publisher(FluidPressure, "pressure/fluid", SENSOR_QOS)
         self.pg_pub = self.create_publisher(FluidPressure, "pressure/gas", SENSOR_QOS)

@@ -2,7 +2,7 @@
 
 Lossless at 10 kHz: subscriptions take the serialized CDR bytes (``raw=True``) straight into a
 queue that a writer thread drains into :class:`mr_strut_model.bagio.BagWriter`; daq/frames
-subscriptions keep 1 s of history.  The bag is finalised on SIGINT and SIGTERM.  The running
+subscriptions keep 10 s of history.  The bag is finalised on SIGINT and SIGTERM.  The running
 ``sample_index`` of every frames topic is checked: gaps are counted, logged, shown in
 ``/diagnostics`` and written into the bag's custom_data (``sample_index_gaps``).  An existing bag
 path is refused (exit 2), never overwritten.
@@ -24,13 +24,20 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from std_msgs.msg import Float64MultiArray
 
 from mr_strut_model.bagio import BagError, BagWriter
 from mr_strut_model.frames import FrameError, unpack
-from mr_strut_model.node_common import DIAGNOSTICS_DEPTH, NAMESPACE, SENSOR_QOS, Param, declare_parameters
+from mr_strut_model.node_common import (
+    DEEP_QOS,
+    DIAGNOSTICS_DEPTH,
+    FRAMES_DEEP_QOS,
+    NAMESPACE,
+    SENSOR_QOS,
+    Param,
+    declare_parameters,
+)
 
 from .errors import HwConfigError
 from .gaps import GapCounter
@@ -47,7 +54,6 @@ KNOWN_TYPES = {
     "/clock": "rosgraph_msgs/msg/Clock",
 }
 SENSOR_TOPICS = ("joint_states", "pressure/fluid", "pressure/gas")
-FRAMES_DEPTH = 10_000  # 10 s of 1 kHz frames: a slow disk write never drops a sample
 
 PARAMETERS: dict[str, Param] = {
     "bag_path": Param("", "bag directory to create (must not exist; required)"),
@@ -132,11 +138,11 @@ class RecorderNode(Node):
         cls = get_message(msgtype)
         name = topic.rsplit("/", 1)[-1]
         if topic in self.frames_topics:
-            qos = QoSProfile(depth=FRAMES_DEPTH, reliability=ReliabilityPolicy.RELIABLE)
+            qos = FRAMES_DEEP_QOS  # 10 s of frames: a slow disk write never drops a sample
         elif any(topic.endswith(s) for s in SENSOR_TOPICS) or name in SENSOR_TOPICS:
             qos = SENSOR_QOS
         else:
-            qos = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+            qos = DEEP_QOS
         preset = "sensor_data" if qos is SENSOR_QOS else "reliable"
         self.writer.add_topic(topic, msgtype, preset)
 

@@ -37,12 +37,15 @@ from .params import ConfigError
 NAMESPACE = "/strut"
 
 # -- QoS profiles ---------------------------------------------------------------------------------
-# daq/frames, model/frames, model/state, controller/status: reliable, keep-last.  The hw node
-# keeps 10 s of 1 kHz frames for a reliable subscriber that falls behind (a recorder on a loaded
-# PC); the other nodes' subscriptions keep 200.
+# daq/frames, model/frames, model/state, controller/status: reliable, keep-last; the nodes'
+# subscriptions keep 200 messages.
 FRAMES_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
-DAQ_FRAMES_PUB_QOS = QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE,
-                                history=HistoryPolicy.KEEP_LAST)
+# 10 s of 1 kHz frames: the hw node's daq/frames publisher (a reliable subscriber that falls
+# behind, a recorder on a loaded PC, still gets every frame, and the publisher never blocks) and
+# the recorder's frames subscriptions (a slow disk write never drops a sample)
+FRAMES_DEEP_QOS = QoSProfile(depth=10_000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
+# the recorder's other reliable subscriptions and the replay node's publishers
+DEEP_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 # current/command: reliable, short history (the newest command is the one that counts)
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 # a subscriber that answers only the newest message (the controller): never a queue of old ones

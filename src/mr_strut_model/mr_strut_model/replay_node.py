@@ -22,15 +22,13 @@ from collections.abc import Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
 from .bagio import BagError
-from .node_common import DIAGNOSTICS_DEPTH, NAMESPACE, Param, declare_parameters, diagnostic, run_node
+from .node_common import DEEP_QOS, DIAGNOSTICS_DEPTH, NAMESPACE, Param, declare_parameters, diagnostic, run_node
 from .params import ConfigError
 from .replay import ReplayPlan, message_class
 
-QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 COMMAND_SUFFIX = "current/command"  # recorded topics ending so carry coil current demands
 
 PARAMETERS: dict[str, Param] = {
@@ -73,7 +71,7 @@ class ReplayNode(Node):
             if topic.rstrip("/").endswith(COMMAND_SUFFIX) and not p["publish_real_commands"]:
                 out = str(p["command_topic"])
             try:
-                self.pubs[topic] = self.create_publisher(message_class(msgtype), out, QOS)
+                self.pubs[topic] = self.create_publisher(message_class(msgtype), out, DEEP_QOS)
             except (ImportError, AttributeError, ValueError):
                 self.get_logger().warn(f"{bag}: topic {topic}: message type {msgtype} not available; skipped")
                 continue
