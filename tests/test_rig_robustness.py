@@ -57,6 +57,24 @@ def _barrage(c: HwClient, state: str) -> int:
     return len(bad_ids) + len(bad_labels)
 
 
+def _other_requests(c: HwClient) -> None:
+    """The node's other services, asked for what they cannot do: each answers, refusing."""
+    from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+    from rcl_interfaces.srv import SetParameters
+
+    cli = c.node.create_client(SetParameters, "/strut/mr_strut_hw/set_parameters")
+    assert cli.wait_for_service(timeout_sec=10)
+    for name, value in (("i_max", ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=1.0)),
+                        ("i_max_a", ParameterValue(type=ParameterType.PARAMETER_DOUBLE, double_value=5.0)),
+                        ("watchdog_timeout_s", ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="x")),
+                        ("use_sim_time", ParameterValue(type=ParameterType.PARAMETER_STRING, string_value="x"))):
+        res = c._call(cli, SetParameters.Request(parameters=[Parameter(name=name, value=value)]), 10.0)
+        assert not res.results[0].successful, name  # unknown, read-only (the limits), wrong type
+    c.node.destroy_client(cli)
+    ok, msg = c.reset_fault()  # only in unconfigured
+    assert not ok and "unconfigured" in msg
+
+
 def test_every_invalid_lifecycle_request_answers_false_and_the_node_keeps_acquiring(tmp_path):
     dom = domain_id(61)
     hw = Proc.module("mr_strut_hw.hw_node", [], ros_env(dom), tmp_path / "hw.log")
@@ -74,6 +92,7 @@ def test_every_invalid_lifecycle_request_answers_false_and_the_node_keeps_acquir
         assert c.transition("activate")
         n0 = c.samples()["sample_index"].size
         sent += _barrage(c, "active")
+        _other_requests(c)
         # still acquiring and publishing while the requests were refused: no sample lost
         c.wait(lambda: c.samples()["sample_index"].size > n0 + 2000, 30, "frames after the refused requests")
         s = c.samples()
