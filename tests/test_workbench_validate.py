@@ -65,16 +65,17 @@ def test_a_recording_of_several_tests_is_cut_at_the_rests(measured):
 
     parts = [r for r in measured if r.name in ("quasi_steady_v0.4_i1", "half_sine_a25mm_f3_i0",
                                                 "step_velocity_v0.1_i0.5")]
-    # concatenated with rests in between: 0.5 s rest, a slow 1 s return to x = 0, 1 s rest
+    # concatenated with rests in between: 0.5 s rest with the current off (the valve open, so the
+    # chambers settle to the gas pressure), a slow 1 s return to x = 0, 1 s rest
     cols = {c: [] for c in ("displacement_m", "current_a", "p_fluid_pa", "p_gas_pa")}
     for r in parts:
         x1 = r.displacement_m[-1]
         smooth = x1 * 0.5 * (1.0 + np.cos(np.pi * np.linspace(0.0, 1.0, 10000)))  # raised-cosine move
         back = np.concatenate([np.full(5000, x1), smooth, np.zeros(10000)])
+        settled = {"displacement_m": back, "current_a": np.zeros(back.size),
+                   "p_fluid_pa": np.full(back.size, r.p_gas_pa[-1]), "p_gas_pa": np.full(back.size, r.p_gas_pa[-1])}
         for c in cols:
-            a = getattr(r, c)
-            tail = back if c == "displacement_m" else np.full(back.size, a[-1])
-            cols[c].append(np.concatenate([a, tail]))
+            cols[c].append(np.concatenate([getattr(r, c), settled[c]]))
     arr = {c: np.concatenate(v) for c, v in cols.items()}
     t = np.arange(arr["displacement_m"].size) * 1e-4
     from mr_strut_model.dataset import estimate_velocity
@@ -88,6 +89,11 @@ def test_a_recording_of_several_tests_is_cut_at_the_rests(measured):
     assert kinds == ["quasi_steady", "quasi_steady", "step_velocity", "quasi_steady", "half_sine"], kinds
     assert pieces[1].meta["speed_m_s"] < 0  # the return is an extension stroke
     assert sum(p.n for p in pieces) == raw.n
+    # with the plug still locked in the rests (current on, a trapped pressure difference) the
+    # model could not restart there: the recording stays one piece rather than being cut
+    locked = TestRun("locked", t, raw.displacement_m, raw.velocity_m_s, np.full(t.size, 1.0),
+                     raw.p_fluid_pa + 3e5, raw.p_gas_pa)
+    assert len(segment_run(locked)) == 1
 
 
 @pytest.mark.parametrize("case", ["missing_column", "nan", "inf", "time", "mpa", "bar", "mm", "flipped", "ma", "kn",

@@ -39,6 +39,11 @@ def _move(dist_m: float, speed_m_s: float, ramp_s: float) -> list[tuple[float, f
     return [(ramp_s, s), (cruise, s), (ramp_s, 0.0)]
 
 
+# public names for campaign builders (mr_strut_model.layouts)
+velocity_profile = _profile
+move_segments = _move
+
+
 def _run(name: str, kind: str, t: np.ndarray, x: np.ndarray, v: np.ndarray, current: np.ndarray,
          **meta: object) -> TestRun:
     return TestRun(name, t, x, v, current, kind=kind, meta={"test_kind": kind, **meta})

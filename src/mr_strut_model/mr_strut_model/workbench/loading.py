@@ -258,10 +258,12 @@ def bagio_runs(bagio: Any, path: Path) -> list[TestRun]:
                     opt("current_cmd_a"), kind if isinstance(kind, str) and kind in TEST_KINDS else None, meta)]
 
 
-def load_source(path: Path, denoise_displacement: bool = True) -> list[TestRun]:
+def load_source(path: Path, denoise_displacement: bool = True, prepare: bool = True) -> list[TestRun]:
     """Runs of one file or bag (not yet segmented).  ``denoise_displacement=False``: x as
     measured all the way into the model (no denoise_input here, no fusion with the velocity in
-    identify.model_inputs / sensitivity.clean_displacement): what the live observer does."""
+    identify.model_inputs / sensitivity.clean_displacement): what the live observer does.
+    ``prepare=False``: as read, before the velocity estimate, the checks and the denoising
+    (:func:`prepare_run`), so that pieces of one recording can be joined first."""
     suffix = path.suffix.lower()
     if _is_bag_dir(path) or suffix in BAG_SUFFIXES:
         runs = _read_bag(path)
@@ -273,15 +275,71 @@ def load_source(path: Path, denoise_displacement: bool = True) -> list[TestRun]:
         raise WorkbenchError(f"{path}: not a bag (.mcap, .db3, bag directory) or a CSV file")
     for r in runs:
         r.meta.setdefault("source", str(path))
-        if r.velocity_m_s is None:
-            r.velocity_m_s = estimate_velocity(r.time_s, r.displacement_m)
-            r.meta["velocity_estimated"] = True
-        check_run(r, str(path))
-        if denoise_displacement:
-            denoise_input(r)
-        else:
-            r.meta["raw_displacement"] = True  # the model input stage leaves x as measured too
+        if prepare:
+            prepare_run(r, str(path), denoise_displacement)
     return runs
+
+
+def prepare_run(r: TestRun, where: str, denoise_displacement: bool = True) -> None:
+    """Velocity estimated where the run has none, the run checked, its displacement denoised."""
+    if r.velocity_m_s is None:
+        r.velocity_m_s = estimate_velocity(r.time_s, r.displacement_m)
+        r.meta["velocity_estimated"] = True
+    check_run(r, where)
+    if denoise_displacement:
+        denoise_input(r)
+    else:
+        r.meta["raw_displacement"] = True  # the model input stage leaves x as measured too
+
+
+def _channels_of(r: TestRun) -> tuple[bool, ...]:
+    return tuple(getattr(r, n) is not None for n in ("velocity_m_s", "p_fluid_pa", "p_gas_pa", "force_n",
+                                                     "current_cmd_a"))
+
+
+def _continues(a: TestRun, b: TestRun) -> bool:
+    """Does run ``b`` carry on where run ``a`` stops: the next sample on the same clock (at the
+    same rate, within a quarter of a sample), with the same channels?  Such files are one
+    recording split by a logger (by size or time), whatever their names or order."""
+    if a.n < 3 or b.n < 3 or _channels_of(a) != _channels_of(b):
+        return False
+    dt_a = float(np.median(np.diff(a.time_s)))
+    dt_b = float(np.median(np.diff(b.time_s)))
+    if dt_a <= 0 or abs(dt_b - dt_a) > 1e-3 * dt_a:
+        return False
+    return abs(float(b.time_s[0] - a.time_s[-1]) - dt_a) < 0.25 * dt_a
+
+
+def join_continued(runs: Sequence[TestRun]) -> list[TestRun]:
+    """Runs that continue one another in time (:func:`_continues`) joined into one run each, in
+    time order; other runs are returned as they are.  A test split over several files is then
+    simulated as the one recording it was: the model restarts only at the start of a recording
+    (a file cut mid-motion is no rest the model could restart from)."""
+    order = sorted(range(len(runs)), key=lambda k: float(runs[k].time_s[0]) if runs[k].n else 0.0)
+    chains: list[list[int]] = []
+    for k in order:
+        r = runs[k]
+        last = runs[chains[-1][-1]] if chains else None
+        if last is not None and not r.kind and not last.kind and _continues(last, r):
+            chains[-1].append(k)
+        else:
+            chains.append([k])
+    chains.sort(key=min)  # the campaign's own order otherwise (the held-out split depends on it)
+    return [runs[c[0]] if len(c) == 1 else _concat([runs[k] for k in c]) for c in chains]
+
+
+def _concat(parts: Sequence[TestRun]) -> TestRun:
+    def cat(name: str) -> np.ndarray | None:
+        arrs = [getattr(p, name) for p in parts]
+        return None if arrs[0] is None else np.concatenate(arrs)
+
+    first = parts[0]
+    meta = dict(first.meta)
+    meta["joined_from"] = [str(p.meta.get("source", p.name)) for p in parts]
+    meta["source"] = " + ".join(meta["joined_from"])
+    return TestRun("+".join(p.name for p in parts), cat("time_s"), cat("displacement_m"), cat("velocity_m_s"),
+                   cat("current_a"), cat("p_fluid_pa"), cat("p_gas_pa"), cat("force_n"), cat("current_cmd_a"),
+                   None, meta)
 
 
 def denoise_input(run: TestRun) -> None:
@@ -307,19 +365,19 @@ def load_campaign(paths: Iterable[str | Path], denoise_displacement: bool = True
         sources.extend(_find(Path(p)))
     if not sources:
         raise WorkbenchError(f"{', '.join(str(p) for p in paths)}: no bags or CSV files found")
-    runs: list[TestRun] = []
     raw: list[TestRun] = []
     for src in sources:
         try:
-            loaded = load_source(src, denoise_displacement)
+            raw.extend(load_source(src, denoise_displacement, prepare=False))
         except (DataError, WorkbenchError):
             raise
         except (OSError, UnicodeDecodeError) as exc:
             raise WorkbenchError(f"{src}: unreadable ({exc.__class__.__name__}: {exc})") from None
-        raw.extend(loaded)
-        for r in loaded:
-            runs.extend(segment_run(r))
     refuse_duplicates(raw)
+    runs: list[TestRun] = []
+    for r in join_continued(raw):
+        prepare_run(r, str(r.meta.get("source", r.name)), denoise_displacement)
+        runs.extend(segment_run(r))
     seen: dict[str, int] = {}
     for r in runs:
         if r.name in seen:
@@ -328,6 +386,7 @@ def load_campaign(paths: Iterable[str | Path], denoise_displacement: bool = True
         else:
             seen[r.name] = 1
     return runs
+
 
 def run_digest(run: TestRun) -> str:
     """A hash of a run's samples (time from its start, displacement, current, pressures): equal

@@ -1,23 +1,30 @@
-"""Segmentation of raw runs into the paper's test kinds by their signals (physics.md section 3).
+"""Segmentation of raw runs into the paper's test kinds by their signals, whatever the layout.
 
 When neither the run's ``kind`` nor its metadata (``meta["test_kind"]``, from a bag's
-custom_data) says what a run is, the excitation decides:
+custom_data) says what a run is, the excitation decides (docs/model.md, the paper's experiments):
 
-* motion events: samples where the speed (a 10 ms Savitzky-Golay derivative of the displacement)
-  exceeds ``MOVE_SPEED_M_S`` or six times its noise (estimated from the displacement), merged
-  across pauses shorter than ``MERGE_GAP_S``; current changes at rest are not events;
-* ``stationary``: three or more small slow moves in one direction (< 15 mm, < 0.1 m/s) separated
-  by holds of at least ``MIN_HOLD_S`` (Fig 11a: points over the stroke held until the gas is at
-  wall temperature), or a run with no motion at all;
-* one stroke in one direction: ``current_step`` if the current changes by more than 0.1 A while moving,
-  else ``step_velocity`` when the velocity reaches 90 % of its plateau within ``STEP_RISE_S``
-  of reaching 10 % (Fig 10), else ``quasi_steady`` (Figs 7-8);
-* velocity reversing once and the displacement returning: ``half_sine`` (Fig 14);
+* rests: the speed (a 10 ms Savitzky-Golay derivative of the displacement) below
+  ``MOVE_SPEED_M_S`` or six times its noise for at least ``MIN_REST_S``; motion events are what
+  lies between rests (a velocity reversal is no rest: it lasts an instant);
+* ``stationary``: three or more small slow moves (< 15 mm, < 0.1 m/s, one direction each) with
+  rests between them, however long the holds (Fig 11a: points over the stroke held until the gas
+  is at wall temperature), or a run with no motion at all.  A staircase is one test whose data
+  are the pressures at its holds;
+* of the other events, one stroke in one direction (a rest-to-rest move): ``current_step`` if the current changes by
+  more than 0.1 A while moving, else ``step_velocity`` when the velocity reaches 90 % of its
+  plateau within ``STEP_RISE_S`` of reaching 10 % (Fig 10), else ``quasi_steady`` (Figs 7-8);
+  both are constant-velocity strokes and the identification uses both alike;
+* velocity reversing once with the displacement returning: ``half_sine`` (Fig 14) when the
+  motion starts at speed (x = a sin wt starts at its peak velocity), ``sinusoid`` when it starts
+  from rest (one period of x = c - a cos wt);
 * velocity reversing twice or more: ``sinusoid`` (Figs 11b-13).
 
-A recording with several tests is cut in the middle of the rests between them (one stationary
-series stays whole).  Each piece keeps its samples unchanged; the model restarts at rest at
-the piece's first displacement, so cuts are only made at rests.
+A recording with several tests is cut in the middle of the rests between them, but only at a
+rest where the pressures have settled (|p_fluid - p_gas| within its noise): the model restarts
+at rest with equal chamber pressures, so a cut where a locked plug traps a pressure difference
+would start the model in a state it cannot know.  Events between unsettled rests stay in one
+piece, whose kind is that of its largest event (by the travel times the peak speed).  Each
+piece keeps its samples unchanged.
 """
 
 from __future__ import annotations
@@ -31,8 +38,9 @@ from scipy.signal import savgol_coeffs
 from ..dataset import TEST_KINDS, TestRun, estimate_velocity
 
 MOVE_SPEED_M_S = 2e-3
-MERGE_GAP_S = 0.3
-MIN_HOLD_S = 0.5
+MIN_REST_S = 0.1   # a stop this long separates events; holds are 0.2 s or longer, reversals an instant
+REST_WINDOW_S = 0.05  # ... with the speed over this window
+REST_SPEED_M_S = 5e-4  # ... below this (or six noise deviations)
 STEP_RISE_S = 4e-3
 SMOOTH_S = 10e-3
 MIN_LOBE_M = 0.3e-3
@@ -114,23 +122,32 @@ def move_threshold_m_s(run: TestRun) -> float:
     return max(MOVE_SPEED_M_S, 6.0 * velocity_noise_m_s(run))
 
 
+def rest_intervals(run: TestRun) -> list[tuple[int, int]]:
+    """[start, stop) of the rests: at least MIN_REST_S with the speed over a 50 ms window below
+    REST_SPEED_M_S or six times its noise.  The longer window tells a hold from the slow turn of
+    a slow sinusoid, whose 10 ms speed stays as low for as long (0.15 s at 10 mm, 0.5 Hz) while
+    the strut keeps moving."""
+    need = max(3, int(round(MIN_REST_S / _dt(run))))
+    vs = smoothed_velocity(run, REST_WINDOW_S)
+    thr = max(REST_SPEED_M_S, 6.0 * velocity_noise_m_s(run, REST_WINDOW_S))
+    return [(a, b) for a, b in _intervals(np.abs(vs) <= thr) if b - a >= need]
+
+
 def motion_events(run: TestRun) -> list[Event]:
-    """Intervals of motion, merged across pauses < MERGE_GAP_S (current changes at rest are not
-    events: a test's current is set before it moves)."""
+    """The intervals between rests that move (current changes at rest are not events: a test's
+    current is set before it moves); blips shorter than 2 ms or moving less than MIN_LOBE_M are
+    noise."""
     dt = _dt(run)
-    vs = smoothed_velocity(run)
-    ivs = _intervals(np.abs(vs) > move_threshold_m_s(run))
-    merged: list[list[int]] = []
-    gap = int(round(MERGE_GAP_S / dt))
-    for a, b in ivs:
-        if merged and a - merged[-1][1] < gap:
-            merged[-1][1] = b
-        else:
-            merged.append([a, b])
-    # drop blips: shorter than 2 ms, or moving less than MIN_LOBE_M (noise)
+    rests = rest_intervals(run)
+    edges = [0] + [e for ab in rests for e in ab] + [run.n]
     x = run.displacement_m
-    return [Event(a, b) for a, b in merged
-            if (b - a) * dt >= 2e-3 and float(np.ptp(x[a:min(b + 1, run.n)])) >= MIN_LOBE_M]
+    out = []
+    for a, b in zip(edges[0::2], edges[1::2]):
+        if b - a < 1:
+            continue
+        if (b - a) * dt >= 2e-3 and float(np.ptp(x[a:min(b + 1, run.n)])) >= MIN_LOBE_M:
+            out.append(Event(a, b))
+    return out
 
 
 def _is_small_move(run: TestRun, ev: Event, vs: np.ndarray) -> bool:
@@ -195,46 +212,98 @@ def ramp_time_s(run: TestRun, a: int, b: int, speed: float) -> float:
 
 
 def _groups(run: TestRun, events: list[Event]) -> list[tuple[str | None, int, int]]:
-    """Consecutive events grouped: stationary series as one group, others one per event."""
-    dt = _dt(run)
+    """Consecutive events grouped: a series of three or more small moves (a staircase) as one
+    stationary group, each other event a group of its own."""
     vs = smoothed_velocity(run)
-    hold = int(round(MIN_HOLD_S / dt))
+    small = [_is_small_move(run, ev, vs) for ev in events]
+    sign = [float(np.sign(np.mean(vs[ev.start:ev.stop]))) for ev in events]
     out: list[tuple[str | None, int, int]] = []
     i = 0
     while i < len(events):
-        j = i
-        if _is_small_move(run, events[i], vs):
-            sign = np.sign(np.mean(vs[events[i].start:events[i].stop]))
-            while (j + 1 < len(events) and _is_small_move(run, events[j + 1], vs)
-                   and events[j + 1].start - events[j].stop >= hold
-                   and np.sign(np.mean(vs[events[j + 1].start:events[j + 1].stop])) == sign):
-                j += 1
-        if j - i + 1 >= 3:
+        j = i  # a staircase goes one way: up the stroke (or down it)
+        while small[i] and j + 1 < len(events) and small[j + 1] and sign[j + 1] == sign[i]:
+            j += 1
+        if small[i] and j - i + 1 >= 3:
             out.append(("stationary", events[i].start, events[j].stop))
+            i = j + 1
         else:
-            j = i
             out.append((None, events[i].start, events[i].stop))
-        i = j + 1
+            i += 1
     return out
 
 
+def settled(run: TestRun, a: int, b: int) -> bool:
+    """Have the pressures settled over the rest [a, b): |median(p_fluid - p_gas)| over its second
+    half within four noise standard deviations of the difference (or 1 % of the run's dP span)?
+    At 0 A the valve equalises the chambers in milliseconds; a locked plug keeps a difference."""
+    if run.p_fluid_pa is None or run.p_gas_pa is None:
+        return True
+    from .sensitivity import noise_sigma
+
+    dp = run.p_fluid_pa - run.p_gas_pa
+    h = dp[(a + b) // 2:b]
+    if h.size < 5:
+        return False
+    tol = max(4.0 * noise_sigma(h), 0.01 * float(np.ptp(dp)), 2e3)
+    return abs(float(np.median(h))) <= tol
+
+
+def _weight(run: TestRun, a: int, b: int) -> float:
+    vs = smoothed_velocity(run)[a:b]
+    return float(np.sum(np.abs(vs)) * _dt(run) * np.max(np.abs(vs))) if vs.size else 0.0
+
+
+def _rise_share(vs: np.ndarray, a: int, b: int) -> float:
+    """Time from the lobe's start [a, b) to 80 % of its peak speed, over the lobe's duration:
+    near 0 for x = a sin(wt), which starts at its peak velocity (a step, blurred only by the
+    smoothing); about 0.25 for a motion from rest such as one period of x = c - a cos wt."""
+    seg = np.abs(vs[a:b])
+    if seg.size < 8:
+        return 1.0
+    return float(np.argmax(seg >= 0.8 * seg.max()) / seg.size)
+
+
+def _flat_share(vs: np.ndarray, noise_m_s: float = 0.0) -> float:
+    """Share of the time above half the peak speed that stays within 3 % of the plateau speed
+    (or 2.5 noise standard deviations): ~0.5-1 for a trapezoid (a constant-velocity stroke),
+    ~0.2 for a velocity half-sine."""
+    sp = np.abs(vs)
+    above = sp > 0.5 * sp.max()
+    if not above.any():
+        return 0.0
+    plateau = float(np.median(sp[above]))
+    tol = max(0.03 * plateau, 2.5 * noise_m_s)
+    return float(np.count_nonzero(np.abs(sp[above] - plateau) < tol) / np.count_nonzero(above))
+
+
 def classify(run: TestRun) -> tuple[str, dict[str, object]]:
-    """(kind, meta) of a run holding one test, from its signals alone."""
+    """(kind, meta) of a run holding one test (perhaps with an approach move), from its signals."""
     events = motion_events(run)
     vs = smoothed_velocity(run)
     cur_med = float(np.median(run.current_a))
     info: dict[str, object] = {"current_a": round(cur_med, 4), "segmented": True}
     if not events:
+        info["why"] = "no motion: a hold"
         return "stationary", info
     groups = _groups(run, events)
-    if any(g[0] == "stationary" for g in groups):
+    weights = [_weight(run, g[1], g[2]) for g in groups]
+    stationary = [k for k, g in enumerate(groups) if g[0] == "stationary"]
+    main = int(np.argmax(weights))
+    if stationary and (main in stationary or sum(weights[k] for k in stationary) >= 0.5 * sum(weights)):
+        n_moves = sum(1 for ev in events if stationary and any(groups[k][1] <= ev.start < groups[k][2]
+                                                               for k in stationary))
+        info["why"] = f"a staircase: {n_moves} small slow moves with holds between them"
+        info["holds"] = n_moves + 1
         return "stationary", info
-    a, b = events[0].start, events[-1].stop
+    a, b = groups[main][1], groups[main][2]
+    if len(groups) > 1:
+        info["preamble_events"] = len(groups) - 1
     dt = _dt(run)
     thr = move_threshold_m_s(run)
     lobe_iv = _lobe_intervals(vs[a:b], dt, thr)
     lobes = [s for _, _, s in lobe_iv]
     if not lobes:  # motion too small to be a test: a hold
+        info["why"] = "motion below the noise: a hold"
         return "stationary", info
     moving = np.abs(vs[a:b]) > thr
     cur_s = _smooth(run.current_a[a:b], max(1, int(round(SMOOTH_S / dt))))[moving]
@@ -247,12 +316,28 @@ def classify(run: TestRun) -> tuple[str, dict[str, object]]:
             c = run.current_a[a:b][moving]
             info["current_a"] = round(float(np.median(c[: max(1, c.size // 10)])), 4)
             info["current_after_a"] = round(float(np.median(c[-max(1, c.size // 10):])), 4)
+            info["why"] = f"one stroke with the current changing by {cur_range:.2f} A while moving"
             return "current_step", info
+        flat = _flat_share(vs[a:b], velocity_noise_m_s(run))
+        if flat < 0.2:
+            # a smooth rest-to-rest move: a stroke, but with no plateau to read a steady dP from
+            info["plateau"] = False
+            info["why"] = f"a rest-to-rest move with no constant-velocity plateau (flat share {flat:.2f})"
+            return "quasi_steady", info
         rise = ramp_time_s(run, a, b, plateau)
         info["rise_s"] = round(rise, 5)
-        return ("step_velocity" if rise <= STEP_RISE_S else "quasi_steady"), info
+        if rise <= STEP_RISE_S:
+            info["why"] = f"a constant-velocity stroke reached within {rise * 1e3:.1f} ms (a velocity step)"
+            return "step_velocity", info
+        info["why"] = f"a constant-velocity stroke, ramp {rise * 1e3:.1f} ms"
+        return "quasi_steady", info
     if len(lobes) == 2:
-        return "half_sine", info
+        rise_share = _rise_share(vs[a:b], lobe_iv[0][0], lobe_iv[0][1])
+        info["rise_share"] = round(rise_share, 3)
+        if rise_share < 0.12:
+            info["why"] = (f"out and back, at speed from the start (80 % of the peak after {100 * rise_share:.0f} % "
+                           "of the stroke): x = a sin wt")
+            return "half_sine", info
     # sinusoid: frequency from the velocity reversals between lobes (half a period apart)
     rev = [a + int(np.argmin(np.abs(vs[a + e0:a + s1]))) + e0 if s1 > e0 else a + e0
            for (_, e0, _), (s1, _, _) in zip(lobe_iv[:-1], lobe_iv[1:])]
@@ -260,6 +345,11 @@ def classify(run: TestRun) -> tuple[str, dict[str, object]]:
         info["freq_hz"] = round(float(1.0 / (2.0 * np.median(np.diff(run.time_s[rev])))), 4)
         xa = run.displacement_m[rev[0]:b]
         info["amplitude_m"] = round(float(0.5 * np.ptp(xa)), 5)
+    elif lobe_iv:
+        xa = run.displacement_m[a:b]
+        info["amplitude_m"] = round(float(0.5 * np.ptp(xa)), 5)
+        info["freq_hz"] = round(float(1.0 / max(run.time_s[min(b, run.n - 1)] - run.time_s[a], 1e-9)), 4)
+    info["why"] = f"{len(lobes)} lobes of motion, reversing from rest"
     return "sinusoid", info
 
 
@@ -273,16 +363,23 @@ def segment_run(run: TestRun) -> list[TestRun]:
         return [run]
     events = motion_events(run)
     groups = _groups(run, events) if events else []
-    if len(groups) <= 1:
+    # pieces: runs of groups joined across rests where the pressures have not settled
+    pieces: list[list[tuple[str | None, int, int]]] = []
+    for g in groups:
+        if pieces and not settled(run, pieces[-1][-1][2], g[1]):
+            pieces[-1].append(g)
+        else:
+            pieces.append([g])
+    if len(pieces) <= 1:
         kind, info = classify(run)
         run.kind = kind
         run.meta.update(info)
         run.meta["test_kind"] = kind
         return [run]
-    # several tests in one recording: cut in the middle of the rests between groups
+    # several tests in one recording: cut in the middle of the settled rests between pieces
     cuts = [0]
-    for (_, _, stop), (_, start, _) in zip(groups[:-1], groups[1:]):
-        cuts.append((stop + start) // 2)
+    for prev, nxt in zip(pieces[:-1], pieces[1:]):
+        cuts.append((prev[-1][2] + nxt[0][1]) // 2)
     cuts.append(run.n)
     out: list[TestRun] = []
     for i, (a, b) in enumerate(zip(cuts[:-1], cuts[1:])):
