@@ -123,3 +123,19 @@ def test_launch_file_starts_the_same_nodes_with_the_same_parameters(monkeypatch,
         assert f"'{n['executable']} = " in setup, n
     # and the package installs the launch file
     assert '"/launch", glob("launch/*.launch.py")' in (ROOT / "src/mr_strut_hw/setup.py").read_text()
+
+
+def test_docs_rig_names_every_parameter_of_every_node():
+    """docs/rig.md (the users' page of the rig) lists every parameter each node declares."""
+    from mr_strut_controller.controller_node import PARAMETERS as controller
+    from mr_strut_hw.hw_node import PARAMETERS as hw
+    from mr_strut_hw.recorder_node import PARAMETERS as recorder
+    from mr_strut_model.observer_node import PARAMETERS as observer
+    from mr_strut_model.replay_node import PARAMETERS as replay
+
+    text = (ROOT / "docs/rig.md").read_text()
+    missing = [f"{node}: {name}" for node, table in (("hw", hw), ("observer", observer), ("controller", controller),
+                                                      ("recorder", recorder), ("replay", replay))
+               for name in table if f"| `{name}` |" not in text]
+    assert not missing, missing
+    assert "ros2 run mr_strut_hw bringup" in text and "rig.launch.py" in text
