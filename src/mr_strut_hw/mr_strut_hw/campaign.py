@@ -19,6 +19,7 @@ interrupted or failed campaign leaves nothing; an existing non-empty ``DIR`` is 
 ``--force`` replaced only when it holds nothing but this generator's bags.  Errors and signals
 take ``mr_strut_model.cli.guarded``'s path (one line; exit 2, or 130 / 143 on SIGINT / SIGTERM).
 """
+# ruff: noqa: E402  (the signal handlers go in before the heavy imports)
 
 from __future__ import annotations
 
@@ -34,6 +35,11 @@ from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
+
+from mr_strut_model import outputs as _outputs
+
+if __name__ == "__main__":  # a command: Ctrl-C while the modules below load ends in one line, not a traceback
+    _outputs.exit_on_signals("campaign")
 
 import numpy as np
 

@@ -15,13 +15,28 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from . import outputs
-from .io_csv import DataError
-from .params import ConfigError
+_finished = False  # the command has ended: a signal now changes nothing
+
+
+def _leave(signum: int, frame: object) -> None:
+    if _finished:
+        return
+    os.write(2, f"mr-strut: interrupted ({signal.Signals(signum).name}); nothing written\n".encode())
+    os._exit(128 + signum)
+
+
+if __name__ == "__main__" or os.path.basename(sys.argv[0]) == "mr-strut":
+    # run as the command: Ctrl-C while the modules load ends in one line (main() takes over)
+    signal.signal(signal.SIGINT, _leave)
+    signal.signal(signal.SIGTERM, _leave)
+
+# only light imports here: SIGINT and SIGTERM are taken over before numpy, numba and the model load
+from . import outputs  # noqa: E402
 
 #: the columns ``simulate`` writes, in this order (also how --force recognises its own CSV)
 SIMULATE_COLUMNS = ("time_s", "displacement_m", "current_a", "velocity_m_s", "p_fluid_pa", "p_gas_pa", "force_n")
@@ -57,7 +72,7 @@ def _set_args(items: Sequence[str] | None) -> dict[str, float]:
 def _excitation(path: str):
     """(run, what its rows are called) of simulate's input: a CSV excitation, or the run a bag
     holds (as the workbench reads it, displacement as measured), driven by its x and current."""
-    from .io_csv import read_excitation
+    from .io_csv import DataError, read_excitation
 
     p = Path(path)
     os.stat(p)  # a missing path, a symlink loop, no permission: the OSError says which
@@ -87,7 +102,7 @@ def _params_input(spec: str | None) -> list[str]:
 def cmd_simulate(a: argparse.Namespace) -> int:
     import numpy as np
 
-    from .io_csv import write_columns
+    from .io_csv import DataError, write_columns
     from .params import load_parameter_set
     from .strut import StrutModel, outside_stroke, stroke_hint
 
@@ -282,7 +297,16 @@ def _one_line(exc: BaseException) -> str:
     return " ".join(text.split()) if text else type(exc).__name__
 
 
-EXPECTED_ERRORS = ("BagError", "FrameError", "WorkbenchError", "TopicsError", "HwConfigError")
+#: the project's bad-input exceptions (and their subclasses), matched by name so that this module
+#: need not import the modules that define them
+EXPECTED_ERRORS = frozenset({"ConfigError", "DataError", "BagError", "FrameError", "WorkbenchError", "TopicsError",
+                             "HwConfigError", "OutputError"})
+
+
+def _expected(exc: BaseException) -> bool:
+    if isinstance(exc, (OSError, UnicodeError, UsageError, outputs.OutputError)):
+        return True
+    return any(c.__name__ in EXPECTED_ERRORS for c in type(exc).__mro__)
 
 
 def guarded(prog: str, run: Callable[[], int]) -> int:
@@ -293,43 +317,65 @@ def guarded(prog: str, run: Callable[[], int]) -> int:
     restore = outputs.install_signal_handlers()
     try:
         rc = int(run())
+        outputs.raise_if_swallowed()
         if rc == 0:
             outputs.commit_pending()
         return rc
     except KeyboardInterrupt as exc:
-        outputs.discard_pending()
-        signum = exc.signum if isinstance(exc, outputs.Interrupted) else 2
-        name = "SIGTERM" if signum == 15 else "SIGINT"
-        print(f"{prog}: interrupted ({name}); no partial output left", file=sys.stderr)
+        with outputs.signals_ignored():  # a second Ctrl-C while cleaning up changes nothing
+            outputs.discard_pending()
+            signum = exc.signum if isinstance(exc, outputs.Interrupted) else 2
+            name = "SIGTERM" if signum == 15 else "SIGINT"
+            print(f"{prog}: interrupted ({name}); no partial output left", file=sys.stderr)
         return 128 + signum
-    except (ConfigError, DataError, UsageError, outputs.OutputError, OSError, UnicodeError) as exc:
-        outputs.discard_pending()
-        print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)
-        return 2
     except SystemExit:
-        outputs.discard_pending()
+        with outputs.signals_ignored():
+            outputs.discard_pending()
         raise
     except Exception as exc:
-        outputs.discard_pending()
-        if type(exc).__name__ in EXPECTED_ERRORS:
-            print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)
-            return 2
-        if os.environ.get("MR_STRUT_TRACEBACK"):
-            raise
-        print(f"{prog}: internal error: {type(exc).__name__}: {_one_line(exc)} "
-              "(a defect: please report it; MR_STRUT_TRACEBACK=1 shows where)", file=sys.stderr)
+        with outputs.signals_ignored():
+            outputs.discard_pending()
+            if _expected(exc):
+                print(f"{prog}: error: {_one_line(exc)}", file=sys.stderr)
+                return 2
+            if os.environ.get("MR_STRUT_TRACEBACK"):
+                raise
+            print(f"{prog}: internal error: {type(exc).__name__}: {_one_line(exc)} "
+                  "(a defect: please report it; MR_STRUT_TRACEBACK=1 shows where)", file=sys.stderr)
         return 1
     finally:
-        outputs.discard_pending()
-        outputs.forget_plans()
-        sys.stdout.flush()
-        restore()
+        with outputs.signals_ignored():
+            outputs.discard_pending()
+            outputs.forget_plans()
+            with suppress_broken_pipe():
+                sys.stdout.flush()
+            outputs.command_finished()
+            restore()
+
+
+class suppress_broken_pipe:  # noqa: N801 - used as a context manager
+    """A closed stdout (``mr-strut ... | head``) is not an error at the end."""
+
+    def __enter__(self) -> None:
+        return None
+
+    def __exit__(self, typ: object, exc: object, tb: object) -> bool:
+        return isinstance(exc, (BrokenPipeError, ValueError))
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = build_parser()
-    a = ap.parse_args(argv)
-    return guarded(f"mr-strut {a.command}", lambda: a.func(a))
+    restore = outputs.install_signal_handlers()  # from the start: Ctrl-C while the modules load too
+    try:
+        a = build_parser().parse_args(argv)
+        return guarded(f"mr-strut {a.command}", lambda: a.func(a))
+    except KeyboardInterrupt as exc:
+        signum = exc.signum if isinstance(exc, outputs.Interrupted) else 2
+        print(f"mr-strut: interrupted ({'SIGTERM' if signum == 15 else 'SIGINT'})", file=sys.stderr)
+        return 128 + signum
+    finally:
+        global _finished
+        _finished = True
+        restore()
 
 
 if __name__ == "__main__":

@@ -84,6 +84,7 @@ def dir_mode() -> int:
 # -- signals ------------------------------------------------------------------------------------
 _held = 0  # depth of hold_signals() blocks
 _pending_signal: int | None = None
+_swallowed_signal: int | None = None  # raised where Python ignores exceptions (a __del__, a weakref callback)
 
 
 def _on_signal(signum: int, frame: FrameType | None) -> None:
@@ -94,18 +95,83 @@ def _on_signal(signum: int, frame: FrameType | None) -> None:
     raise Interrupted(signum)
 
 
+def _unraisable(previous: Callable[[Any], Any]) -> Callable[[Any], Any]:
+    """An :class:`Interrupted` that Python had to ignore (it was raised inside a finaliser) is
+    kept, not printed: :func:`raise_if_swallowed` raises it again where it can end the command."""
+    def hook(info: Any) -> None:
+        global _swallowed_signal
+        if isinstance(info.exc_value, Interrupted):
+            _swallowed_signal = info.exc_value.signum
+            return
+        previous(info)
+
+    return hook
+
+
+def raise_if_swallowed() -> None:
+    """Raise the :class:`Interrupted` a finaliser swallowed, if one did."""
+    global _swallowed_signal
+    if _swallowed_signal is not None:
+        signum, _swallowed_signal = _swallowed_signal, None
+        raise Interrupted(signum)
+
+
 def install_signal_handlers() -> Callable[[], None]:
     """SIGINT and SIGTERM raise :class:`Interrupted` (main thread only; elsewhere nothing is
     changed).  Returns the function that puts the previous handlers back."""
+    import sys
+
     if threading.current_thread() is not threading.main_thread():
         return lambda: None
     previous = {s: signal.signal(s, _on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    previous_hook = sys.unraisablehook
+    sys.unraisablehook = _unraisable(previous_hook)
 
     def restore() -> None:
         for s, h in previous.items():
             signal.signal(s, h)
+        sys.unraisablehook = previous_hook
 
     return restore
+
+
+@contextmanager
+def signals_ignored() -> Iterator[None]:
+    """A signal arriving inside the block is dropped (the command is already on its way out:
+    cleaning up, or saying why)."""
+    global _held, _pending_signal, _swallowed_signal
+    _held += 1
+    try:
+        yield
+    finally:
+        _held -= 1
+        if not _held:
+            _pending_signal = None
+            _swallowed_signal = None
+
+
+_finished = False
+
+
+def command_finished() -> None:
+    """The command has ended (its outputs are in place or gone): :func:`exit_on_signals`'s
+    handlers ignore a signal from now on."""
+    global _finished
+    _finished = True
+
+
+def exit_on_signals(prog: str) -> None:
+    """Until :func:`install_signal_handlers` replaces them: SIGINT and SIGTERM end the process at
+    once with one line (nothing can be written yet; a command's modules are still loading)."""
+    def leave(signum: int, frame: FrameType | None) -> None:
+        if _finished:
+            return
+        os.write(2, f"{prog}: interrupted ({signal.Signals(signum).name}); nothing written\n".encode())
+        os._exit(128 + signum)
+
+    if threading.current_thread() is threading.main_thread():
+        for s in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(s, leave)
 
 
 @contextmanager
@@ -113,6 +179,7 @@ def hold_signals() -> Iterator[None]:
     """A signal arriving inside the block is raised when the block ends (renames into place are
     not cut in half)."""
     global _held, _pending_signal
+    raise_if_swallowed()
     _held += 1
     try:
         yield
