@@ -76,14 +76,20 @@ def _other_requests(c: HwClient) -> None:
 
 
 def test_every_invalid_lifecycle_request_answers_false_and_the_node_keeps_acquiring(tmp_path):
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from std_msgs.msg import Float64
+
     dom = domain_id(61)
-    hw = Proc.module("mr_strut_hw.hw_node", [], ros_env(dom), tmp_path / "hw.log")
+    # commands are taken from this topic only (the client's /strut/current/command is not it)
+    hw = Proc.module("mr_strut_hw.hw_node", ["-p", "command_topic:=rig/command"], ros_env(dom), tmp_path / "hw.log")
     c = HwClient(dom)
+    rig_cmd = c.node.create_publisher(Float64, "/strut/rig/command",
+                                      QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
     try:
         hw.wait_for("ready")
         # the limits it runs with are in its start-up log
         assert "running with: i_max_a 2.39, watchdog_timeout_s 0.1, p_max_gauge_pa 2.1e+07" in hw.text()
-        assert "commands from /strut/current/command" in hw.text()
+        assert "commands from /strut/rig/command" in hw.text()
         c.wait_services()
         sent = _barrage(c, "unconfigured")
         assert c.transition("configure")
@@ -98,6 +104,17 @@ def test_every_invalid_lifecycle_request_answers_false_and_the_node_keeps_acquir
         s = c.samples()
         assert np.all(np.diff(s["sample_index"]) == 1)
         assert np.all(s["current_cmd_a"] == 0.0)  # no command came: the coil stayed at 0 A
+        # a command on current/command is not taken; one on the configured topic is
+        c.wait(lambda: c.node.count_subscribers("/strut/rig/command") >= 1, 10, "the command topic matched")
+        for topic_pub in (c.cmd_pub, rig_cmd):
+            t0 = time.time()
+            for _ in range(30):
+                topic_pub.publish(Float64(data=1.0))
+                time.sleep(0.01)
+            time.sleep(0.05)
+            s = c.samples()
+            applied = np.any(np.isclose(s["current_cmd_a"][s["time_s"] >= t0], 1.0))
+            assert applied == (topic_pub is rig_cmd), f"commands on {topic_pub.topic_name}"
         assert c.transition("shutdown") and c.state() == "finalized"
         sent += _barrage(c, "finalized")
         assert hw.p.poll() is None, "the node died"
@@ -110,7 +127,7 @@ def test_every_invalid_lifecycle_request_answers_false_and_the_node_keeps_acquir
     assert log.count("refused: not a transition from") == sent
 
 
-def _bag_with_commands(path, seconds: float = 1.0, current_a: float = 0.8) -> int:
+def _bag_with_commands(path, seconds: float = 0.5, current_a: float = 0.8) -> int:
     """A recorder-style bag: daq/frames of a strut at rest and current/command at `current_a`,
     1 kHz of each (what the recorder keeps by default)."""
     from rclpy.serialization import serialize_message
@@ -170,7 +187,7 @@ def test_a_replayed_bag_with_commands_leaves_the_coil_at_zero(tmp_path):
         time.sleep(0.3)
         s = c.samples()
         during = s["time_s"] >= t_start
-        assert during.sum() > 8000, "the twin kept publishing during the replay"
+        assert during.sum() > 4000, "the twin kept publishing during the replay"
         assert np.all(s["current_cmd_a"][during] == 0.0), "a replayed command reached the coil"
         assert len(seen) == n and set(seen) == {0.8}, "the bag's commands went out on the replay topic"
         # asked for explicitly, the recorded commands do reach the coil
