@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import html
+import json
 import math
 import time
 from collections.abc import Sequence
@@ -26,10 +27,42 @@ import numpy as np
 from .. import outputs
 from ..dataset import TestRun
 from ..params import ParameterSet, load_parameter_set
+from . import report_html as H
 from . import sensitivity as S
 
 COLOURS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange")
 MAX_POINTS = 4000
+RESID_LAGS = 50
+GUIDE = "guide"  # gid of reference artists (zero lines, 99 % bands): drawn, but not data
+LADDER_TOLERANCE = 1e-6  # the figures' predictions must give the ladder's campaign NRMSE to this
+
+
+def axes_data_count(ax) -> int:
+    """Number of data artists an axes draws (lines with finite points, bars of nonzero height,
+    scatter points, images); reference artists (gid GUIDE) do not count."""
+    n = 0
+    for ln in ax.get_lines():
+        if ln.get_gid() == GUIDE or not ln.get_visible():
+            continue
+        x, y = np.asarray(ln.get_xdata(), float), np.asarray(ln.get_ydata(), float)
+        finite = int(np.count_nonzero(np.isfinite(x) & np.isfinite(y))) if x.size == y.size else 0
+        marker = ln.get_marker() not in (None, "", "None", " ")
+        line = ln.get_linestyle() not in ("None", "", " ")
+        if (marker and finite >= 1) or (line and finite >= 2):  # a line through one point draws nothing
+            n += 1
+    for p in ax.patches:
+        if p.get_gid() == GUIDE or not p.get_visible():
+            continue
+        h = getattr(p, "get_height", None)
+        if h is not None and math.isfinite(float(h())) and float(h()) != 0.0:
+            n += 1
+    for c in ax.collections:
+        if c.get_gid() == GUIDE or not c.get_visible():
+            continue
+        off = c.get_offsets()
+        if (off is not None and len(off)) or len(c.get_paths()):
+            n += 1
+    return n + len(ax.images)
 
 
 def _plt():
@@ -76,7 +109,7 @@ def fig8(ax, runs, models) -> bool:
                 label=f"measured {i:g} A")
         for k, (label, preds) in enumerate(models):
             mp = [_qs_mean_dp(r, preds[r.name].p_fluid_pa - preds[r.name].p_gas_pa) for _, r in sel]
-            ax.plot([p[0] for p in mp if p], [p[2] / 1e6 for p in mp if p], "-", color=COLOURS[k % 5],
+            ax.plot([p[0] for p in mp if p], [p[2] / 1e6 for p in mp if p], "-", marker=".", color=COLOURS[k % 5],
                     label=label if ci == 0 else None)
     ax.set_xlabel("velocity [m/s]")
     ax.set_ylabel("mean pressure drop P2 - P1 [MPa]")
@@ -113,6 +146,10 @@ def fig11(axs, runs, models) -> bool:
             axs[0].plot(r.displacement_m[hold][s] * 1e3, preds[r.name].p_gas_pa[hold][s] / 1e6, ".",
                         color=COLOURS[k % 5], ms=2, label=label)
     axs[0].set_title("Fig 11a: stationary gas pressure")
+    if not st:
+        axs[0].remove()
+    if not sn:
+        axs[1].remove()
     for r in sn[:1]:
         s = _thin(r.n)
         axs[1].plot(r.displacement_m[s] * 1e3, r.p_gas_pa[s] / 1e6, "k", lw=0.8, label="measured")
@@ -155,13 +192,14 @@ def residual_maps(axs, runs, preds) -> None:
             xs.append(r.velocity_m_s[s])
             ys.append(residual(r.channel(ch), preds[r.name].channel(ch))[s] / unit)
             cs.append(r.current_a[s])
-        if not xs:
+        if not xs:  # the campaign lacks the channel: no panel rather than an empty one
+            ax.remove()
             continue
         sc = ax.scatter(np.concatenate(xs), np.concatenate(ys), c=np.concatenate(cs), s=3, cmap="viridis")
         ax.set_xlabel("velocity [m/s]")
         ax.set_ylabel(f"residual {ch} [{'kPa' if unit == 1e3 else 'N'}]")
         ax.set_title(f"residual vs state ({ch}), colour = current [A]")
-        ax.axhline(0, color="k", lw=0.5)
+        ax.axhline(0, color="k", lw=0.5, gid=GUIDE)
         ax.figure.colorbar(sc, ax=ax)
 
 
@@ -176,21 +214,24 @@ def resid_panels(axs, runs, preds) -> None:
             k = max(1, int(round(r.rate_hz / 1000.0)))
             es.append(residual(r.channel(ch), preds[r.name].channel(ch))[::k])
             us.append(r.velocity_m_s[::k])
-        if not es:
+        if not es:  # no dynamic test measured the channel: no panels rather than empty ones
+            axs[0, col].remove()
+            axs[1, col].remove()
             continue
         e = np.concatenate(es)
         u = np.concatenate(us)
-        res = resid_analysis(e, {"velocity_m_s": u}, 50)
+        res = resid_analysis(e, {"velocity_m_s": u}, RESID_LAGS)
         acf = np.asarray(res["acf"])
-        axs[0, col].bar(np.arange(acf.size), acf, color="tab:blue")
-        axs[0, col].axhspan(-res["band"], res["band"], color="0.8")
+        # the 99 % band goes beneath the bars: a white residual's bars all lie inside it
+        axs[0, col].axhspan(-res["band"], res["band"], color="0.85", zorder=0, gid=GUIDE)
+        axs[0, col].bar(np.arange(acf.size), acf, color="tab:blue", zorder=2)
         axs[0, col].set_title(f"residual autocorrelation, {ch} (1 kHz)")
         axs[0, col].set_xlabel("lag [samples]")
         xc = np.asarray(res["xcf"]["velocity_m_s"])
-        lags = np.arange(-50, 51)
-        axs[1, col].bar(lags, xc, color="tab:red")
+        lags = np.arange(xc.size) - (xc.size - 1) // 2
         b = res["xcf_band"]["velocity_m_s"]
-        axs[1, col].axhspan(-b, b, color="0.8")
+        axs[1, col].axhspan(-b, b, color="0.85", zorder=0, gid=GUIDE)
+        axs[1, col].bar(lags, xc, color="tab:red", zorder=2)
         axs[1, col].set_title(f"cross-correlation residual {ch} - velocity")
         axs[1, col].set_xlabel("lag [samples]")
 
@@ -209,24 +250,107 @@ def ladder_figure(ax, ladder: list[tuple[str, dict]]) -> None:
     ax.legend(fontsize=7)
 
 
-def _campaign_nrmse(runs: Sequence[TestRun], preds: dict) -> dict[str, float | None]:
-    out: dict[str, float | None] = {}
-    for ch in ("p_fluid", "p_gas", "force"):
-        ys = [r.channel(ch) for r in runs if r.channel(ch) is not None]
-        if not ys:
-            out[ch] = None
-            continue
-        y = np.concatenate(ys)
-        yh = np.concatenate([preds[r.name].channel(ch) for r in runs if r.channel(ch) is not None])
-        den = float(np.linalg.norm(y - y.mean()))
-        out[ch] = float(np.linalg.norm(y - yh) / den) if den > 0 else None
-    return out
+def campaign_ladder(camp: S.Campaign, preds_all: Sequence[tuple[str, dict]], stacks: Sequence[np.ndarray],
+                    diagnosis: dict | None) -> tuple[list[tuple[str, dict]], str, float]:
+    """The report's error ladder and a note on where its numbers come from.
+
+    With a diagnosis result, its ``ladder`` as it stands (the numbers ``mr-strut diagnose --json``
+    gives for the same campaign); otherwise each model's campaign NRMSE by the diagnosis'
+    definition (``diagnose.nrmse_channels`` on the campaign's evaluation samples).  With a
+    diagnosis the figures' own predictions are checked against its numbers, and a difference is
+    said on the page rather than shown as agreement.  Returns (ladder, note, largest difference)."""
+    from .diagnose import nrmse_channels
+
+    computed = [(label, nrmse_channels(camp.y, yh, camp)) for (label, _), yh in zip(preds_all, stacks)]
+    steps = (diagnosis or {}).get("ladder") or []
+    if not steps:
+        return computed, "campaign NRMSE of each model, computed here as the diagnosis computes it", 0.0
+    ladder = [(str(st["model"]), dict(st["nrmse"])) for st in steps][:len(preds_all)]
+    worst = 0.0
+    for (_, given), (_, mine) in zip(ladder, computed):
+        for c, v in given.items():
+            if v is not None and mine.get(c) is not None:
+                worst = max(worst, abs(float(v) - float(mine[c])))
+    note = "the diagnosis' ladder (the numbers of mr-strut diagnose --json for this campaign)"
+    if worst > LADDER_TOLERANCE:
+        note += (f"; the figures' predictions differ from it by up to {worst:.3g} in campaign NRMSE "
+                 "(the models were given separately from the diagnosis)")
+    return ladder, note, worst
+
+
+def _ladder_rows(ladder: Sequence[tuple[str, dict]], channels: Sequence[str]) -> str:
+    """Rows of the ladder table: NRMSE (fit %) per channel and the change from the rung above."""
+    rows = []
+    for k, (lab, nr) in enumerate(ladder):
+        cells = []
+        for c in channels:
+            v = nr.get(c)
+            if v is None:
+                cells.append("<td>-</td><td></td>")
+                continue
+            prev = ladder[k - 1][1].get(c) if k > 0 else None
+            change = f"{100.0 * (v - prev) / prev:+.0f} %" if prev else ""
+            cells.append(f"<td data-nrmse='{float(v)!r}'>{v:.4f} ({100.0 * (1.0 - v):.1f} %)</td><td>{change}</td>")
+        rows.append(f"<tr><td>{html.escape(lab)}</td>{''.join(cells)}</tr>")
+    return "".join(rows)
+
+
+def index_page(runs: Sequence[TestRun], camp: S.Campaign, ladder: Sequence[tuple[str, dict]], ladder_note: str,
+               emap: dict, pages: dict[str, dict[str, str]], figs: Sequence[tuple[str, str]],
+               diagnosis: dict | None, t_sim: float) -> str:
+    """The report's index: the ladder, where the error is (tests, kinds, speed bands), the
+    diagnosis, links to every test's interactive pages, then the paper-style figures."""
+    from .diagnose import format_result
+
+    chans = list(camp.channels)
+    labels = [lab for lab, _ in ladder]
+    head = "".join(f"<th>{c} NRMSE (fit)</th><th>change</th>" for c in chans)
+    t_tests, t_kinds, t_bands = H.error_map_html(emap, labels, chans, pages)
+    diag_html = ""
+    if diagnosis:
+        diag_html = f"<h2>Diagnosis</h2><pre>{html.escape(format_result(diagnosis))}</pre>"
+    links = "".join(f"<li>{html.escape(name)}: " + " ".join(f"<a href='{u}'>{c}</a>" for c, u in per.items())
+                    + "</li>" for name, per in pages.items())
+    body = "".join(f'<figure><img src="{n}" alt="{html.escape(c)}"><figcaption>{c}</figcaption></figure>'
+                   for n, c in figs if n != "ladder.png")
+    return f"""<!DOCTYPE html>
+<html><head><meta charset="utf-8"><title>MR strut workbench report</title>
+<style>body{{font-family:sans-serif;max-width:1400px;margin:auto;padding:0 12px}} img{{max-width:100%}}
+table{{border-collapse:collapse;margin:4px 0}} td,th{{border:1px solid #bbb;padding:2px 6px;font-size:13px}}
+.row{{display:flex;flex-wrap:wrap;gap:16px;align-items:flex-start}} .emap td{{text-align:right}}
+.emap td:first-child,.emap td:nth-child(2){{text-align:left}} .note{{color:#555;font-size:13px}}</style></head><body>
+<h1>MR strut workbench report</h1>
+<p>{len(runs)} tests, {sum(r.duration_s for r in runs):.1f} s of data; {len(ladder)} models simulated in {t_sim:.1f} s.
+Campaign NRMSE = ||y - yhat|| / ||y - mean(y)|| per channel, pooled over the campaign's evaluation samples
+(about {S.EVAL_RATE_HZ:g} Hz; samples at a transducer's range end left out); fit % = 100 (1 - NRMSE).</p>
+<div class="row"><div>
+<h2>Error ladder</h2><table id="ladder"><tr><th>model</th>{head}</tr>{_ladder_rows(ladder, chans)}</table>
+<p class="note">Numbers: {html.escape(ladder_note)}.</p></div>
+<figure><img src="ladder.png" alt="error ladder" style="max-width:520px"></figure></div>
+<h2>Where the error is</h2>
+<p class="note">Each cell: the group's squared error as a percentage of the baseline's campaign squared error in
+that channel (shaded up to 50 %). The baseline's column adds up to 100 %, a later model's to the share of the
+baseline's error it leaves, (its NRMSE / the baseline's)&sup2;: a row shows where the error is and what each added
+effect does to it. Hover a test's cell for its RMS residual and fit; click it for its measured vs model page.</p>
+<div class="row">{t_kinds}{t_bands}</div>
+{t_tests}
+{diag_html}
+<h2>Measured vs model, per test and channel (interactive)</h2><ul>{links}</ul>
+<h2>Figures</h2>{body}
+</body></html>
+"""
 
 
 def write_report(runs: Sequence[TestRun], out: str | Path, models: Sequence[tuple[str, ParameterSet]] | None = None,
-                 diagnosis: dict | None = None, start: ParameterSet | None = None, quiet: bool = True) -> Path:
-    """Write DIR/index.html + PNGs for the runs and the ladder of models; returns DIR."""
-    from .diagnose import format_result, ladder_parameter_sets
+                 diagnosis: dict | None = None, start: ParameterSet | None = None, quiet: bool = True,
+                 strict: bool = False, source: str | None = None) -> Path:
+    """Write DIR/index.html, the PNG figures and the per-test pages for the runs; returns DIR.
+
+    With ``diagnosis`` (a diagnosis result) the ladder is its ladder and the models are its
+    fitted models (on top of ``start``); else ``models`` (label, parameters), first to last rung.
+    ``strict``: refuse (DataError naming ``source``) a diagnosis whose ladder the runs do not
+    reproduce, e.g. one made from another campaign."""
+    from .diagnose import ladder_parameter_sets
 
     plt = _plt()
     out = Path(out)
@@ -234,9 +358,21 @@ def write_report(runs: Sequence[TestRun], out: str | Path, models: Sequence[tupl
         models = ladder_parameter_sets(diagnosis, start) if diagnosis else [("model", start or load_parameter_set())]
     models = list(models)[:5]
     t0 = time.perf_counter()
-    preds_all = [(label, S.simulate(ps, runs)) for label, ps in models]
+    # the diagnosis' prediction path: the campaign as it evaluates it (model inputs, evaluation
+    # samples, samples at a transducer's range end left out), so the figures show the models the
+    # ladder's numbers describe
+    camp = S.Campaign.build(runs)
+    evaluated = {r.name for r in camp.runs}
+    runs = [r for r in runs if r.name in evaluated]
+    preds_all = [(label, S.simulate(ps, camp.runs)) for label, ps in models]
     t_sim = time.perf_counter() - t0
-    ladder = [(label, _campaign_nrmse(runs, p)) for label, p in preds_all]
+    stacks = [camp.stack(p) for _, p in preds_all]
+    ladder, ladder_note, worst = campaign_ladder(camp, preds_all, stacks, diagnosis)
+    if strict and worst > LADDER_TOLERANCE:
+        from ..io_csv import DataError
+
+        raise DataError(f"{source or 'diagnosis'}: its ladder is not these runs' (the campaign NRMSE of its models "
+                        f"differs by up to {worst:.3g} here): give the runs it was made from")
     # overlays show the first and the last rung: the baseline and the final model
     shown = [preds_all[0]] + ([preds_all[-1]] if len(preds_all) > 1 else [])
     # a new directory beside the target, moved into place complete (outputs.py: never over an
@@ -244,11 +380,14 @@ def write_report(runs: Sequence[TestRun], out: str | Path, models: Sequence[tupl
     stage = outputs.stage_directory(out, marker="report", command="report")
     tmp = stage.path
     figs: list[tuple[str, str]] = []
+    drawn: dict[str, list[dict]] = {}  # per PNG, per axes: its title and number of data artists
 
     def save(fig, name: str, caption: str) -> None:
         for ax in fig.axes:
             if ax.get_legend_handles_labels()[0] and ax.get_legend() is None:
                 ax.legend(fontsize=7)
+        drawn[name] = [{"title": ax.get_title() or ax.get_ylabel(), "data_artists": axes_data_count(ax)}
+                       for ax in fig.axes]
         fig.tight_layout()
         fig.savefig(tmp / name, dpi=90)
         plt.close(fig)
@@ -293,27 +432,41 @@ def write_report(runs: Sequence[TestRun], out: str | Path, models: Sequence[tupl
     fig, ax = plt.subplots(figsize=(7, 4))
     ladder_figure(ax, ladder)
     save(fig, "ladder.png", "Error ladder: campaign NRMSE per channel as effects are added.")
-    rows = "".join(
-        f"<tr><td>{html.escape(lab)}</td>" + "".join(
-            f"<td>{nr[c]:.4f}</td>" if nr.get(c) is not None else "<td>-</td>" for c in ("p_fluid", "p_gas", "force"))
-        + "</tr>" for lab, nr in ladder)
-    diag_html = ""
-    if diagnosis:
-        diag_html = f"<h2>Diagnosis</h2><pre>{html.escape(format_result(diagnosis))}</pre>"
-    body = "".join(f'<figure><img src="{n}" alt="{html.escape(c)}"><figcaption>{c}</figcaption></figure>'
-                   for n, c in figs)
-    page = f"""<!DOCTYPE html>
-<html><head><meta charset="utf-8"><title>MR strut workbench report</title>
-<style>body{{font-family:sans-serif;max-width:1200px;margin:auto}} img{{max-width:100%}}
-table{{border-collapse:collapse}} td,th{{border:1px solid #999;padding:3px 8px}}</style></head><body>
-<h1>MR strut workbench report</h1>
-<p>{len(runs)} tests, {sum(r.duration_s for r in runs):.1f} s of data. Models simulated in {t_sim:.1f} s.
-NRMSE = ||y - yhat|| / ||y - mean(y)|| pooled over the campaign; fit % = 100 (1 - NRMSE).</p>
-<h2>Error ladder</h2><table><tr><th>model</th><th>p_fluid</th><th>p_gas</th><th>force</th></tr>{rows}</table>
-{diag_html}
-<h2>Figures</h2>{body}
-</body></html>
-"""
+    # per test: measured vs every rung over time, the residual beneath (interactive pages)
+    rungs = [H.Rung(label, preds, nr) for (label, preds), (_, nr) in zip(preds_all, ladder)]
+    emap = H.error_map(camp, stacks)
+    per_test = {name: {lab: {c: {"nrmse": rec["channels"][c][j]["nrmse"]} for c in camp.channels}
+                       for j, lab in enumerate(r.label for r in rungs)}
+                for name, rec in emap["tests"].items()}
+    (tmp / "tests").mkdir()
+    H.write_plotly_library(tmp)
+    pages: dict[str, dict[str, str]] = {}  # test -> channel -> page
+    traces: dict[str, list[dict]] = {}
+    by_name = {r.name: r for r in runs}
+    names = [r.name for r in camp.runs]
+    for k, r in enumerate(camp.runs):
+        measured = by_name[r.name]
+        pages[r.name] = {c: H.page_name(r.name, c) for c in camp.channels}
+        for c in camp.channels:
+            n_clip = int(S.clipped(measured.channel(c)).sum())
+            fig = H.test_page_figure(r, measured, rungs, [c], per_test.get(r.name, {}))
+            traces[pages[r.name][c]] = H.figure_traces(fig)
+            links = [("index", "../index.html")]
+            links += [(f"{o}", "../" + H.page_name(r.name, o)) for o in camp.channels if o != c]
+            if k > 0:
+                links.append((f"previous test: {names[k - 1]}", "../" + H.page_name(names[k - 1], c)))
+            if k + 1 < len(names):
+                links.append((f"next test: {names[k + 1]}", "../" + H.page_name(names[k + 1], c)))
+            nav = " ".join(f"<a href='{u}'>{html.escape(t)}</a>" for t, u in links)
+            notes = [f"{n_clip} samples at the transducer's range end: the residual there is censored (the "
+                     "reading says only 'at or beyond the limit') and the statistics leave them out"] if n_clip else []
+            H.write_test_page(tmp / pages[r.name][c], fig,
+                              f"{r.name} ({_kind(r) or 'test'}), {c}: measured vs model", nav, notes)
+    (tmp / "ladder.json").write_text(H.dump_json({
+        "source": "diagnosis" if (diagnosis or {}).get("ladder") else "computed", "note": ladder_note,
+        "ladder": [{"model": lab, "nrmse": nr} for lab, nr in ladder]}) + "\n")
+    (tmp / "figures.json").write_text(H.dump_json({"png": drawn, "pages": traces}) + "\n")
+    page = index_page(runs, camp, ladder, ladder_note, emap, pages, figs, diagnosis, t_sim)
     (tmp / "index.html").write_text(page)
     stage.commit()
     if not quiet:
@@ -321,41 +474,57 @@ NRMSE = ||y - yhat|| / ||y - mean(y)|| pooled over the campaign; fit % = 100 (1 
     return out
 
 
+def read_diagnosis(path: str | Path) -> dict:
+    """A diagnosis result (``mr-strut diagnose --json``, a demo's ``diagnose.json``) as the report
+    takes it; DataError naming the file when it is not one."""
+    from ..io_csv import DataError
+
+    try:
+        res = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeError, ValueError) as exc:
+        raise DataError(f"{path}: not a readable diagnosis result ({exc})") from None
+    steps = res.get("ladder") if isinstance(res, dict) else None
+    if not isinstance(steps, list) or not steps or not all(
+            isinstance(st, dict) and {"model", "effects", "nrmse", "parameters"} <= set(st) for st in steps):
+        raise DataError(f"{path}: not a diagnosis result (no 'ladder' of models with 'effects', 'nrmse' and "
+                        "'parameters'; mr-strut diagnose --json writes one)")
+    return res
+
+
 def main(args: argparse.Namespace) -> int:
+    """``mr-strut report PATH... --out DIR``: the runs' report with the diagnosis' ladder.
+
+    The ladder is a diagnosis' result: the one given among the paths (a ``.json`` file written by
+    ``mr-strut diagnose --json`` for the same runs), else the diagnosis this command runs, exactly
+    as ``mr-strut diagnose`` with the same arguments would.  ``--no-fit``: the given parameters
+    alone, no fitting."""
     from ..cli import _effects_arg
-    from .diagnose import load_runs
+    from ..io_csv import DataError
+    from .diagnose import diagnose, load_runs
     from .loading import check_inputs
 
-    runs = load_runs(args.paths, bool(getattr(args, "raw_displacement", False)))
-    effects = _effects_arg(getattr(args, "effects", ""))
-    start = load_parameter_set(args.params)
+    paths = [p for p in args.paths if not str(p).lower().endswith(".json")]
+    given = [p for p in args.paths if str(p).lower().endswith(".json")]
+    if len(given) > 1:
+        raise DataError(f"{given[1]}: one diagnosis result at a time ({given[0]} is the first)")
+    if not paths:
+        raise DataError(f"{given[0]}: a diagnosis result needs the runs it was made from beside it")
+    runs = load_runs(paths, bool(getattr(args, "raw_displacement", False)))
+    start = load_parameter_set(args.params, _effects_arg(getattr(args, "effects", "")))
     check_inputs(runs, start)
     quiet = bool(getattr(args, "quiet", False))
-    models: list[tuple[str, ParameterSet]] = []
+    diagnosis: dict | None = None
+    models: list[tuple[str, ParameterSet]] | None = None
     if getattr(args, "no_fit", False):
-        models.append(("given parameters", start.with_effects(effects)))
+        models = [("given parameters", start)]
+    elif given:
+        diagnosis = read_diagnosis(given[0])
     else:
-        camp = S.Campaign.build(runs)
-        prog = S.Progress(quiet=quiet)
-        with S.Evaluator(camp) as ev:
-            ps = start
-            fit = S.lm_fit(ev, ps, S.BASE_FREE, max_nfev=30, progress=prog)
-            models.append(("baseline (fitted)", fit.params))
-            added: list[str] = []
-            for e in effects:
-                from ..effects import get_effect
-
-                added.append(e)
-                ps = fit.params.with_effects(added)
-                eff = get_effect(e)
-                if S._sentinel(e) or ps.values[eff.strength] == eff.neutral:
-                    ps.values[eff.strength] = S.probe_value(e)
-                free = list(S.BASE_FREE) + [p for a in added for p in get_effect(a).fitted]
-                fit = S.lm_fit(ev, ps, free, max_nfev=30, progress=prog)
-                models.append(("+ " + " + ".join(added), fit.params))
-    write_report(runs, args.out, models=models, quiet=quiet)
+        diagnosis = diagnose(runs, start, progress=None if quiet else S.Progress(quiet=False))
+    write_report(runs, args.out, models=models, diagnosis=diagnosis, start=start, quiet=quiet,
+                 strict=bool(given), source=str(given[0]) if given else None)
     print(f"report: {Path(args.out) / 'index.html'}")
     return 0
 
 
-__all__ = ["write_report", "main", "math"]
+__all__ = ["write_report", "read_diagnosis", "main", "axes_data_count", "campaign_ladder"]
