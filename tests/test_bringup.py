@@ -139,3 +139,22 @@ def test_docs_rig_names_every_parameter_of_every_node():
                for name in table if f"| `{name}` |" not in text]
     assert not missing, missing
     assert "ros2 run mr_strut_hw bringup" in text and "rig.launch.py" in text
+
+
+def test_bringup_refuses_a_bad_parameter_file_in_one_line(tmp_path, capsys):
+    """A misspelt node section (every node would ignore it), a file that is not a ROS parameter
+    file, a missing file or an existing bag: one line, exit 2, no node started (checked before
+    anything starts, so bringup's main is called here directly)."""
+    typo = tmp_path / "typo.yaml"
+    typo.write_text("/strut/mr_strut_hww:\n  ros__parameters:\n    i_max_a: 1.0\n")
+    flat = tmp_path / "flat.yaml"
+    flat.write_text("i_max_a: 1.0\n")
+    (tmp_path / "bag").mkdir()
+    for args, want in ((["--params-file", str(typo)], "section '/strut/mr_strut_hww' names no node"),
+                       (["--params-file", str(flat)], "not a ROS parameter file"),
+                       (["--params-file", str(tmp_path / "nope.yaml")], "not found"),
+                       (["--bag", str(tmp_path / "bag")], "exists already")):
+        capsys.readouterr()
+        assert bringup.main(args) == 2, args
+        lines = capsys.readouterr().err.strip().splitlines()
+        assert len(lines) == 1 and want in lines[0], (args, lines)

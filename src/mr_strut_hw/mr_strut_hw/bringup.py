@@ -67,7 +67,11 @@ MATCHED = {
 
 
 class BringupError(RuntimeError):
-    """The rig could not be brought up (one line)."""
+    """The rig could not be brought up (one line); ``code`` is the exit code to leave with."""
+
+    def __init__(self, message: str, code: int = 1) -> None:
+        super().__init__(message)
+        self.code = code
 
 
 def default_params_file() -> Path:
@@ -182,8 +186,23 @@ def _wait(cond: Any, timeout_s: float, stop: threading.Event, procs: dict[str, s
 
 def _check_alive(procs: dict[str, subprocess.Popen] | None) -> None:
     for exe, p in (procs or {}).items():
-        if p.poll() is not None:
-            raise BringupError(f"{exe} ended (exit {p.returncode})")
+        if p.poll() is not None:  # exit 2: it refused its parameters (its own line says which)
+            raise BringupError(f"{exe} ended (exit {p.returncode})", 2 if p.returncode == 2 else 1)
+
+
+def check_sections(params_file: Path) -> None:
+    """Every section of the rig's parameter file names one of its nodes (or is a wildcard): a
+    misspelt section would otherwise be ignored by every node, its settings silently unused."""
+    from mr_strut_model.params import read_yaml_mapping
+
+    from .errors import HwConfigError
+
+    names = {n for spec in NODES
+             for n in (spec.name, f"{NAMESPACE}/{spec.name}", f"{NAMESPACE.lstrip('/')}/{spec.name}")}
+    for key in read_yaml_mapping(params_file, HwConfigError):
+        if "*" not in str(key) and str(key) not in names:
+            raise HwConfigError(f"{params_file}: section '{key}' names no node of the rig (nodes: "
+                                + ", ".join(f"{NAMESPACE}/{spec.name}" for spec in NODES) + ")")
 
 
 def walk_up(mgr: Manager, stop: threading.Event, procs: dict[str, subprocess.Popen] | None) -> bool:
@@ -269,6 +288,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         params_file = Path(args.params_file or default_params_file()).resolve()
         params_file_values(params_file, HwConfigError)
+        check_sections(params_file)
         if not args.manage_only and bag.exists():
             raise HwConfigError(f"{bag}: exists already; a bag is never overwritten")
     except HwConfigError as exc:
@@ -298,7 +318,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             say("stopping: deactivate the hw node, then controller, observer, hw node, recorder")
     except BringupError as exc:
         say(f"error: {exc}; stopping the rig")
-        code = 1
+        code = exc.code
     finally:
         if mgr is not None:
             walk_down(mgr)
