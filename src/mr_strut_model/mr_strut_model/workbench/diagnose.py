@@ -56,6 +56,7 @@ from scipy import stats
 from ..dataset import CHANNELS, COLUMNS, TestRun
 from ..effects import all_effects, get_effect
 from ..params import ParameterSet, all_declarations, load_parameter_set
+from . import remainder
 from . import sensitivity as S
 
 ALPHA = 1e-3                 # family-wise level of the score tests (Bonferroni over the effects)
@@ -413,6 +414,7 @@ class Diagnoser:
         model = S.lm_fit(self.ev, self.start, free, mask=self.train, max_nfev=self.base_nfev,
                          progress=self.progress)
         self._tick("baseline fit", t0)
+        yhat_baseline = model.yhat
         missing: list[str] = []
         ambiguous: list[dict] = []
         ladder = [{"model": "baseline", "effects": list(model.params.effects),
@@ -550,6 +552,9 @@ class Diagnoser:
                            "nrmse": cands[best].nrmse_after,
                            "parameters": {k: float(model.params.values[k]) for k in self.free_of(model.params)}})
         self.final = model
+        # what the final model still leaves above the noise, and where (never "nothing missing"
+        # over a misfit)
+        unexplained = remainder.unexplained(camp, y, model.yhat, yhat_baseline)
         level = self.level
         out_c = []
         untestable = []
@@ -572,7 +577,8 @@ class Diagnoser:
                                   c["p_value"] if c["p_value"] is not None else 1.0))
         return {
             "candidates": out_c,
-            "verdict": {"missing": missing, "ambiguous": ambiguous},  # the keys of docs/formats.md, exactly
+            "verdict": {"missing": missing, "ambiguous": ambiguous, "unexplained": unexplained},
+            "candidates_considered": list(self.effects),
             "untestable": untestable,
             "notes": _notes(missing, model.params),
             "final_parameters": {k: float(v) for k, v in model.params.values.items()
@@ -753,7 +759,17 @@ def format_result(res: dict) -> str:
         lines.append(f"{c['effect']:<20} {sig:<6} {p:<10} {dbic:<9} {share:<6} "
                      f"{pair('p_fluid')}  {pair('p_gas')}  {pair('force')}")
     v = res["verdict"]
-    lines.append("missing: " + (", ".join(v["missing"]) if v["missing"] else "none"))
+    left = v.get("unexplained") or []
+    if v["missing"]:
+        lines.append("missing: " + ", ".join(v["missing"]))
+    elif not left:
+        lines.append("missing: none")
+    else:
+        lines.append("missing: no candidate effect explains the misfit below (the verdict is unreliable "
+                     "until the model fits)")
+    lines.extend(remainder.describe(left, v["missing"]))
+    if not left:
+        lines.append("the final model reaches the noise floor on every channel")
     for g in v["ambiguous"]:
         lines.append(f"ambiguous: {' / '.join(g['effects'])}: {g['separating_test']}")
     for u in res.get("untestable", []):
@@ -779,7 +795,11 @@ def main(args: argparse.Namespace) -> int:
     check_inputs(runs, start)
     quiet = bool(getattr(args, "quiet", False))
     t0 = time.perf_counter()
-    res = diagnose(runs, start, progress=None if quiet else S.Progress(quiet=False))
+    cands = _effects_arg(getattr(args, "candidates", "") or "") or None
+    unknown = [e for e in cands or () if e not in all_effects()]
+    if unknown:
+        raise ValueError(f"--candidates: unknown effect {', '.join(unknown)} (known: {', '.join(all_effects())})")
+    res = diagnose(runs, start, progress=None if quiet else S.Progress(quiet=False), effects=cands)
     res["settings"]["elapsed_s"] = round(time.perf_counter() - t0, 2)
     print(format_result(res))
     if getattr(args, "json", None):

@@ -50,7 +50,7 @@ from ..params import MODEL_PARAMETERS, ParameterSet, all_declarations
 from ..strut import MAX_STEP_S, Prediction, StrutModel, chamber_pole_s
 from ..valve import dp_of_q, yield_dp
 from .progress import Progress
-from .segment import smoothed_velocity, velocity_noise_m_s
+from .segment import rest_intervals, smoothed_velocity, velocity_noise_m_s
 
 BASE_FREE: tuple[str, ...] = tuple(p.name for p in MODEL_PARAMETERS)
 EVAL_RATE_HZ = 2000.0
@@ -58,7 +58,6 @@ FULL_RATE_KINDS = ("step_velocity", "current_step")
 MAX_FIT_STEP_S = 100e-6
 FD_STEP = 2e-3
 JAC_DECIMATION = 2
-HOLD_SMOOTH_S = 0.05
 ROBUST_FACTOR = 2.0
 QUAD_HOLD_SHARE = 0.05
 QUAD_SCALE = 1e12  # Pa / (m^3/s)^2 per unit of the nuisance coefficient
@@ -483,19 +482,12 @@ def stage_step_velocity(runs: Sequence[TestRun], ps: ParameterSet, notes: list[s
 
 
 # -- stage 3: stationary points -> va0 (m = 1) ---------------------------------------------------
-def hold_points(r: TestRun, min_hold_s: float = 0.3) -> list[tuple[float, float, float]]:
-    """(x, p_gas, p_fluid) averaged over the last 40 % of each hold of a run.
-
-    Holds: speed (50 ms Savitzky-Golay derivative of x) below 0.5 mm/s or six times its noise.
-    """
-    vs = smoothed_velocity(r, HOLD_SMOOTH_S)
-    rest = np.abs(vs) < max(5e-4, 6.0 * velocity_noise_m_s(r, HOLD_SMOOTH_S))
-    d = np.diff(np.concatenate([[0], rest.astype(np.int8), [0]]))
-    dt = float(np.median(np.diff(r.time_s)))
+def hold_points(r: TestRun) -> list[tuple[float, float, float]]:
+    """(x, p_gas, p_fluid) averaged over the last 40 % of each hold of a run: the rests of
+    :func:`segment.rest_intervals` (the same definition of a rest as the segmentation's), holds
+    of any length from 0.2 s up."""
     pts = []
-    for a, b in zip(np.nonzero(d == 1)[0], np.nonzero(d == -1)[0]):
-        if (b - a) * dt < min_hold_s:
-            continue
+    for a, b in rest_intervals(r):
         s = slice(int(a + 0.6 * (b - a)), int(b))
         pts.append((float(np.mean(r.displacement_m[s])), float(np.mean(r.p_gas_pa[s])),
                     float(np.mean(r.p_fluid_pa[s]))))
@@ -969,25 +961,36 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
 def robust_test_weights(runs: Sequence[TestRun], ps: ParameterSet) -> dict[str, float]:
     """Test weights that cap each test's share of the refinement cost (bounded influence).
 
-    At the staged estimates each test's error e (mean NRMSE over its channels) is compared with
-    the median m over tests; w = min(1, ROBUST_FACTOR m / e)^2, so a test the model cannot follow
-    (an effect the baseline lacks) adds at most (ROBUST_FACTOR m)^2 to the cost.  When the model
-    fits every test alike all weights are 1.
+    At the staged estimates each test's error e is its residual RMS over its noise level (the
+    mean over its pressure channels of RMS(y - yhat) / sigma, sigma the white-noise level of the
+    measured channel, ``sensitivity.noise_sigma``): about 1 where the model follows the test to
+    the noise, whatever the test's own spread (a hold's pressures barely move, so its NRMSE says
+    nothing).  With m the median over tests (at least 1), w = min(1, ROBUST_FACTOR m / e)^2, so a
+    test the model cannot follow (an effect the baseline lacks) adds at most (ROBUST_FACTOR m)^2
+    noise variances a sample to the cost.  When the model fits every test alike all weights are 1.
     """
+    from .sensitivity import noise_sigma
+
     runs = [r for r in runs if r.p_fluid_pa is not None]
     if len(runs) < 4:
         return {}
     preds = simulate_runs(ps, runs, max_step_s=fit_step_s(ps, runs))
-    from .metrics import run_metrics
-
     err = {}
     for r in runs:
-        vals = [e for e in run_metrics(r, preds[r.name])["nrmse"].values() if math.isfinite(e)]
+        vals = []
+        for ch in ("p_fluid", "p_gas"):
+            y = r.channel(ch)
+            if y is None:
+                continue
+            sig = noise_sigma(y)
+            e = y - preds[r.name].channel(ch)
+            if sig > 0 and np.all(np.isfinite(e)):
+                vals.append(float(np.sqrt(np.mean(e * e))) / sig)
         if vals:
             err[r.name] = float(np.mean(vals))
     if not err:
         return {}
-    med = float(np.median(list(err.values())))
+    med = max(1.0, float(np.median(list(err.values()))))
     return {n: (min(1.0, ROBUST_FACTOR * med / e) ** 2 if e > 0 else 1.0) for n, e in err.items()}
 
 
@@ -1071,9 +1074,9 @@ def identify(runs: Sequence[TestRun], start: ParameterSet, progress: bool = True
     timing["robust_weights_s"] = time.perf_counter() - t0
     low = sorted(n for n, w in weights.items() if w < 0.999)
     if low:
-        notes.append(f"refine: {len(low)} test(s) the baseline cannot follow at the staged estimates (NRMSE over "
-                     f"{ROBUST_FACTOR:g} x the median test) weigh less, so they do not drag the parameters: "
-                     + ", ".join(low))
+        notes.append(f"refine: {len(low)} test(s) the baseline cannot follow at the staged estimates (residual "
+                     f"over {ROBUST_FACTOR:g} x the median test's, in noise standard deviations) weigh less, so "
+                     "they do not drag the parameters: " + ", ".join(low))
     res = refine(runs, ps, free, progress=progress, max_nfev=max_nfev, workers=workers, notes=notes,
                  test_weights=weights)
     for n in held:

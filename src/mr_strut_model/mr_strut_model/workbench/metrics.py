@@ -93,6 +93,33 @@ def run_metrics(run: TestRun, pred: object) -> dict[str, dict[str, float]]:
     return out
 
 
+def noise_referenced(run: TestRun, pred: object) -> dict[str, dict[str, float]]:
+    """Errors on the scale of the noise, which mean something on every piece of data.
+
+    On a hold the pressures barely move, so ||y - mean(y)|| is the noise itself and the NRMSE of
+    even a perfect model is about 1 (fit % near 0).  Per channel: ``noise`` (its white-noise
+    standard deviation estimated from the data, ``sensitivity.noise_sigma``, SI unit of the
+    channel), ``rms_over_noise`` (residual RMS over that: 1 is at the noise floor) and
+    ``spread_over_noise`` (the channel's standard deviation over it: below ``HOLD_SPREAD`` its
+    NRMSE / fit % carry no information and the printout shows ``rms_over_noise`` instead)."""
+    from .sensitivity import noise_sigma
+
+    out: dict[str, dict[str, float]] = {"noise": {}, "rms_over_noise": {}, "spread_over_noise": {}}
+    for ch in run.measured_channels():
+        y = run.channel(ch)
+        sig = noise_sigma(y)
+        if not sig > 0:
+            continue
+        e = residual(y, pred.channel(ch))  # type: ignore[attr-defined]
+        out["noise"][ch] = sig
+        out["rms_over_noise"][ch] = float(np.sqrt(np.mean(e * e))) / sig
+        out["spread_over_noise"][ch] = float(np.std(y)) / sig
+    return out
+
+
+HOLD_SPREAD = 10.0
+
+
 def campaign_nrmse(runs: Sequence[TestRun], preds: Mapping[str, object]) -> dict[str, float]:
     """Campaign NRMSE per channel: the mean over tests of each test's NRMSE (tests weigh equally)."""
     acc: dict[str, list[float]] = {}

@@ -214,6 +214,9 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
             "name": r.name, "kind": r.kind, "source": r.meta.get("source"), "duration_s": r.duration_s,
             "current_a": float(np.median(r.current_a)), "fit_percent": ev["tests"][r.name]["fit_percent"],
             "nrmse": ev["tests"][r.name]["nrmse"],
+            "noise_referenced": metrics.noise_referenced(r, preds[r.name]),
+            "recognised": {k: r.meta[k] for k in ("why", "segmented", "parent", "start_s", "joined_from")
+                           if k in r.meta},
             "resid": {ch: {k: v[k] for k in ("white", "acf_outside", "independent", "xcf_outside", "rate_hz")}
                       for ch, v in rr.items()},
         })
@@ -254,11 +257,20 @@ def format_report(out: Mapping[str, Any]) -> str:
     def f(v: Any) -> str:
         return f"{v:13.2f}" if isinstance(v, (int, float)) and math.isfinite(v) else f"{'-':>13}"
 
+    def cell(t: Mapping[str, Any], c: str) -> str:
+        nr = t.get("noise_referenced") or {}
+        spread = (nr.get("spread_over_noise") or {}).get(c)
+        if spread is not None and spread < metrics.HOLD_SPREAD:  # a channel that barely moves: fit % is noise
+            return f"{(nr.get('rms_over_noise') or {}).get(c, math.nan):11.2f} N"
+        return f(t["fit_percent"].get(c))
+
     for t in out["tests"]:
-        lines.append(f"{t['name'][:34]:<34} {str(t['kind']):<13}" + "".join(f" {f(t['fit_percent'].get(c))}"
-                                                                              for c in chans))
+        lines.append(f"{t['name'][:34]:<34} {str(t['kind']):<13}" + "".join(f" {cell(t, c)}" for c in chans))
     lines.append(f"{'overall (mean NRMSE)':<48}" + "".join(f" {f(out['overall']['fit_percent'].get(c))}"
                                                              for c in chans))
+    if any("N" in ln[48:] for ln in lines[4:]):
+        lines.append("  (N: residual RMS in noise standard deviations, shown where the channel barely moves "
+                     f"(spread under {metrics.HOLD_SPREAD:g} x its noise) and fit % would measure only the noise)")
     lines += ["", "parameters (SI):"]
     for n, v in out["parameters"].items():
         se = out["stderr"].get(n)

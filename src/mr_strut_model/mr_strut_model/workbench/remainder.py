@@ -1,0 +1,126 @@
+"""What the final model still leaves unexplained, and where (``verdict.unexplained``).
+
+The diagnosis' campaign vector is weighted by each channel's white-noise level (estimated from the
+data, ``sensitivity.noise_sigma``), so a model that explains everything but the sensor noise leaves
+a weighted residual of RMS 1 on every channel.  On a channel with n evaluated samples and a
+measured spread D = ||y - mean(y)|| (weighted units) that is the noise floor of the pooled NRMSE,
+``nrmse_floor = sqrt(n) / D``: the NRMSE no model can beat.
+
+A channel is *unexplained* when its final residual RMS exceeds ``UNEXPLAINED_RATIO`` noise
+standard deviations (the same factor the workbench asks of a baseline "at the noise").  For each
+such channel:
+
+* ``share_left``: of the residual power the baseline left above the noise floor, the share the
+  final model still leaves, (||e_final||^2 - n) / (||e_base||^2 - n) clipped to [0, 1]; 1.0
+  when nothing was added;
+* ``where``: the excess power sum(e^2 - 1) over the samples of each test, each test kind and each
+  regime cell (velocity band x current x direction x transient/steady, the classes of
+  ``metrics.sample_classes``), as shares of the channel's excess, largest first.  A share is the
+  fraction of what is left that lies there, so a few cells carrying most of it say where to look.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from .metrics import sample_classes
+
+UNEXPLAINED_RATIO = 1.5   # residual RMS above this many noise standard deviations is a misfit
+WHERE_TOP = 3             # cells listed per group (tests, regimes); every kind above WHERE_MIN_SHARE
+WHERE_MIN_SHARE = 0.05
+
+
+def _cells(camp: Any, channel: str) -> list[tuple[str, str, slice, np.ndarray | None]]:
+    """(group, label, stacked slice, mask within the slice or None for all) for one channel."""
+    out: list[tuple[str, str, slice, np.ndarray | None]] = []
+    for r in camp.runs:
+        sl = camp.index.get((r.name, channel))
+        if sl is None:
+            continue
+        out.append(("test", r.name, sl, None))
+        out.append(("kind", str(r.kind or "unknown"), sl, None))
+        stride = camp.stride[r.name]
+        cls = sample_classes(r)
+        n = sl.stop - sl.start
+
+        def lab(group: str, cls: dict = cls, stride: int = stride, n: int = n) -> np.ndarray:
+            labels = np.full(n, "", dtype=object)
+            for label, m in cls[group].items():
+                labels[m[::stride][:n]] = label
+            return labels
+
+        cell = (lab("velocity_band_m_s") + " m/s, " + lab("current_a") + " A, " + lab("direction") + ", "
+                + lab("regime"))
+        for label in np.unique(cell):
+            out.append(("regime", str(label), sl, cell == label))
+    return out
+
+
+def where(camp: Any, e: np.ndarray, channel: str) -> list[dict[str, Any]]:
+    """Shares of the channel's excess residual power by test, kind and regime cell (see module)."""
+    excess: dict[tuple[str, str], float] = {}
+    for group, label, sl, m in _cells(camp, channel):
+        seg = e[sl] if m is None else e[sl][m]
+        excess[(group, label)] = excess.get((group, label), 0.0) + float(np.sum(seg * seg - 1.0))
+    total = sum(v for (g, _), v in excess.items() if g == "test" and v > 0)
+    if total <= 0:
+        return []
+    out: list[dict[str, Any]] = []
+    for group in ("kind", "test", "regime"):
+        items = sorted(((lab, v / total) for (g, lab), v in excess.items() if g == group and v > 0),
+                       key=lambda kv: -kv[1])
+        keep = [kv for kv in items if kv[1] >= WHERE_MIN_SHARE] if group == "kind" else items[:WHERE_TOP]
+        out.extend({"group": group, "label": lab, "share": round(share, 4)} for lab, share in keep)
+    return out
+
+
+def unexplained(camp: Any, y: np.ndarray, yhat_final: np.ndarray, yhat_baseline: np.ndarray,
+                runs: set[str] | None = None) -> list[dict[str, Any]]:
+    """``verdict.unexplained``: one entry per channel whose final residual is above its floor."""
+    out: list[dict[str, Any]] = []
+    valid = camp.valid if camp.valid is not None else np.ones(camp.n, bool)
+    for c in camp.channels:
+        m = camp.channel_mask(c, runs) & valid
+        n = int(m.sum())
+        if n < 2:
+            continue
+        yy = y[m]
+        den = float(np.linalg.norm(yy - yy.mean()))
+        if den <= 0:
+            continue
+        e = np.where(valid, y - yhat_final, 0.0)
+        ssr = float(np.sum(e[m] ** 2))
+        ratio = math.sqrt(ssr / n)
+        if ratio <= UNEXPLAINED_RATIO:
+            continue
+        ssr_base = float(np.sum((y[m] - yhat_baseline[m]) ** 2))
+        base_excess = ssr_base - n
+        share_left = 1.0 if base_excess <= 0 else float(min(1.0, max(0.0, (ssr - n) / base_excess)))
+        out.append({"channel": c, "nrmse": math.sqrt(ssr) / den, "nrmse_floor": math.sqrt(n) / den,
+                    "ratio_to_floor": ratio, "share_left": share_left,
+                    "nrmse_baseline": math.sqrt(ssr_base) / den, "where": where(camp, e, c)})
+    return out
+
+
+def describe(items: Sequence[dict[str, Any]], named: Sequence[str]) -> list[str]:
+    """Plain-words lines for the printout, the report and the demo."""
+    lines = []
+    for u in items:
+        kinds = [w for w in u["where"] if w["group"] == "kind"][:2]
+        tests = [w for w in u["where"] if w["group"] == "test"][:2]
+        regimes = [w for w in u["where"] if w["group"] == "regime"][:2]
+
+        def fmt(ws: list[dict[str, Any]]) -> str:
+            return ", ".join(f"{w['label']} {100 * w['share']:.0f} %" for w in ws)
+
+        who = "the baseline" if not named else "the model with " + " + ".join(named)
+        lines.append(f"unexplained: {who} does not reach the noise on {u['channel']} (NRMSE {u['nrmse']:.4f} "
+                     f"against a floor of {u['nrmse_floor']:.4f}, {u['ratio_to_floor']:.1f} x the noise; "
+                     f"{100 * u['share_left']:.0f} % of the baseline's misfit left)")
+        lines.append(f"  mostly in kinds: {fmt(kinds) or '-'}; tests: {fmt(tests) or '-'}; "
+                     f"regimes: {fmt(regimes) or '-'}")
+    return lines
