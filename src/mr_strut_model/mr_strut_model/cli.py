@@ -262,6 +262,9 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("--effects", default="", help="effects to include (comma-separated)")
         if name != "report":
             s.add_argument("--json", default=None, help="write machine-readable results here (a new file)")
+        if name == "diagnose":
+            s.add_argument("--candidates", default="",
+                           help="effects to consider (comma-separated; default: every effect not in --effects)")
         s.add_argument("--no-fit", action="store_true", help="compare with the given parameters, no fitting")
         s.add_argument("--quiet", action="store_true", help="no progress bars")
         s.add_argument("--raw-displacement", action="store_true",
