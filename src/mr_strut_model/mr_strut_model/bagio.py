@@ -1351,18 +1351,22 @@ class FrameSeries:
 
     def sample_index_gaps(self) -> dict[str, int | None]:
         """Check the running ``sample_index``: missing samples (forward jumps), the number of
-        jumps, and samples that repeat or go backwards."""
+        jumps, and samples that repeat or go backwards; ``not_counts``: values that are no sample
+        count at all (not finite, not whole, beyond 2^53: corrupt frames), left out of the rest."""
         if "sample_index" not in self.labels:
             raise BagError("frames carry no 'sample_index' channel")
-        idx = np.rint(self["sample_index"]).astype(np.int64)
+        raw = np.asarray(self["sample_index"], dtype=float)
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(raw) & (np.abs(raw) < 2.0**53) & (raw == np.rint(raw))
+        idx = raw[ok].astype(np.int64)
         if idx.size == 0:
             return {"first_index": None, "last_index": None, "missing_samples": 0, "gaps": 0,
-                    "repeated_or_backwards": 0}
+                    "repeated_or_backwards": 0, "not_counts": int(raw.size)}
         d = np.diff(idx)
         jumps = d[d > 1]
         return {"first_index": int(idx[0]), "last_index": int(idx[-1]),
                 "missing_samples": int((jumps - 1).sum()), "gaps": int(jumps.size),
-                "repeated_or_backwards": int((d <= 0).sum())}
+                "repeated_or_backwards": int((d <= 0).sum()), "not_counts": int(raw.size - idx.size)}
 
 
 @dataclass(frozen=True)
