@@ -9,7 +9,7 @@ export PATH := $(CURDIR)/$(VENV)/bin:$(PATH)
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 SOURCES := $(shell find src -name '*.py' -o -name '*.xml' -o -name '*.yaml' -o -name 'setup.cfg' | grep -v /build/)
 
-.PHONY: setup build run test test-full lint bench bags clean
+.PHONY: setup build run test test-full lint bench bags clean chromium
 
 $(VENV)/.installed: requirements.txt
 	@command -v $(PYTHON) >/dev/null || { echo "error: $(PYTHON) not found (Python 3.11 is required)"; exit 2; }
@@ -31,8 +31,12 @@ run: build
 
 # `make test` is what CI runs (under 8 minutes on 2 cores); tests marked `full` are the long
 # diagnosis sweeps over many campaigns and layouts, run by `make test-full`.
-test: build
+test: build chromium
 	$(PY) -m pytest -q -rR -p no:cacheprovider --durations=10 -m "not full" tests
+
+# headless Chromium (Debian's package) for the report's browser test, installed when missing
+chromium:
+	@bash .ci/ensure_chromium
 
 test-full: build
 	$(PY) -m pytest -q -rR -p no:cacheprovider --durations=20 tests

@@ -40,7 +40,7 @@ def full_report(campaign, tmp_path_factory):
 def _page_figure(path):
     """The figure spec a test page hands to Plotly.newPlot."""
     text = path.read_text()
-    m = re.search(r"const fig = (\{.*?\});\nPlotly\.newPlot", text, re.S)
+    m = re.search(r"^const fig = (\{.*\});$", text, re.M)
     assert m, f"{path.name}: no figure"
     return json.loads(m.group(1).replace("<\\/", "</"))
 

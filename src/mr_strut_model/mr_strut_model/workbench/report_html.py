@@ -33,6 +33,7 @@ from ..dataset import TestRun
 
 MAX_POINTS = 2000
 MEASURED_COLOUR = "#000000"
+MEASURED_WIDTH = 2.5  # px: the measured line beneath the models' 1.5 px lines stays visible where they agree
 # one colour per rung of the ladder (matplotlib's tab10, as the PNG figures)
 RUNG_COLOURS = ("#1f77b4", "#d62728", "#2ca02c", "#9467bd", "#ff7f0e")
 INPUT_COLOURS = ("#7f7f7f", "#bcbd22")
@@ -149,7 +150,7 @@ def test_page_figure(run: TestRun, measured: TestRun, rungs: Sequence[Rung], cha
         label, scale, rlabel, rscale = CHANNEL_UNITS[c]
         row = 2 + 2 * k
         y = np.asarray(measured.channel(c), float)
-        data.append(_trace(t, y / scale, "measured", MEASURED_COLOUR, row, 1.5, "measured", legend=k == 0,
+        data.append(_trace(t, y / scale, "measured", MEASURED_COLOUR, row, MEASURED_WIDTH, "measured", legend=k == 0,
                            max_points=max_points))
         for j, rung in enumerate(rungs):
             colour = RUNG_COLOURS[j % len(RUNG_COLOURS)]
@@ -180,14 +181,20 @@ def write_test_page(path: Path, fig: dict, title: str, nav: str, notes: Sequence
     page = f"""<!DOCTYPE html>
 <html><head><meta charset="utf-8"><title>{html.escape(title)}</title>
 <script src="../{PLOTLY_JS}"></script>
-<style>body{{font-family:sans-serif;margin:8px 16px}} .nav a{{margin-right:1em}} .note{{color:#555}}</style>
+<style>body{{font-family:sans-serif;margin:8px 16px;color:#333333}} .nav a{{margin-right:1em}}
+.note{{color:#555555}}</style>
 </head><body>
 <div class="nav">{nav}</div>
 <h2>{html.escape(title)}</h2>{note_html}
 <div id="compare"></div>
 <script>
 const fig = {spec};
-Plotly.newPlot("compare", fig.data, fig.layout, {{displaylogo: false, responsive: true}});
+if (typeof Plotly === "undefined") {{
+  console.error("{PLOTLY_JS} did not load: it belongs in the report directory beside index.html");
+}} else {{
+  Plotly.newPlot("compare", fig.data, fig.layout, {{displaylogo: false, responsive: true}})
+    .then(() => document.body.setAttribute("data-traces-drawn", String(fig.data.length)));
+}}
 </script>
 </body></html>
 """
