@@ -260,10 +260,32 @@ def test_a_failure_after_the_json_is_written_leaves_no_json(work, capsys, monkey
 
     monkeypatch.setattr(validate, "format_report", lambda out: 1 / 0)
     capsys.readouterr()
-    assert main(["validate", "run.csv", "--no-fit", "--quiet", "--json", "v.json"]) == 1
+    assert main(["validate", "run.csv", "--no-fit", "--quiet", "--json", "new/dir/v.json"]) == 1
     err = capsys.readouterr().err
     assert len(err.strip().splitlines()) == 1 and "internal error: ZeroDivisionError" in err and "Traceback" not in err
-    assert sorted(p.name for p in work.iterdir()) == ["bag", "run.csv"]
+    assert sorted(p.name for p in work.iterdir()) == ["bag", "run.csv"]  # not even the directories it made
+
+
+def test_demo_replaces_only_its_own_working_directory(work, capsys, monkeypatch):
+    """The default out/demo is the demo's own: replaced when it holds only an earlier demo's
+    output; another --out needs --force, on the same terms; anything else is refused."""
+    from mr_strut_model.workbench import demo
+
+    ran: list[str] = []
+    monkeypatch.setattr(demo, "main", lambda a: ran.append(a.out) or 0)
+    (work / "mine").mkdir()
+    (work / "mine" / "notes.txt").write_text("mine\n")
+    refused(capsys, ["demo", "--out", "mine"], "refusing to overwrite")
+    refused(capsys, ["demo", "--out", "mine", "--force"], "notes.txt, which demo did not write")
+    earlier = work / "out" / "demo"
+    (earlier / "campaign").mkdir(parents=True)
+    (earlier / "diagnose.json").write_text("{}\n")
+    ok(capsys, ["demo"])
+    refused(capsys, ["demo", "--out", "out/demo"], "refusing to overwrite")
+    ok(capsys, ["demo", "--out", "out/demo", "--force"])
+    (earlier / "notes.txt").write_text("mine\n")
+    refused(capsys, ["demo"], "notes.txt, which demo did not write")
+    assert ran == ["out/demo", "out/demo"] and (work / "mine" / "notes.txt").exists()
 
 
 # -- "Taken silently, or said wrongly" -----------------------------------------------------------

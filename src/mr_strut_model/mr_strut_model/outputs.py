@@ -483,11 +483,21 @@ def _anything(path: Path) -> str | None:
     return None
 
 
-def _mkparents(p: Plan) -> None:
+def _mkparents(p: Plan) -> list[Path]:
+    """Create the output's missing parent directories; returns them, deepest first (a failed
+    command removes them again: it leaves nothing, not even an empty directory)."""
+    missing = [d for d in [p.path.parent, *p.path.parent.parents] if not d.exists()]
     try:
         p.path.parent.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise OutputError(f"{p.named}: cannot create its directory: {_fault(exc)}") from None
+    return missing
+
+
+def _remove_empty(dirs: list[Path]) -> None:
+    for d in dirs:  # deepest first
+        with suppress(OSError):
+            d.rmdir()
 
 
 # -- files --------------------------------------------------------------------------------------
@@ -496,6 +506,7 @@ class _StagedFile:
     plan: Plan
     tmp: Path
     done: bool = False
+    parents: list[Path] = field(default_factory=list)  # created for it
 
     def commit(self) -> None:
         p = self.plan
@@ -520,6 +531,7 @@ class _StagedFile:
         if not self.done:
             with suppress(OSError):
                 self.tmp.unlink()
+            _remove_empty(self.parents)
             self.done = True
 
 
@@ -531,12 +543,13 @@ def write_text(path: str | os.PathLike[str], text: str, *, owner: Owner | None =
     caller, not a command), an existing file is replaced.  Returns the path."""
     p = _plan_for(path, "file", owner, command, replace)
     check(p)
-    _mkparents(p)
+    parents = _mkparents(p)
     try:
         fd, tmp_name = tempfile.mkstemp(prefix=f".{p.path.name}.tmp-", dir=p.path.parent)
     except OSError as exc:
+        _remove_empty(parents)
         raise OutputError(f"{p.named}: cannot write in {p.path.parent}: {_fault(exc)}") from None
-    staged = _StagedFile(p, Path(tmp_name))
+    staged = _StagedFile(p, Path(tmp_name), parents=parents)
     with _lock:
         _pending.append(staged)
     try:
@@ -567,7 +580,7 @@ class StagedDirectory:
     def __init__(self, plan_: Plan, marker: str | None, create: bool) -> None:
         self.plan = plan_
         self.marker = marker
-        _mkparents(plan_)
+        self.parents = _mkparents(plan_)
         try:
             self.holder = Path(tempfile.mkdtemp(prefix=f".{plan_.path.name}.tmp-", dir=plan_.path.parent))
             os.chmod(self.holder, dir_mode())
@@ -576,6 +589,7 @@ class StagedDirectory:
                 self.path.mkdir(mode=dir_mode())
                 os.chmod(self.path, dir_mode())
         except OSError as exc:
+            _remove_empty(self.parents)
             raise OutputError(f"{plan_.named}: cannot create: {_fault(exc)}") from None
         self.done = False
         with _lock:
@@ -624,6 +638,8 @@ class StagedDirectory:
 
     def discard(self) -> None:
         shutil.rmtree(self.holder, ignore_errors=True)
+        if not self.done:
+            _remove_empty(self.parents)
         self.done = True
         with _lock, suppress(ValueError):
             _pending.remove(self)
