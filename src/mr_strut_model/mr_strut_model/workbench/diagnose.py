@@ -363,10 +363,18 @@ class Diagnoser:
     def __init__(self, runs: Sequence[TestRun], start: ParameterSet, progress: Callable[[str], None] | None = None,
                  alpha: float = ALPHA, max_effects: int = 3, max_refits: int = 9, refit_nfev: int = 16,
                  base_nfev: int = 40, polish_nfev: int = 24, workers: int | None = None,
-                 effects: Sequence[str] | None = None, heldout: bool = True):
+                 effects: Sequence[str] | None = None, heldout: bool = True, staged_start: bool = True):
         self.camp = S.Campaign.build(runs)
         if not self.camp.channels:
             raise ValueError("no measured channel common to all runs")
+        if staged_start:
+            # the baseline fit starts from the paper's staged estimates of this campaign (each
+            # parameter from the tests that carry it, the holds' gas exponent tested), not from a
+            # parameter file that may be far from this strut; the fit's optimum is the same, its
+            # basin is not
+            from .identify import identify
+
+            start = identify(runs, start, progress=False, refine_fit=False).params
         self.start = start
         self.progress = progress or (lambda s: None)
         self.effects = [e for e in (effects or list(all_effects())) if e not in start.effects]

@@ -34,7 +34,7 @@ from ..dataset import CHANNELS, TestRun
 from ..effects import all_effects, get_effect
 from ..params import ParameterSet, all_declarations
 from ..strut import StrutModel, half_pole_step_s
-from .identify import model_inputs
+from .identify import model_inputs, run_params
 
 BASE_FREE = ("mu_pa_s", "tau_y_1a_pa", "i_sat_a", "beta_pa", "va0_m3", "m_poly", "tau_m_s")
 EVAL_RATE_HZ = 1000.0
@@ -80,9 +80,21 @@ def stable_step_s(ps: ParameterSet) -> float:
 
 
 def simulate(ps: ParameterSet, runs: Sequence[TestRun], max_step_s: float | None = None) -> dict:
-    """Predictions for every run (full input rate), {run name: Prediction}."""
-    model = StrutModel(ps, max_step_s=max_step_s or stable_step_s(ps))
-    return {r.name: model.simulate(r.time_s, r.displacement_m, r.velocity_m_s, r.current_a) for r in runs}
+    """Predictions for every run (full input rate), {run name: Prediction}.
+
+    Each run with the parameters it is simulated with everywhere (``identify.run_params``: the
+    stationary tests with the holds' gas exponent, m = 1 when they are isothermal), so the
+    diagnosis and the fit see one prediction of a run."""
+    step = max_step_s or stable_step_s(ps)
+    models: dict[float, StrutModel] = {}
+    out = {}
+    for r in runs:
+        p = run_params(ps, r)
+        key = float(p.values.get("m_poly", 0.0))
+        if key not in models:
+            models[key] = StrutModel(p, max_step_s=step)
+        out[r.name] = models[key].simulate(r.time_s, r.displacement_m, r.velocity_m_s, r.current_a)
+    return out
 
 
 def noise_sigma(y: np.ndarray) -> float:

@@ -1,0 +1,174 @@
+"""Campaigns laid out the way another lab might lay them out (mr_strut_model.layouts): the
+workbench must recognise the paper's tests by their physics, fit the baseline to the noise and
+give an honest verdict, whatever the hold lengths, step sizes, ramps, order, rate and file split.
+
+``make test`` runs the recognition on five layouts and one fit; the diagnosis sweeps over several
+layouts, with nothing hidden and with hidden effects, are ``full`` (``make test-full``)."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mr_strut_model.layouts import QUICK, Ranges, draw_layout, recognition, write_campaign
+from mr_strut_model.workbench.loading import load_campaign
+
+ROOT = Path(__file__).resolve().parents[1]
+EXE = Path(sys.executable).parent / "mr-strut"
+# quick layouts covering one test a file (1, 12: holds of 0.26 s), tests split over files (2) and
+# several tests a file (5, 15: holds of 0.21 s)
+QUICK_SEEDS = (1, 2, 5, 12, 15)
+IDENTIFIABLE = ("mu_pa_s", "tau_y_1a_pa", "i_sat_a", "beta_pa", "va0_m3", "m_poly", "tau_m_s")
+
+
+def _campaign(tmp_path: Path, seed: int, hidden: tuple[str, ...] = (), over: dict | None = None,
+              ranges: Ranges = QUICK) -> tuple[Path, dict]:
+    out = tmp_path / f"layout_{seed}_{'_'.join(hidden) or 'null'}"
+    info = write_campaign(out, seed, hidden, over, ranges)
+    return out, info
+
+
+def _assert_recognised(d: Path, info: dict) -> list:
+    runs = load_campaign([d / "csv"])
+    rec = recognition(runs, info)
+    wrong = [(r["test"], r["kind"], r["got"]) for r in rec if r["family"] != r["got_family"]]
+    assert not wrong, f"{d}: {len(wrong)} of {len(rec)} tests misrecognised: {wrong}"
+    return runs
+
+
+@pytest.mark.parametrize("seed", QUICK_SEEDS)
+def test_every_test_is_recognised_whatever_the_layout(tmp_path, seed):
+    d, info = _campaign(tmp_path, seed)
+    runs = _assert_recognised(d, info)
+    lay = info["layout"]
+    stationary = [r for r in runs if r.kind == "stationary"]
+    # the staircase is one stationary test whose holds are all seen, not one run per step
+    assert len(stationary) == 1, [r.name for r in stationary]
+    holds = [t for t in info["tests"] if t["kind"] == "stationary"][0]["meta"]["holds"]
+    assert stationary[0].meta["holds"] == holds
+    assert "staircase" in stationary[0].meta["why"]
+    if lay["grouping"] == "split":  # a test cut over files comes back as one recording
+        assert any("joined_from" in r.meta for r in runs)
+    if lay["grouping"] == "joined":  # several tests a file are cut at their settled rests
+        assert sum(1 for r in runs if "parent" in r.meta) > len(info["tests"]) // 2
+
+
+def test_split_files_join_in_time_order_whatever_their_names(tmp_path):
+    d, info = _campaign(tmp_path, 2)
+    runs = load_campaign([d / "csv"])
+    joined = [r for r in runs if "joined_from" in r.meta]
+    assert joined
+    for r in joined:
+        assert np.all(np.diff(r.time_s) > 0)
+        dt = np.diff(r.time_s)
+        assert dt.max() < 1.5 * np.median(dt)  # no gap where the files meet
+    # the same campaign's files given one by one, in reverse order, join the same way
+    files = sorted((d / "csv").glob("*.csv"), reverse=True)
+    again = load_campaign([str(f) for f in files])
+    assert sorted(r.n for r in again if "joined_from" in r.meta) == sorted(r.n for r in joined)
+
+
+def test_held_pressure_is_no_cut_point(tmp_path):
+    """A rest where a locked plug traps a pressure difference is not where the model can restart."""
+    from mr_strut_model.dataset import TestRun
+    from mr_strut_model.workbench.segment import segment_run
+
+    t = np.arange(0, 3.0, 1e-3)
+    x = np.interp(t, [0, 0.5, 0.9, 1.6, 2.0, 3.0], [0, 0, 0.02, 0.02, 0.04, 0.04])
+    v = np.gradient(x, t)
+    pg = 7.5e5 + 2e7 * x
+    locked = TestRun("locked", t, x, v, np.ones_like(t), pg + 4e5, pg)
+    assert len(segment_run(locked)) == 1
+    open_ = TestRun("open", t, x, v, np.zeros_like(t), pg.copy(), pg.copy())
+    assert len(segment_run(open_)) == 2
+
+
+def _validate(d: Path, tmp_path: Path) -> dict:
+    out = tmp_path / f"{d.name}_validate.json"
+    p = subprocess.run([str(EXE), "validate", str(d / "csv"), "--json", str(out), "--quiet"],
+                       capture_output=True, text=True, timeout=900)
+    assert p.returncode == 0, p.stderr
+    return json.loads(out.read_text())
+
+
+def test_the_baseline_fits_an_unseen_layout_to_the_noise(tmp_path):
+    d, info = _campaign(tmp_path, 2)  # 0.23 s holds, 4.3 mm steps, files split mid-test, no velocity column
+    res = _validate(d, tmp_path)
+    truth = info["truth"]["values"]
+    for name in IDENTIFIABLE:
+        got = res["parameters"][name]
+        assert got == pytest.approx(truth[name], rel=0.03), (name, got, truth[name])
+    # each channel within 1.5 noise deviations over the campaign (the residual power pooled over
+    # the tests' durations), no test far off, and the stationary holds at the noise
+    for ch in ("p_fluid", "p_gas"):
+        w = np.array([t["duration_s"] for t in res["tests"]])
+        r2 = np.array([t["noise_referenced"]["rms_over_noise"][ch] ** 2 for t in res["tests"]])
+        assert math.sqrt(float(w @ r2 / w.sum())) < 1.5, ch
+        for t in res["tests"]:
+            ratio = t["noise_referenced"]["rms_over_noise"][ch]
+            assert ratio < (1.5 if t["kind"] == "stationary" else 2.5), (t["name"], t["kind"], ch, ratio)
+    kinds = {t["kind"] for t in res["tests"]}
+    assert {"stationary", "sinusoid", "half_sine", "current_step"} <= kinds
+    assert all(t["recognised"].get("why") for t in res["tests"])
+    assert not any("cannot be identified" in n for n in res["notes"]), res["notes"]
+
+
+def _diagnose(d: Path, tmp_path: Path, *extra: str) -> tuple[dict, str]:
+    out = tmp_path / f"{d.name}_diag{len(extra)}.json"
+    p = subprocess.run([str(EXE), "diagnose", str(d / "csv"), "--json", str(out), "--quiet", *extra],
+                       capture_output=True, text=True, timeout=1800)
+    assert p.returncode == 0, p.stderr
+    return json.loads(out.read_text()), p.stdout
+
+
+@pytest.mark.full
+@pytest.mark.parametrize("seed", (1, 2, 5, 12, 15))
+def test_null_layouts_name_nothing_and_leave_nothing(tmp_path, seed):
+    d, _ = _campaign(tmp_path, seed)
+    res, text = _diagnose(d, tmp_path)
+    assert res["verdict"]["missing"] == [], text
+    assert res["verdict"]["unexplained"] == [], text
+    assert "missing: none" in text
+
+
+@pytest.mark.full
+@pytest.mark.parametrize("seed", (2, 5, 12))
+@pytest.mark.parametrize("hidden, over, channel", [("minor_loss", {"k_minor": 1.8}, "p_fluid"),
+                                                    ("gas_heat_transfer", {"tau_th_s": 2.0}, "p_gas")])
+def test_hidden_effects_are_named_first_on_unseen_layouts(tmp_path, seed, hidden, over, channel):
+    d, _ = _campaign(tmp_path, seed, (hidden,), over)
+    res, text = _diagnose(d, tmp_path)
+    assert res["verdict"]["missing"][:1] == [hidden], text
+    base, final = res["ladder"][0]["nrmse"][channel], res["ladder"][-1]["nrmse"][channel]
+    assert final <= 0.5 * base, (base, final)
+
+
+@pytest.mark.full
+def test_an_effect_left_out_of_the_candidates_leaves_the_misfit_named(tmp_path):
+    d, _ = _campaign(tmp_path, 5, ("minor_loss",), {"k_minor": 2.5})
+    cands = "sensor_offset,bypass_leakage,cavitation"
+    res, text = _diagnose(d, tmp_path, "--candidates", cands)
+    assert res["candidates_considered"] == cands.split(",")
+    left = {u["channel"]: u for u in res["verdict"]["unexplained"]}
+    assert "p_fluid" in left, text
+    u = left["p_fluid"]
+    assert u["nrmse"] > u["nrmse_floor"] * 1.5 and math.isfinite(u["share_left"])
+    assert any(w["group"] == "kind" for w in u["where"])
+    assert "missing: none" not in text
+    assert "unexplained:" in text
+
+
+def test_layout_generator_draws_what_it_promises():
+    lays = [draw_layout(s, Ranges()) for s in range(40)]
+    r = Ranges()
+    assert {lay.grouping for lay in lays} == {"single", "joined", "split"}
+    assert all(r.hold_s[0] <= lay.hold_s <= r.hold_s[1] for lay in lays)
+    assert all(lay.rate_hz in r.rates_hz for lay in lays)
+    assert min(lay.hold_s for lay in lays) < 0.3 and max(lay.hold_s for lay in lays) > 2.0
+    assert draw_layout(7) == draw_layout(7)
