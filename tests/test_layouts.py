@@ -172,3 +172,16 @@ def test_layout_generator_draws_what_it_promises():
     assert all(lay.rate_hz in r.rates_hz for lay in lays)
     assert min(lay.hold_s for lay in lays) < 0.3 and max(lay.hold_s for lay in lays) > 2.0
     assert draw_layout(7) == draw_layout(7)
+
+
+def test_inspect_says_what_it_recognised_and_why(tmp_path):
+    from mr_strut_model.inspect_data import format_inspection, inspect_path
+
+    d, info = _campaign(tmp_path, 5)  # several tests a file
+    files = sorted((d / "csv").glob("*.csv"))
+    found = [inspect_path(f) for f in files]
+    assert sum(len(f["tests"]) for f in found) >= len(info["tests"])
+    assert all(t["why"] for f in found for t in f["tests"])
+    text = format_inspection(found[0])
+    assert "tests recognised:" in text
+    assert any(t["kind"] in text for t in found[0]["tests"])

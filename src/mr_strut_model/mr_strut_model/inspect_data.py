@@ -100,6 +100,7 @@ def inspect_csv(path: str | os.PathLike[str]) -> dict[str, Any]:
     """Rows, columns, duration, rate and time gaps of a measured-run CSV."""
     p = Path(path)
     cols = read_columns(p, MEASURED_REQUIRED, OPTIONAL)
+    check = _workbench_check(p)
     header = [h for h in read_header(p) if h]  # (a trailing delimiter gives an unnamed column)
     t = cols["time_s"]
     dt = np.diff(t)
@@ -120,7 +121,8 @@ def inspect_csv(path: str | os.PathLike[str]) -> dict[str, Any]:
         "missing_samples": missing,
         "largest_gap_s": float(dt[gaps].max()) if gaps.size else None,
         "first_gap_at_s": float(t[gaps[0]]) if gaps.size else None,
-        "workbench_run": _workbench_check(p) or "usable",
+        "workbench_run": check[0] or "usable",
+        "tests": check[1],
     }
 
 
@@ -176,8 +178,9 @@ def inspect_bag(path: str | os.PathLike[str]) -> dict[str, Any]:
                 frames.append(rep)
         topics = []
         run_from = _workbench_run(bag.topics, str(bag.path))
+        tests: list[dict[str, Any]] = []
         if run_from.startswith("from "):
-            refused = _workbench_check(Path(path))
+            refused, tests = _workbench_check(Path(path))
             run_from += f"; {refused}" if refused else ""
         for t in bag.topics.values():
             span = (last[t.name] - first[t.name]) if t.name in first else 0
@@ -195,20 +198,30 @@ def inspect_bag(path: str | os.PathLike[str]) -> dict[str, Any]:
             "ros_distro": bag.ros_distro, "message_count": bag.message_count,
             "start_time_ns": bag.start_time_ns, "end_time_ns": bag.end_time_ns,
             "duration_s": bag.duration_s, "custom_data": dict(bag.custom_data), "topics": topics,
-            "frames": frames, "workbench_run": run_from, "notes": list(bag.notes),
+            "frames": frames, "workbench_run": run_from, "tests": tests, "notes": list(bag.notes),
         }
 
 
-def _workbench_check(path: Path) -> str:
-    """What ``validate`` / ``diagnose`` would make of this file's run: "" if they take it, else
-    "refused: <why>" (the loader's own one-line reason, without the path)."""
+def _workbench_check(path: Path) -> tuple[str, list[dict[str, Any]]]:
+    """What ``validate`` / ``diagnose`` would make of this file's run: ("", the tests they would
+    recognise in it) if they take it, else ("refused: <why>", []) (the loader's own one-line
+    reason, without the path).  Each test: name, kind, start_s, duration_s and why (what the
+    segmentation saw, or that the bag's metadata said so)."""
     from .workbench.loading import WorkbenchError, load_source  # (loading imports much of the package)
+    from .workbench.segment import segment_run
 
     try:
-        load_source(path, denoise_displacement=False)
+        runs = load_source(path, denoise_displacement=False)
     except (WorkbenchError, DataError) as exc:  # BagError is a DataError
-        return "refused: " + str(exc).removeprefix(f"{path}: ")
-    return ""
+        return "refused: " + str(exc).removeprefix(f"{path}: "), []
+    tests = []
+    for run in runs:
+        declared = run.kind is not None or isinstance(run.meta.get("test_kind"), str)
+        for piece in segment_run(run):
+            tests.append({"name": piece.name, "kind": piece.kind, "start_s": float(piece.time_s[0]),
+                          "duration_s": piece.duration_s,
+                          "why": "the recording's metadata says so" if declared else str(piece.meta.get("why", ""))})
+    return "", tests
 
 
 def _workbench_run(topics: dict[str, Any], where: str) -> str:
@@ -242,6 +255,15 @@ def _indent(text: str, prefix: str = "  ") -> str:
     return "\n".join(prefix + line if line else line for line in text.splitlines())
 
 
+def _tests_lines(info: dict[str, Any]) -> list[str]:
+    tests = info.get("tests") or []
+    if not tests:
+        return []
+    out = [f"  tests recognised: {len(tests)}"]
+    out += [f"    {t['kind']:<14} at {t['start_s']:.6g} s for {t['duration_s']:.3g} s: {t['why']}" for t in tests]
+    return out
+
+
 def format_inspection(info: dict[str, Any]) -> str:
     """Human-readable text of an :func:`inspect_path` result."""
     kind = info.get("kind")
@@ -266,6 +288,7 @@ def format_inspection(info: dict[str, Any]) -> str:
             lines.append("  gaps in time: none")
         if info.get("workbench_run"):
             lines.append(f"  workbench run: {info['workbench_run']}")
+        lines += _tests_lines(info)
         return "\n".join(lines)
     if kind != "bag":
         return str(info)
@@ -304,6 +327,7 @@ def format_inspection(info: dict[str, Any]) -> str:
             lines.append("    no sample_index channel: gaps cannot be checked")
     if info.get("workbench_run"):
         lines.append(f"  workbench run: {info['workbench_run']}")
+    lines += _tests_lines(info)
     if info["custom_data"]:
         lines.append("  custom_data:")
         for key, value in sorted(info["custom_data"].items()):
