@@ -190,6 +190,11 @@ def test_a_replayed_bag_with_commands_leaves_the_coil_at_zero(tmp_path):
         assert during.sum() > 4000, "the twin kept publishing during the replay"
         assert np.all(s["current_cmd_a"][during] == 0.0), "a replayed command reached the coil"
         assert len(seen) == n and set(seen) == {0.8}, "the bag's commands went out on the replay topic"
+        # the replay node is /strut/mr_strut_replay and says on /diagnostics where the commands went
+        c.wait(lambda: any(d["_name"] == "/strut/mr_strut_replay: replay" and d["state"] == "done"
+                           for d in list(c.diag)), 5, "the replay node's diagnostics")
+        d = [d for d in list(c.diag) if d["_name"] == "/strut/mr_strut_replay: replay"][-1]
+        assert d["commands_to"] == "/strut/replay/current/command" and int(d["messages_played"]) == 2 * n, d
         # asked for explicitly, the recorded commands do reach the coil
         t_real = time.time()
         rep = replay("real", "-p", "publish_real_commands:=true", "-p", "topics:=/strut/current/command",

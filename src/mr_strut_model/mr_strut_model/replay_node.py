@@ -154,6 +154,8 @@ class ReplayNode(Node):
                 break
         time.sleep(0.2)  # let reliable deliveries finish before the process exits
         self.state = "done"
+        self._diagnostics()  # the last status: a bag shorter than a second gets one too
+        time.sleep(0.05)
         self.done = True
 
     def close(self) -> None:
