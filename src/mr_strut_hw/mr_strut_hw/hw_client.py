@@ -56,9 +56,10 @@ class HwClient:
         from diagnostic_msgs.msg import DiagnosticArray
         from lifecycle_msgs.srv import ChangeState, GetState
         from rclpy.context import Context
-        from rclpy.qos import QoSProfile, ReliabilityPolicy
         from std_msgs.msg import Float64, Float64MultiArray
         from std_srvs.srv import Trigger
+
+        from mr_strut_model.node_common import COMMAND_QOS, FRAMES_DEEP_QOS, SENSOR_QOS
 
         self.rclpy = rclpy
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
@@ -71,11 +72,10 @@ class HwClient:
         self.diag: list[dict[str, Any]] = []
         if frames:
             self.node.create_subscription(Float64MultiArray, "/strut/daq/frames", self._on_frame,
-                                          QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE))
+                                          FRAMES_DEEP_QOS)
         self.node.create_subscription(DiagnosticArray, "/diagnostics", self._on_diag, 50)
         self.rows: dict[str, list[tuple[float, ...]]] = {"joint_states": [], "pressure/fluid": [], "pressure/gas": []}
         if states:
-            from rclpy.qos import qos_profile_sensor_data
             from sensor_msgs.msg import FluidPressure, JointState
 
             def stamp(m: Any) -> float:
@@ -84,14 +84,13 @@ class HwClient:
             def on_state(m: Any) -> None:
                 with self.lock:
                     self.rows["joint_states"].append((stamp(m), m.position[0], m.velocity[0], m.effort[0]))
-            self.node.create_subscription(JointState, "/strut/joint_states", on_state, qos_profile_sensor_data)
+            self.node.create_subscription(JointState, "/strut/joint_states", on_state, SENSOR_QOS)
             for topic in ("pressure/fluid", "pressure/gas"):
                 def on_pressure(m: Any, topic: str = topic) -> None:
                     with self.lock:
                         self.rows[topic].append((stamp(m), m.fluid_pressure, m.variance))
-                self.node.create_subscription(FluidPressure, "/strut/" + topic, on_pressure, qos_profile_sensor_data)
-        self.cmd_pub = self.node.create_publisher(Float64, "/strut/current/command",
-                                                  QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE))
+                self.node.create_subscription(FluidPressure, "/strut/" + topic, on_pressure, SENSOR_QOS)
+        self.cmd_pub = self.node.create_publisher(Float64, "/strut/current/command", COMMAND_QOS)
         self.change = self.node.create_client(ChangeState, "/strut/mr_strut_hw/change_state")
         self.get = self.node.create_client(GetState, "/strut/mr_strut_hw/get_state")
         self.reset = self.node.create_client(Trigger, "/strut/mr_strut_hw/reset_fault")
