@@ -208,6 +208,7 @@ def test_simulate_on_a_directory_named_csv_and_a_symlink_loop(work, capsys):
     refused(capsys, ["simulate", "x.csv", "--out", "o.csv"], "x.csv: is a directory, not a CSV file")
     refused(capsys, ["simulate", "loop1", "--out", "o.csv"], "loop1: Too many levels of symbolic links")
     refused(capsys, ["validate", "loop1", "--quiet"], "loop1: Too many levels of symbolic links")
+    refused(capsys, ["inspect", "loop1"], "loop1: Too many levels of symbolic links")
     refused(capsys, ["simulate", "run.csv", "--out", "loop1"], "loop1")
     assert not (work / "o.csv").exists()
 

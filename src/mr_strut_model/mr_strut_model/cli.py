@@ -149,6 +149,8 @@ def cmd_inspect(a: argparse.Namespace) -> int:
     from .inspect_data import format_inspection, inspect_path
 
     for p in a.paths:
+        if not os.path.exists(p):
+            os.stat(p)  # a symlink loop or no permission: the OSError says which (a missing path too)
         print(format_inspection(inspect_path(p)))
     return 0
 
