@@ -19,10 +19,14 @@ import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from hypothesis.configuration import set_hypothesis_home_dir
 
 from mr_strut_model.cli import main
 from mr_strut_model.io_csv import read_columns, read_run, write_columns
 from mr_strut_model.workbench.loading import load_source
+
+# Hypothesis keeps a cache beside the working directory: not in the checkout
+set_hypothesis_home_dir(Path(tempfile.gettempdir()) / "mr_strut_hypothesis")
 
 ROOT = Path(__file__).resolve().parents[1]
 REF_BAG = ROOT / "bags" / "quasi_steady_v0.1_i1"
