@@ -117,6 +117,25 @@ def test_the_baseline_fits_an_unseen_layout_to_the_noise(tmp_path):
     assert {"stationary", "sinusoid", "half_sine", "current_step"} <= kinds
     assert all(t["recognised"].get("why") for t in res["tests"])
     assert not any("cannot be identified" in n for n in res["notes"]), res["notes"]
+    cons = res["stages"]["consistency"]
+    assert {c["parameter"] for c in cons} >= {"mu_pa_s", "beta_pa", "va0_m3", "m_poly"}
+    assert not any(c["disagree"] for c in cons), cons
+
+
+def test_a_stage_the_joint_fit_cannot_serve_is_reported():
+    from mr_strut_model.params import load_parameter_set
+    from mr_strut_model.workbench.identify import IdentResult, stage_consistency
+
+    ps = load_parameter_set("identified")
+    stages = {"quasi_steady": {"identified": ["mu_pa_s"], "mu_pa_s": 0.150, "stderr": {"mu_pa_s": 0.001}},
+              "step_velocity": {"identified": ["beta_pa"], "beta_pa": 3.0e8,
+                                "per_run": [{"beta_pa": 2.99e8}, {"beta_pa": 3.01e8}]}}
+    ps.set("mu_pa_s", 0.140)
+    ps.set("beta_pa", 3.0e8)
+    res = IdentResult(ps, {"mu_pa_s": 0.001, "beta_pa": 1e6}, {}, [], 0.0)
+    by = {c["parameter"]: c for c in stage_consistency(stages, res)}
+    assert by["mu_pa_s"]["disagree"] and by["mu_pa_s"]["z"] > 3
+    assert not by["beta_pa"]["disagree"]
 
 
 def _diagnose(d: Path, tmp_path: Path, *extra: str) -> tuple[dict, str]:

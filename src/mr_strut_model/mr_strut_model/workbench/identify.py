@@ -1085,10 +1085,69 @@ def identify(runs: Sequence[TestRun], start: ParameterSet, progress: bool = True
         if math.isfinite(se):
             res.intervals[n] = (float(res.params[n] - 1.96 * se), float(res.params[n] + 1.96 * se))
     res.stages = {**stages, **res.stages}
+    res.stages["consistency"] = stage_consistency(stages, res)
+    for c in res.stages["consistency"]:
+        if c["disagree"]:
+            notes.append(f"{c['parameter']}: the {c['stage']} stage gives {c['stage_value']:.5g} +- "
+                         f"{c['stage_stderr']:.2g}, the joint fit {c['joint_value']:.5g} +- "
+                         f"{c['joint_stderr']:.2g} ({c['z']:.1f} standard errors apart): the model cannot serve "
+                         "both that stage's tests and the rest of the campaign (an effect it lacks, or a test misread)")
     res.timing = {**timing, **res.timing}
     res.elapsed_s = time.perf_counter() - t_start
     res.params.name = f"{start.name}+identified"
     return res
+
+
+CONSISTENCY_Z = 3.0
+CONSISTENCY_REL = 0.003
+
+
+def _stage_stderrs(stages: Mapping[str, Any]) -> list[tuple[str, str, float, float]]:
+    """(stage, parameter, estimate, standard error) of the staged estimates that carry one: the
+    quasi-steady least squares' own errors; beta and m from the spread of their per-test
+    estimates (standard error of the mean, two tests or more); va0 from the hold regression."""
+    out: list[tuple[str, str, float, float]] = []
+    qs = stages.get("quasi_steady", {})
+    for n in qs.get("identified", []):
+        se = qs.get("stderr", {}).get(n)
+        if se is not None and n in qs:
+            out.append(("quasi_steady", n, float(qs[n]), float(se)))
+    for stage, key, per in (("step_velocity", "beta_pa", "per_run"), ("sinusoid", "m_poly", "per_run")):
+        st = stages.get(stage, {})
+        vals = [float(e[key]) for e in st.get(per, []) if key in e]
+        if key in st.get("identified", []) and len(vals) >= 2:
+            out.append((stage, key, float(st[key]), float(np.std(vals, ddof=1) / math.sqrt(len(vals)))))
+    st = stages.get("stationary", {})
+    pts = st.get("points", [])
+    if "va0_m3" in st.get("identified", []) and st.get("isothermal", True) and len(pts) >= 3:
+        a = np.array([p["a"] for p in pts])
+        b = np.array([p["b"] for p in pts])
+        va0 = float(st["va0_m3"])
+        s2 = float(np.sum((b - va0 * a) ** 2)) / (len(pts) - 1)
+        out.append(("stationary", "va0_m3", va0, math.sqrt(s2 / float(a @ a))))
+    return out
+
+
+def stage_consistency(stages: Mapping[str, Any], res: IdentResult) -> list[dict[str, Any]]:
+    """Each staged estimate against the joint fit's: z = |stage - joint| / sqrt(se_stage^2 +
+    se_joint^2), ``disagree`` above CONSISTENCY_Z.  A stage reads its parameter from the tests that
+    carry it; the joint fit balances every test, so a gap beyond both uncertainties says the model
+    cannot serve that test and the others at once."""
+    out = []
+    for stage, name, val, se in _stage_stderrs(stages):
+        if name not in res.params.values or name not in res.stderr:
+            continue
+        joint, se_j = float(res.params[name]), float(res.stderr[name])
+        # besides both standard errors, the accuracy of the prediction itself (integration step,
+        # input reconstruction from a noisy LVDT): on campaigns with nothing hidden the fits land
+        # within 0.3 % of the truth, so a gap under ~1 % is no evidence of a misfit
+        den = math.hypot(se, se_j if math.isfinite(se_j) else 0.0, CONSISTENCY_REL * abs(joint))
+        if not (den > 0 and math.isfinite(den)):
+            continue
+        z = abs(val - joint) / den
+        out.append({"stage": stage, "parameter": name, "stage_value": val, "stage_stderr": se,
+                    "joint_value": joint, "joint_stderr": se_j, "z": z, "disagree": bool(z > CONSISTENCY_Z)})
+    return out
 
 
 def effect_fit_parameters(effects: Iterable[str]) -> list[str]:
