@@ -241,6 +241,10 @@ def main(args: argparse.Namespace) -> int:
     found = res["verdict"]["missing"]
     print(f"hidden: {', '.join(hidden)}; diagnosis names: {', '.join(found) or 'none'}"
           + ("  [match]" if found[:len(hidden)] and set(found[:len(hidden)]) == set(hidden) else "  [MISMATCH]"))
+    from .remainder import describe
+
+    left = res["verdict"].get("unexplained") or []
+    print("\n".join(describe(left, found)) if left else "the final model reaches the noise floor on every channel")
     if report_path is not None:
         print(f"report: {out / 'report' / 'index.html'}")
     print(f"total {time.perf_counter() - t_start:.1f} s")
