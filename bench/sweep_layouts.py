@@ -65,7 +65,8 @@ def main() -> int:
             lad = res["ladder"]
             floor = next((u["nrmse_floor"] for u in v["unexplained"] if u["channel"] == ch), None)
             print(f"seed {seed:3d} {lay['grouping']:6s} {lay['rate_hz']:6.0f} Hz holds {lay['hold_s']:4.2f} s "
-                  f"steps {lay['step_m'] * 1e3:4.1f} mm | hidden {case:18s} named {','.join(v['missing']) or 'none':24s}"
+                  f"steps {lay['step_m'] * 1e3:4.1f} mm | hidden {case:18s} "
+                  f"named {','.join(v['missing']) or 'none':24s}"
                   f" unexplained {','.join(u['channel'] for u in v['unexplained']) or 'none':14s} "
                   f"{ch} {lad[0]['nrmse'][ch]:.4f} -> {lad[-1]['nrmse'][ch]:.4f}"
                   + (f" (floor {floor:.4f})" if floor else "") + f"  {'ok' if ok else 'WRONG'}  {dt:.0f} s",
