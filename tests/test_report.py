@@ -19,9 +19,16 @@ EXPECTED = {"fig08_quasi_steady.png", "fig10_step_velocity.png", "fig11_gas.png"
 CHANNELS = ("p_fluid", "p_gas", "force")
 
 
+# one test of every kind the paper's figures need (the compact campaign has 20)
+SUBSET = ("stationary", "quasi_steady_v0.03_i2", "quasi_steady_v0.1_i0", "quasi_steady_v0.4_i1",
+          "step_velocity_v0.1_i0.5", "sinusoid_a25mm_f0.5_i0.5", "half_sine_a25mm_f3_i1", "current_step_v0.1_i0.5_to2")
+
+
 def _runs():
     truth = demo.truth_parameters(["minor_loss"])
-    return truth, demo.synthesize(truth, demo.compact_campaign(), seed=5)
+    planned = [r for r in demo.compact_campaign() if r.name in SUBSET]
+    assert len(planned) == len(SUBSET)
+    return truth, demo.synthesize(truth, planned, seed=5)
 
 
 @pytest.fixture(scope="module")
@@ -31,6 +38,7 @@ def campaign():
 
 @pytest.fixture(scope="module")
 def full_report(campaign, tmp_path_factory):
+    """The report of the subset with the baseline and the truth (minor loss) as the ladder."""
     truth, runs = campaign
     out = tmp_path_factory.mktemp("full") / "rep"
     report.write_report(runs, out, models=[("baseline", load_parameter_set("identified")), ("+ minor_loss", truth)])
@@ -144,15 +152,12 @@ def test_thinning_keeps_extrema_and_size():
     assert np.array_equal(H.thin_indices(np.arange(10.0), 2000), np.arange(10))
 
 
-def test_report_ladder_numbers_match_the_models(campaign, tmp_path):
-    truth, runs = campaign
-    out = tmp_path / "rep"
-    sel = runs[:6] + [r for r in runs if r.kind == "half_sine"]
-    report.write_report(sel, out, models=[("baseline", load_parameter_set("identified")), ("truth", truth)])
+def test_report_ladder_numbers_match_the_models(full_report):
+    runs, out = full_report
     lad = json.loads((out / "ladder.json").read_text())
     assert lad["source"] == "computed"
-    vals = lad["ladder"][1]["nrmse"]
-    assert max(vals.values()) < 0.02  # the true model leaves only noise
+    assert max(lad["ladder"][1]["nrmse"].values()) < 0.02  # the true model leaves only noise
+    assert lad["ladder"][0]["nrmse"]["p_fluid"] > 0.05
     page = (out / "index.html").read_text()
     cells = [float(v) for v in re.findall(r"data-nrmse='([^']+)'", page)]
     assert cells == pytest.approx([lad["ladder"][k]["nrmse"][c] for k in range(2) for c in CHANNELS], abs=1e-12)
@@ -165,7 +170,7 @@ def test_report_ladder_is_the_diagnosis_ladder(campaign, tmp_path):
     from mr_strut_model.workbench.diagnose import diagnose, ladder_parameter_sets, nrmse_channels
 
     truth, runs = campaign
-    sel = [r for r in runs if r.kind in ("quasi_steady", "half_sine")][:8]
+    sel = [r for r in runs if r.kind in ("quasi_steady", "half_sine", "sinusoid")]
     start = load_parameter_set("identified")
     res = diagnose(sel, start, effects=["minor_loss", "seal_friction"], max_effects=1, base_nfev=12, refit_nfev=8,
                    polish_nfev=8, heldout=False)
@@ -190,15 +195,13 @@ def test_report_ladder_is_the_diagnosis_ladder(campaign, tmp_path):
             assert got[c] == pytest.approx(step["nrmse"][c], abs=1e-9), (label, c)
 
 
-def test_error_map_shares_add_up_to_the_ladder(campaign, tmp_path):
-    truth, runs = campaign
-    sel = runs[:5] + [r for r in runs if r.kind == "half_sine"]
-    out = tmp_path / "rep"
-    report.write_report(sel, out, models=[("baseline", load_parameter_set("identified")), ("truth", truth)])
-    lad = json.loads((out / "ladder.json").read_text())["ladder"]
+def test_error_map_shares_add_up_to_the_ladder(campaign, full_report):
     from mr_strut_model.workbench import sensitivity as S
 
-    camp = S.Campaign.build(sel)
+    truth, runs = campaign
+    _, out = full_report
+    lad = json.loads((out / "ladder.json").read_text())["ladder"]
+    camp = S.Campaign.build(runs)
     stacks = [camp.stack(S.simulate(ps, camp.runs)) for ps in (load_parameter_set("identified"), truth)]
     emap = H.error_map(camp, stacks)
     for c in CHANNELS:
@@ -208,6 +211,9 @@ def test_error_map_shares_add_up_to_the_ladder(campaign, tmp_path):
             assert total == pytest.approx(want, rel=1e-6)
             assert sum(v[c][j] for v in emap["kinds"].values()) == pytest.approx(want, rel=1e-6)
             assert sum(v[c][j] for v in emap["bands"].values()) == pytest.approx(want, rel=1e-6)
+    # the true model takes the error out of the half-sine's p_fluid
+    hs = emap["tests"]["half_sine_a25mm_f3_i1"]["channels"]["p_fluid"]
+    assert hs[1]["share"] < 0.5 * hs[0]["share"]
 
 
 def test_report_replaces_only_its_own_earlier_report(campaign, tmp_path):
@@ -217,15 +223,16 @@ def test_report_replaces_only_its_own_earlier_report(campaign, tmp_path):
     out = tmp_path / "rep"
     out.mkdir()
     (out / "stale.txt").write_text("not a report")
+    runs = [r for r in runs if r.kind == "quasi_steady"]
     with pytest.raises(outputs.OutputError):
-        report.write_report(runs[:6], out, models=[("truth", truth)])
+        report.write_report(runs, out, models=[("truth", truth)])
     assert [p.name for p in out.iterdir()] == ["stale.txt"]
     (out / "stale.txt").unlink()
-    report.write_report(runs[:6], out, models=[("truth", truth)])
+    report.write_report(runs, out, models=[("truth", truth)])
     first = (out / "index.html").read_text()
     outputs.plan(out, "dir", force=True, owner=outputs.owned_by_marker("report"), command="report")
     try:
-        report.write_report(runs[:6], out, models=[("truth", truth), ("truth again", truth)])
+        report.write_report(runs, out, models=[("truth", truth), ("truth again", truth)])
     finally:
         outputs.forget_plans()
     assert (out / "index.html").read_text() != first and "truth again" in (out / "index.html").read_text()
@@ -238,7 +245,7 @@ def test_report_cli_no_fit_diagnosis_file_and_bad_input(campaign, tmp_path, caps
 
     truth, runs = campaign
     d = tmp_path / "runs"
-    demo._write_csv_campaign(runs[:8], d)
+    demo._write_csv_campaign([r for r in runs if r.kind in ("quasi_steady", "half_sine")], d)
     assert main(["report", str(d), "--out", str(tmp_path / "r"), "--no-fit", "--quiet",
                  "--effects", "minor_loss"]) == 0
     assert (tmp_path / "r" / "index.html").exists()
@@ -253,7 +260,7 @@ def test_report_cli_no_fit_diagnosis_file_and_bad_input(campaign, tmp_path, caps
     assert [s["nrmse"] for s in lad] == [s["nrmse"] for s in res["ladder"]]
     # ... and one made from other runs is refused, naming the file
     other = tmp_path / "other"
-    demo._write_csv_campaign(runs[8:14], other)
+    demo._write_csv_campaign([r for r in runs if r.kind in ("sinusoid", "step_velocity")], other)
     capsys.readouterr()
     assert main(["report", str(other), str(dj), "--out", str(tmp_path / "r4"), "--quiet"]) == 2
     assert "diag.json" in capsys.readouterr().err and not (tmp_path / "r4").exists()
