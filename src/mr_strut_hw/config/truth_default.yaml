@@ -2,7 +2,8 @@
 # Values: provenance tags as docs/model.md section 2 (paper / derived / assumed).
 truth:
   params: identified          # base set of mr_strut_model (the paper's Part 2 identified values)
-  effects: []                 # physical effects switched on in the truth (docs/effects.md)
+  effects: []                 # physical effects switched on in the truth (docs/effects.md); the vapour-
+                              # pressure floor (cavitation's physics) is always on, p_vap_pa sets it (default 2 kPa)
   parameters: {}              # overrides / effect parameters, e.g. {k_minor: {value: 2.5, provenance: paper}}
   form: mass                  # mass-conserving continuity
   max_step_s: 2.5e-5          # RK4 step: the model default (stable at 1.7 GPa, and for fluid inertia at the plug)

@@ -1,4 +1,5 @@
-# Sim twin truth with every effect off and an ideal sensor: reproduces `mr-strut simulate`.
+# Sim twin truth with every effect off and an ideal sensor: reproduces `mr-strut simulate --effects cavitation`
+# (the vapour-pressure floor is part of every truth the twin runs: a liquid carries no tension).
 truth:
   params: identified
   effects: []

@@ -8,17 +8,26 @@ The model side never reads these files: what the twin hides there is what the wo
 (displacement and velocity follow the demand), the current-controlled amplifier passes the demand
 through (the 1.8 ms yield-stress lag, Eq 7, is the model's tau_m state), the strut is
 ``mr_strut_model.strut.Simulator`` and the readings go through :class:`~mr_strut_hw.sensor.SensorModel`.
+
+A liquid carries no tension, so every truth the twin runs has the vapour-pressure floor (the
+physics of the ``cavitation`` effect, ``P_abs = max(P_abs, p_vap)`` in both chambers) whatever
+effects its config names: :attr:`TruthConfig.params` is the config as written (what a campaign
+hides from the model), :attr:`TruthConfig.physics_params` what the twin integrates.  A config sets
+the floor with ``truth.parameters.p_vap_pa`` (absolute Pa, above 0); the model side still
+adds or leaves out ``cavitation`` like any other effect.
 """
 
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from mr_strut_model.effects import get_effect
 from mr_strut_model.frames import DAQ_CHANNELS
 from mr_strut_model.params import ConfigError, ParameterSet, load_parameter_set
 from mr_strut_model.strut import METHODS, Simulator, StrutModel
@@ -28,6 +37,21 @@ from .errors import HwConfigError
 from .sensor import SensorModel
 
 CH = {name: k for k, name in enumerate(DAQ_CHANNELS)}
+FLOOR_EFFECT = "cavitation"        # the effect whose physics (the vapour-pressure floor) every truth has
+FLOOR_PARAMETER = "p_vap_pa"
+
+
+def default_vapour_pressure_pa() -> float:
+    """The floor's absolute pressure [Pa] when a config does not set it: the effect's declared default."""
+    eff = get_effect(FLOOR_EFFECT)
+    return float(next(p.default for p in eff.parameters if p.name == FLOOR_PARAMETER))
+
+
+def with_vapour_floor(params: ParameterSet, p_vap_pa: float) -> ParameterSet:
+    """``params`` with the vapour-pressure floor at ``p_vap_pa`` (absolute) switched on."""
+    ps = params.with_effects(list(params.effects) + [FLOOR_EFFECT])
+    ps.set(FLOOR_PARAMETER, float(p_vap_pa))
+    return ps
 
 
 @dataclass
@@ -39,6 +63,15 @@ class TruthConfig:
     source: str
     raw: dict[str, Any] = field(default_factory=dict)
     method: str = "rk4"  # the kernel's integrator (mr_strut_model.strut.METHODS)
+    vapour_pressure_pa: float = field(default_factory=default_vapour_pressure_pa)  # absolute floor [Pa]
+
+    @property
+    def physics_params(self) -> ParameterSet:
+        """What the twin integrates: :attr:`params` with the vapour-pressure floor, so the liquid
+        never goes into tension (a config naming ``cavitation`` keeps its own p_vap_pa)."""
+        if FLOOR_EFFECT in self.params.effects:
+            return self.params
+        return with_vapour_floor(self.params, self.vapour_pressure_pa)
 
     def provenance(self) -> str:
         """Where the truth came from, for a bag's custom_data: a packaged config by its file name
@@ -52,7 +85,8 @@ class TruthConfig:
         """What goes into a bag's custom_data: the file's content plus the resolved truth values."""
         return {"source": self.provenance(), "config": self.raw, "effects": list(self.params.effects),
                 "values": dict(self.params.values), "form": self.form, "max_step_s": self.max_step_s,
-                "method": self.method}
+                "method": self.method, "vapour_pressure_pa": self.vapour_pressure_pa,
+                "physics_effects": list(self.physics_params.effects)}
 
     def describe_json(self) -> str:
         return json.dumps(self.describe(), sort_keys=True)
@@ -78,12 +112,21 @@ def load_truth(spec: str | Path = "truth_default.yaml", ideal_sensor: bool = Fal
     effects = truth.get("effects") or []
     if not isinstance(effects, list) or not all(isinstance(e, str) for e in effects):
         raise HwConfigError(f"{where}: truth.effects must be a list of effect names")
-    overrides = _param_overrides(truth.get("parameters") or {}, where)
     if not isinstance(truth.get("parameters") or {}, dict):
         raise HwConfigError(f"{where}: truth.parameters must be a mapping name: value")
+    overrides = _param_overrides(truth.get("parameters") or {}, where)
+    # the floor's pressure may be set without naming the effect: it is part of every truth
+    p_vap = overrides.get(FLOOR_PARAMETER, default_vapour_pressure_pa())
+    if FLOOR_EFFECT not in effects:
+        overrides.pop(FLOOR_PARAMETER, None)
     try:
         params = load_parameter_set(base, effects=effects, overrides=overrides)
-    except ConfigError as exc:
+        p_vap = float(params.values.get(FLOOR_PARAMETER, p_vap))
+        if not (math.isfinite(p_vap) and p_vap > 0.0):
+            raise ConfigError(f"{FLOOR_PARAMETER} {p_vap:g} Pa: the vapour pressure is an absolute pressure "
+                              "above 0 (a liquid carries no tension)")
+        with_vapour_floor(params, p_vap)  # the bounds of p_vap_pa, checked here rather than at the first run
+    except (ConfigError, TypeError, ValueError) as exc:
         raise HwConfigError(f"{where}: truth: {exc}") from None
     form = string(truth, "form", f"{where}: truth", default="mass")
     if form not in ("mass", "constant_density"):
@@ -94,12 +137,13 @@ def load_truth(spec: str | Path = "truth_default.yaml", ideal_sensor: bool = Fal
         raise HwConfigError(f"{where}: truth.method '{method}' is not one of {', '.join(METHODS)}")
     sensor = SensorModel.ideal_model() if ideal_sensor else SensorModel.from_mapping(
         section(data, "sensor", where, required=False), f"{where}: sensor")
-    return TruthConfig(params, form, step, sensor, where, json.loads(json.dumps(dict(data))), method)
+    return TruthConfig(params, form, step, sensor, where, json.loads(json.dumps(dict(data))), method, p_vap)
 
 
 def make_model(truth: TruthConfig) -> StrutModel:
-    """The truth's strut model (compiles the kernel of its effect combination on first use)."""
-    return StrutModel(truth.params, form=truth.form, max_step_s=truth.max_step_s, method=truth.method)
+    """The truth's strut model, vapour-pressure floor included (compiles the kernel of its effect
+    combination on first use)."""
+    return StrutModel(truth.physics_params, form=truth.form, max_step_s=truth.max_step_s, method=truth.method)
 
 
 class Twin:
