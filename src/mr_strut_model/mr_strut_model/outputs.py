@@ -230,6 +230,7 @@ def input_sources(paths: Iterable[str | os.PathLike[str]]) -> list[_Input]:
     """What the commands read under ``paths``: each file, each bag directory, and the runs under
     a directory (CSV files, bag files, bag directories), as the loader finds them."""
     out: list[_Input] = []
+    seen: set[Path] = set()  # directories walked (a symlink back up is walked once)
 
     def walk(p: Path, named: str, depth: int) -> None:
         if depth > 40:
@@ -237,7 +238,11 @@ def input_sources(paths: Iterable[str | os.PathLike[str]]) -> list[_Input]:
         if _is_bag_dir(p):
             out.append(_Input(resolved(p), True, named))
         elif p.is_dir():
-            out.append(_Input(resolved(p), False, named))
+            r = resolved(p)
+            if r in seen:
+                return
+            seen.add(r)
+            out.append(_Input(r, False, named))
             with suppress(OSError):
                 for child in sorted(p.iterdir()):
                     if child.name.startswith("."):
@@ -408,10 +413,10 @@ def check(p: Plan) -> None:
     if why:
         raise OutputError(why)
     # the nearest existing ancestor must be a directory
-    for anc in target.parents:
+    for anc in Path(os.path.expanduser(p.named)).parents:
         if anc.exists():
             if not anc.is_dir():
-                raise OutputError(f"{named}: {anc} is not a directory")
+                raise OutputError(f"{named}: {anc} is a file, not a directory")
             break
     try:
         cwd = Path.cwd().resolve()
