@@ -1,4 +1,12 @@
-"""``mr-strut report PATH... --out DIR``: an HTML page with PNG figures (matplotlib, Agg).
+"""``mr-strut report PATH... --out DIR``: where the model fails, as an HTML report.
+
+``index.html`` shows, in this order: the error ladder (the diagnosis' ladder: its campaign NRMSE
+per channel as effects are added, the same numbers as ``mr-strut diagnose --json``), where the
+error is (each test kind, speed band and test's share of the baseline's squared error, per rung),
+links to one interactive page per test and channel (``tests/<test>__<channel>.html``: measured vs
+every rung over time with the residual beneath, see :mod:`.report_html`), then PNG figures
+(matplotlib, Agg).  ``ladder.json`` holds the ladder at full precision and ``figures.json`` what
+every figure and page draws.
 
 The paper's figures are the templates (docs/model.md section 3): Fig 8 (quasi-steady mean pressure
 drop vs velocity at each current), Fig 10 (step-velocity transient), Fig 11 (gas: stationary
