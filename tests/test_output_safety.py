@@ -415,3 +415,30 @@ def test_campaign_csv_directory_force_only_over_its_own(work, capsys, monkeypatc
     assert sorted(p.name for p in (work / "exc").iterdir()) == names
     refused(capsys, ["campaign", "--out", "bag", "--force"], "not replaced")
     assert np.isfinite(read_columns(work / "exc" / f"{runs[0].name}.csv", ["time_s"])["time_s"]).all()
+
+
+def test_the_twin_campaign_replaces_only_a_directory_of_its_own_bags(work, capsys):
+    """mr_strut_hw.campaign --out: refused over anything but its own bags (before any recording)."""
+    campaign = pytest.importorskip("mr_strut_hw.campaign")
+    from mr_strut_model import outputs
+
+    ours = work / "bags"
+    ours.mkdir()
+    shutil.copytree(REF_BAG, ours / REF_BAG.name)  # a bag the campaign generator wrote
+    owner = outputs.owned_bag_directory(campaign.GENERATOR)
+    assert owner(ours) is None
+    (ours / "README.txt").write_text("mine\n")
+    assert "README.txt" in owner(ours)
+    (ours / "README.txt").unlink()
+    shutil.copytree(work / "bag", ours / "simulated")
+    (ours / "simulated" / "metadata.yaml").write_text(
+        (ours / "simulated" / "metadata.yaml").read_text().replace("mr_strut_hw.campaign", "another tool"))
+    assert "another tool" in owner(ours)
+    before = snapshot(work)
+    for argv, needle in ((["--out", "bags"], "refusing to overwrite"), (["--out", "bags", "--force"], "not replaced"),
+                         (["--out", "run.csv", "--force"], "not a directory")):
+        capsys.readouterr()
+        assert campaign.main([*argv, "--tests", "quasi_steady_v0.1_i1", "--quiet"]) == 2
+        err = capsys.readouterr().err
+        assert len(err.strip().splitlines()) == 1 and needle in err and "Traceback" not in err, err
+    assert snapshot(work) == before
