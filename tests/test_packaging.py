@@ -7,6 +7,7 @@ from __future__ import annotations
 import ast
 import os
 import re
+import shutil
 import subprocess
 import sys
 import xml.etree.ElementTree as ET
@@ -147,8 +148,12 @@ def test_pip_install_of_the_model_package_into_a_fresh_venv_runs_mr_strut(tmp_pa
     subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True, timeout=120)
     py = venv / "bin" / "python"
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "VIRTUAL_ENV", "AMENT_PREFIX_PATH")}
-    r = subprocess.run([str(py), "-m", "pip", "install", "-q", "-c", str(_constraints(tmp_path)),
-                        str(ROOT / "src/mr_strut_model")], env=env, capture_output=True, text=True, timeout=1200)
+    # from a copy: building writes build/ and *.egg-info beside setup.py, never into the work tree
+    source = tmp_path / "mr_strut_model"
+    shutil.copytree(ROOT / "src/mr_strut_model", source,
+                    ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
+    r = subprocess.run([str(py), "-m", "pip", "install", "-q", "-c", str(_constraints(tmp_path)), str(source)],
+                       env=env, capture_output=True, text=True, timeout=1200)
     if r.returncode != 0 and ("No matching distribution" in r.stderr or "Could not find a version" in r.stderr
                               or "NewConnectionError" in r.stderr):
         pytest.skip(f"package index not reachable: {r.stderr.strip().splitlines()[-1]}")
@@ -169,3 +174,18 @@ def test_pip_install_of_the_model_package_into_a_fresh_venv_runs_mr_strut(tmp_pa
     r = subprocess.run([str(exe), "simulate", str(csv), "--out", str(tmp_path / "out.csv")], env=env,
                        capture_output=True, text=True, timeout=600, cwd=tmp_path)
     assert r.returncode == 0 and (tmp_path / "out.csv").is_file(), r.stderr[-2000:]
+
+
+def test_the_demo_finds_the_twins_campaign_recorder_through_its_entry_point():
+    """mr-strut demo records its campaign on the twin without importing mr_strut_hw by name:
+    mr_strut_hw registers its fast campaign path in the group the demo reads."""
+    from importlib.metadata import entry_points
+
+    from mr_strut_hw import campaign
+    from mr_strut_model.workbench import demo
+
+    eps = entry_points(group="mr_strut_model.campaign_recorders")
+    assert {ep.value for ep in eps} == {"mr_strut_hw.campaign:run_fast"}
+    assert demo._campaign_recorder() is campaign.run_fast
+    setup = (ROOT / "src/mr_strut_hw/setup.py").read_text()
+    assert "'twin = mr_strut_hw.campaign:run_fast'" in setup
