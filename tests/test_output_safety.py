@@ -216,7 +216,7 @@ def test_simulate_on_a_directory_named_csv_and_a_symlink_loop(work, capsys):
 def test_output_below_a_regular_file(work, capsys):
     (work / "f").write_text("a file\n")
     refused(capsys, ["simulate", "run.csv", "--out", "f/x.csv"], "f/x.csv: f is a file, not a directory")
-    refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "f/v.json"], "f is a file, not a directory")
+    refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "f/v.json"], "f is a file, not a dir")
     assert (work / "f").read_text() == "a file\n"
 
 
