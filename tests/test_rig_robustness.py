@@ -247,3 +247,32 @@ def test_unknown_parameters_are_refused_in_one_line(tmp_path, capsys):
         lines = err.strip().splitlines()
         assert len(lines) == 1 and want in lines[0], err
         assert "Traceback" not in out + err
+
+
+def test_every_node_parameter_has_a_description_and_numbers_a_range():
+    """What `ros2 param describe` shows: each parameter of each node has a description, and each
+    number a range (the descriptor rclpy enforces), with the default inside it."""
+    from mr_strut_controller.controller_node import PARAMETERS as controller
+    from mr_strut_hw.hw_node import PARAMETERS as hw
+    from mr_strut_hw.recorder_node import PARAMETERS as recorder
+    from mr_strut_model.node_common import descriptor
+    from mr_strut_model.observer_node import PARAMETERS as observer
+    from mr_strut_model.replay_node import PARAMETERS as replay
+
+    for node, table in (("hw", hw), ("observer", observer), ("controller", controller), ("recorder", recorder),
+                        ("replay", replay)):
+        for name, p in table.items():
+            d = descriptor(name, p)
+            assert len(d.description) > 10, (node, name)
+            if isinstance(p.default, bool):
+                continue
+            if isinstance(p.default, float):
+                (r,) = d.floating_point_range
+            elif isinstance(p.default, int):
+                (r,) = d.integer_range
+            else:
+                continue
+            assert r.from_value <= p.default <= r.to_value, (node, name)
+            assert d.read_only == (not p.dynamic)
+    assert {n for t in (hw, observer, controller, recorder, replay) for n, p in t.items() if p.dynamic} == \
+        {"mode", "lag_compensation"}
