@@ -288,6 +288,15 @@ def test_demo_replaces_only_its_own_working_directory(work, capsys, monkeypatch)
     refused(capsys, ["demo"], "notes.txt, which demo did not write")
     assert ran == ["out/demo", "out/demo"] and (work / "mine" / "notes.txt").exists()
 
+    def interrupted(a):  # Ctrl-C while the demo works in NAME.tmp
+        Path(a.out).with_name(Path(a.out).name + ".tmp").mkdir(parents=True)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(demo, "main", interrupted)
+    capsys.readouterr()
+    assert main(["demo", "--out", "new/demo"]) == 130
+    assert "interrupted (SIGINT)" in capsys.readouterr().err and not (work / "new").exists()
+
 
 # -- "Taken silently, or said wrongly" -----------------------------------------------------------
 def test_the_same_run_twice_is_refused_naming_both(work, capsys):

@@ -185,6 +185,7 @@ def cmd_demo(a: argparse.Namespace) -> int:
     """The main job, its working directory under the output discipline: the default one is the
     demo's own and is replaced when it holds nothing but the demo's earlier output; another
     ``--out`` is replaced only with ``--force``, on the same terms."""
+    import contextlib
     import shutil
 
     from .workbench import demo
@@ -194,11 +195,15 @@ def cmd_demo(a: argparse.Namespace) -> int:
     work = Path(out).with_name(Path(out).name + ".tmp")  # where the demo builds it
     if work.exists():
         raise outputs.OutputError(f"{work}: exists (another demo running, or one interrupted?); remove it first")
+    made = [d for d in [work.parent, *work.parent.parents] if not d.exists()]  # the demo makes these
     a.out = out
     try:
         return int(demo.main(a))
     except BaseException:
         shutil.rmtree(work, ignore_errors=True)
+        for d in made:  # deepest first: nothing left of a failed demo, not an empty out/
+            with contextlib.suppress(OSError):
+                d.rmdir()
         raise
 
 
