@@ -227,7 +227,8 @@ def test_unknown_parameters_are_refused_in_one_line(tmp_path, capsys):
     typo.write_text("/strut/mr_strut_hw:\n  ros__parameters:\n    i_max_a: 1.0\n    watchdog_timout_s: 0.2\n")
     cases = [(["-p", "i_max:=1.0"], "unknown parameter i_max"),
              (["--params-file", str(typo)], "unknown parameter watchdog_timout_s"),
-             (["-p", "i_max_a:=11.0"], "i_max_a")]  # out of its range
+             (["-p", "i_max_a:=11.0"], "i_max_a"),  # out of its range
+             (["-p", "command_topic:=current command"], "parameter command_topic")]  # no topic name
     procs = [(subprocess.Popen([sys.executable, "-m", "mr_strut_hw.hw_node", "--ros-args", *a], env=env, cwd=ROOT,
                                text=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE), want) for a, want in cases]
     handlers = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)

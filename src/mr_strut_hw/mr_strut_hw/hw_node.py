@@ -27,6 +27,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.exceptions import NameValidationException
 from rclpy.lifecycle import LifecycleNode, LifecycleState, TransitionCallbackReturn
 from sensor_msgs.msg import FluidPressure, JointState
 from std_msgs.msg import Float64, Float64MultiArray, MultiArrayDimension
@@ -119,7 +120,10 @@ class HwNode(LifecycleNode):
         self.pf_pub = self.create_publisher(FluidPressure, "pressure/fluid", SENSOR_QOS)
         self.pg_pub = self.create_publisher(FluidPressure, "pressure/gas", SENSOR_QOS)
         # commands from this one topic only (a replay publishes its recorded commands elsewhere)
-        self.cmd_sub = self.create_subscription(Float64, self.cfg["command_topic"], self._on_command, COMMAND_QOS)
+        try:
+            self.cmd_sub = self.create_subscription(Float64, self.cfg["command_topic"], self._on_command, COMMAND_QOS)
+        except NameValidationException as exc:
+            raise HwConfigError(f"parameter command_topic: {' '.join(str(exc).split())}") from None
         self.frames_published = 0
         self.last_error = ""
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_DEPTH)

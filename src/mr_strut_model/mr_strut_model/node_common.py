@@ -326,7 +326,7 @@ def run_node(factory: Callable[[], Node], prog: str, argv: Sequence[str] | None 
              errors: tuple[type[BaseException], ...] = (ConfigError,)) -> int:
     """The main of every node of the three packages: SIGINT/SIGTERM -> clean shutdown (exit 0 or
     the node's ``exit_code``); bad arguments or configuration (``errors``, an unknown parameter,
-    a value out of its range or of the wrong type) -> one line, exit 2.
+    a value out of its range or of the wrong type, an invalid topic name) -> one line, exit 2.
 
     The loop ends early when the node says it is done (``done`` true, or its ``exit_requested``
     event set); on the way out the node's ``close()`` (or ``finish()``) runs before it is destroyed:
@@ -347,8 +347,8 @@ def run_node(factory: Callable[[], Node], prog: str, argv: Sequence[str] | None 
         print(f"{prog}: error: {exc}", file=sys.stderr)
         rclpy.shutdown()
         return 2
-    except (rclpy.exceptions.InvalidParameterTypeException, rclpy.exceptions.InvalidParameterValueException,
-            rclpy.exceptions.ParameterException) as exc:
+    except (rclpy.exceptions.ParameterException, rclpy.exceptions.NameValidationException) as exc:
+        # a value out of its range or of the wrong type; a topic parameter that is no valid name
         print(f"{prog}: error: {' '.join(str(exc).split())}", file=sys.stderr)
         rclpy.shutdown()
         return 2

@@ -21,6 +21,7 @@ import time
 from collections.abc import Sequence
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.exceptions import NameValidationException
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
@@ -72,6 +73,8 @@ class ReplayNode(Node):
                 out = str(p["command_topic"])
             try:
                 self.pubs[topic] = self.create_publisher(message_class(msgtype), out, DEEP_QOS)
+            except NameValidationException as exc:
+                raise ConfigError(f"parameter command_topic: {' '.join(str(exc).split())}") from None
             except (ImportError, AttributeError, ValueError):
                 self.get_logger().warn(f"{bag}: topic {topic}: message type {msgtype} not available; skipped")
                 continue
