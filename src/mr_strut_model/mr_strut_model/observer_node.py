@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.exceptions import NameValidationException
 from rclpy.node import Node
 from std_msgs.msg import Float64, Float64MultiArray
 
@@ -64,6 +65,8 @@ PARAMETERS: dict[str, Param] = {
     "overrides": Param("", "comma-separated NAME=VALUE model parameter overrides, SI ('' = config_file's)"),
     "current_source": Param("", "model current from: measured (daq/frames current_a) | command "
                                 "(current/command) ('' = config_file's)"),
+    "command_topic": Param("current/command", "where the coil current commands are read (current_source command); "
+                                              "a replayed bag's are on replay/current/command"),
     "sigma_p_fluid_pa": Param(0.0, "EKF measurement noise std of the fluid pressure [Pa] (0 = config_file's)",
                               (0.0, 1e8)),
     "sigma_p_gas_pa": Param(0.0, "EKF measurement noise std of the gas pressure [Pa] (0 = config_file's)",
@@ -84,6 +87,10 @@ class ObserverNode(Node):
     def __init__(self) -> None:
         super().__init__("mr_strut_observer", namespace=NAMESPACE)
         p = declare_parameters(self, PARAMETERS)
+        try:  # (no callback runs before the node is built: the executor spins it afterwards)
+            self.create_subscription(Float64, p["command_topic"], self._on_command, COMMAND_QOS)
+        except NameValidationException as exc:
+            raise ConfigError(f"parameter command_topic: {' '.join(str(exc).split())}") from None
         self.model_samples = int(p["model_frames_samples"])
         self.cfg = ObserverConfig.from_yaml(p["config_file"])
         chosen: dict[str, Any] = {}
@@ -105,14 +112,13 @@ class ObserverNode(Node):
             f"{','.join(c.effects) or 'none'}, overrides {c.overrides or 'none'}, current_source {c.current_source}, "
             + format_limits(vars(c), ("sigma_p_fluid_pa", "sigma_p_gas_pa", "q_p2_pa2_per_s", "q_p1_pa2_per_s",
                                       "q_tau_pa2_per_s", "fit_window_s"))
-            + f", model_frames_samples {self.model_samples}")
+            + f", model_frames_samples {self.model_samples}, commands from {p['command_topic']}")
         self.get_logger().info("compiling the model ...")
         self.obs.warm_up()
         self.model_pub = self.create_publisher(Float64MultiArray, "model/frames", FRAMES_QOS)
         self.state_pub = self.create_publisher(Float64MultiArray, "model/state", FRAMES_QOS)
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_DEPTH)
         self.create_subscription(Float64MultiArray, "daq/frames", self._on_frame, FRAMES_QOS)
-        self.create_subscription(Float64, "current/command", self._on_command, COMMAND_QOS)
         self.create_timer(1.0, self._diagnostics)
         # The callback only queues; a worker runs the model on everything queued since its last
         # run.  On a loaded machine the observer then catches up in one call instead of falling
