@@ -457,7 +457,7 @@ def write_report(runs: Sequence[TestRun], out: str | Path, models: Sequence[tupl
         pages[r.name] = {c: H.page_name(r.name, c) for c in camp.channels}
         for c in camp.channels:
             n_clip = int(S.clipped(measured.channel(c)).sum())
-            fig = H.test_page_figure(r, measured, rungs, [c], per_test.get(r.name, {}))
+            fig = H.compare_figure(r, measured, rungs, [c], per_test.get(r.name, {}))
             traces[pages[r.name][c]] = H.figure_traces(fig)
             links = [("index", "../index.html")]
             links += [(f"{o}", "../" + H.page_name(r.name, o)) for o in camp.channels if o != c]
@@ -468,7 +468,7 @@ def write_report(runs: Sequence[TestRun], out: str | Path, models: Sequence[tupl
             nav = " ".join(f"<a href='{u}'>{html.escape(t)}</a>" for t, u in links)
             notes = [f"{n_clip} samples at the transducer's range end: the residual there is censored (the "
                      "reading says only 'at or beyond the limit') and the statistics leave them out"] if n_clip else []
-            H.write_test_page(tmp / pages[r.name][c], fig,
+            H.write_compare_page(tmp / pages[r.name][c], fig,
                               f"{r.name} ({_kind(r) or 'test'}), {c}: measured vs model", nav, notes)
     (tmp / "ladder.json").write_text(H.dump_json({
         "source": "diagnosis" if (diagnosis or {}).get("ladder") else "computed", "note": ladder_note,

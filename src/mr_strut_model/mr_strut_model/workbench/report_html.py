@@ -100,7 +100,7 @@ def _fit_text(v: float | None) -> str:
     return f"{100.0 * (1.0 - v):.1f} %" if v is not None and math.isfinite(v) else "-"
 
 
-def test_page_figure(run: TestRun, measured: TestRun, rungs: Sequence[Rung], channels: Sequence[str],
+def compare_figure(run: TestRun, measured: TestRun, rungs: Sequence[Rung], channels: Sequence[str],
                      per_test: Mapping[str, Mapping[str, Mapping[str, float | None]]],
                      max_points: int = MAX_POINTS) -> dict:
     """The plotly figure (a JSON-ready dict) of one test: its inputs, then per channel the
@@ -174,7 +174,7 @@ def write_plotly_library(out: Path) -> None:
     (out / PLOTLY_JS).write_text(get_plotlyjs(), encoding="utf-8")
 
 
-def write_test_page(path: Path, fig: dict, title: str, nav: str, notes: Sequence[str] = ()) -> None:
+def write_compare_page(path: Path, fig: dict, title: str, nav: str, notes: Sequence[str] = ()) -> None:
     """The page of one test and channel: links, notes, the figure (plotly from ../plotly.min.js)."""
     note_html = "".join(f"<p class='note'>{html.escape(n)}</p>" for n in notes)
     spec = json.dumps(fig, separators=(",", ":"), allow_nan=False).replace("</", "<\\/")
