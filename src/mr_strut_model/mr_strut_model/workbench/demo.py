@@ -211,7 +211,7 @@ def main(args: argparse.Namespace) -> int:
     start = load_parameter_set("identified")
     prog = None if quiet else S.Progress(quiet=False, stream=sys.stdout)
     t0 = time.perf_counter()
-    res = diagnose(runs, start, progress=prog)
+    res = diagnose(runs, start, progress=prog, staged_start=True)
     say(f"diagnose ({time.perf_counter() - t0:.1f} s):")
     say(format_result(res))
     (work / "diagnose.json").write_text(json.dumps(res, indent=2) + "\n")

@@ -363,15 +363,15 @@ class Diagnoser:
     def __init__(self, runs: Sequence[TestRun], start: ParameterSet, progress: Callable[[str], None] | None = None,
                  alpha: float = ALPHA, max_effects: int = 3, max_refits: int = 9, refit_nfev: int = 16,
                  base_nfev: int = 40, polish_nfev: int = 24, workers: int | None = None,
-                 effects: Sequence[str] | None = None, heldout: bool = True, staged_start: bool = True):
+                 effects: Sequence[str] | None = None, heldout: bool = True, staged_start: bool = False):
         self.camp = S.Campaign.build(runs)
         if not self.camp.channels:
             raise ValueError("no measured channel common to all runs")
         if staged_start:
-            # the baseline fit starts from the paper's staged estimates of this campaign (each
-            # parameter from the tests that carry it, the holds' gas exponent tested), not from a
-            # parameter file that may be far from this strut; the fit's optimum is the same, its
-            # basin is not
+            # from a parameter file (not a fitted set): the baseline fit starts from the paper's
+            # staged estimates of this campaign (each parameter from the tests that carry it, the
+            # holds' gas exponent tested), not from values that may be far from this strut; the
+            # fit's optimum is the same, its basin is not
             from .identify import identify
 
             start = identify(runs, start, progress=False, refine_fit=False).params
@@ -807,7 +807,8 @@ def main(args: argparse.Namespace) -> int:
     unknown = [e for e in cands or () if e not in all_effects()]
     if unknown:
         raise ValueError(f"--candidates: unknown effect {', '.join(unknown)} (known: {', '.join(all_effects())})")
-    res = diagnose(runs, start, progress=None if quiet else S.Progress(quiet=False), effects=cands)
+    res = diagnose(runs, start, progress=None if quiet else S.Progress(quiet=False), effects=cands,
+                   staged_start=True)
     res["settings"]["elapsed_s"] = round(time.perf_counter() - t0, 2)
     print(format_result(res))
     if getattr(args, "json", None):
