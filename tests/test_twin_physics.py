@@ -89,6 +89,18 @@ def test_packaged_truths_have_the_floor(spec):
     assert min(float(np.min(p_fluid)), float(np.min(p_gas))) >= cfg.vapour_pressure_pa - 1e-6
 
 
+def test_the_demos_truth_has_the_floor(tmp_path):
+    """The truth `mr-strut demo` writes for the twin (its hidden effect, moved baseline values)."""
+    from mr_strut_model.workbench import demo
+
+    path = tmp_path / "truth.yaml"
+    demo.write_truth_yaml(demo.truth_parameters(["minor_loss"]), path, seed=0)
+    cfg = load_truth(path, ideal_sensor=True)
+    assert cfg.params.effects == ("minor_loss",) and FLOOR_EFFECT in cfg.physics_params.effects
+    p_fluid, p_gas = _absolute_pressures(cfg)
+    assert min(float(np.min(p_fluid)), float(np.min(p_gas))) >= cfg.vapour_pressure_pa - 1e-6
+
+
 def test_the_model_side_keeps_cavitation_as_an_effect():
     assert FLOOR_EFFECT not in load_parameter_set("identified").effects
     cfg = load_truth("truth_default.yaml")
