@@ -43,8 +43,8 @@ BAG_SUFFIXES = (".mcap", ".db3")
 # 0.75 MPa gauge on 8 cm^2, 600 N at full extension): a force channel that never reaches this is
 # in kN (or a load cell that is not there).
 MIN_PLAUSIBLE_FORCE_N = 50.0
-# The workbench's filters (the 5 ms current smoothing, the 20 ms acceleration) need a run this long.
-MIN_RUN_S = 0.02
+# The workbench's filters need a run this long (twice the 5 ms current smoothing of metrics.py).
+MIN_RUN_S = 0.01
 # No transducer of a strut reads 1 GPa (the rig's: 21 MPa): a channel beyond it is not pressure in Pa.
 MAX_PLAUSIBLE_PRESSURE_PA = 1.0e9
 
@@ -91,7 +91,7 @@ def check_run(run: TestRun, where: str) -> None:
         raise WorkbenchError(f"{where}: only {run.n} samples; a run needs at least 10")
     if run.time_s[-1] - run.time_s[0] < MIN_RUN_S:
         raise WorkbenchError(f"{where}: only {1e3 * (run.time_s[-1] - run.time_s[0]):.3g} ms of data; a run needs "
-                             f"at least {1e3 * MIN_RUN_S:g} ms (the workbench's filters span 5-20 ms)")
+                             f"at least {1e3 * MIN_RUN_S:g} ms (the workbench's filters span 5 ms)")
     for name in ("time_s", "displacement_m", "velocity_m_s", "current_a", "p_fluid_pa", "p_gas_pa", "force_n",
                  "current_cmd_a"):
         a = getattr(run, name)
