@@ -14,6 +14,7 @@ non-empty directory; ``--force`` replaces only the command's own earlier output.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import os
 import signal
 import sys
@@ -185,7 +186,6 @@ def cmd_demo(a: argparse.Namespace) -> int:
     """The main job, its working directory under the output discipline: the default one is the
     demo's own and is replaced when it holds nothing but the demo's earlier output; another
     ``--out`` is replaced only with ``--force``, on the same terms."""
-    import contextlib
     import shutil
 
     from .workbench import demo
@@ -342,6 +342,12 @@ def guarded(prog: str, run: Callable[[], int]) -> int:
         with outputs.signals_ignored():
             outputs.discard_pending()
         raise
+    except BrokenPipeError:  # stdout closed (``| head``): stop quietly, as a pipe's reader expects
+        with outputs.signals_ignored():
+            outputs.discard_pending()
+            with contextlib.suppress(OSError):
+                os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + signal.SIGPIPE
     except Exception as exc:
         with outputs.signals_ignored():
             outputs.discard_pending()
