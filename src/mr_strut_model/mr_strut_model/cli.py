@@ -342,8 +342,10 @@ def guarded(prog: str, run: Callable[[], int]) -> int:
         with outputs.signals_ignored():
             outputs.discard_pending()
         raise
-    except BrokenPipeError:  # stdout closed (``| head``): stop quietly, as a pipe's reader expects
-        with outputs.signals_ignored():
+    except BrokenPipeError:  # stdout closed (``| head``): stop quietly, as a pipe's reader expects;
+        with outputs.signals_ignored():  # files written whole are kept, directories not finished are not
+            with contextlib.suppress(outputs.OutputError):
+                outputs.commit_pending()
             outputs.discard_pending()
             with contextlib.suppress(OSError):
                 os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
