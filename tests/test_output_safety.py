@@ -267,6 +267,20 @@ def test_a_failure_after_the_json_is_written_leaves_no_json(work, capsys, monkey
     assert sorted(p.name for p in work.iterdir()) == ["bag", "run.csv"]  # not even the directories it made
 
 
+def test_a_closed_stdout_ends_quietly_keeping_the_whole_json(work, capsys, monkeypatch):
+    """`mr-strut validate ... --json v.json | head`: the reader went away during the printout."""
+    from mr_strut_model.workbench import validate
+
+    def closed(out):
+        raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr(validate, "format_report", closed)
+    monkeypatch.setattr(os, "dup2", lambda *a: None)  # leave pytest's stdout alone
+    capsys.readouterr()
+    assert main(["validate", "run.csv", "--no-fit", "--quiet", "--json", "v.json"]) == 141
+    assert capsys.readouterr().err == "" and "tests" in json.loads((work / "v.json").read_text())
+
+
 def test_demo_replaces_only_its_own_working_directory(work, capsys, monkeypatch):
     """The default out/demo is the demo's own: replaced when it holds only an earlier demo's
     output; another --out needs --force, on the same terms; anything else is refused."""
