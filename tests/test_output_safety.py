@@ -342,6 +342,18 @@ def test_time_in_ms_and_current_in_ma_are_refused_by_every_command(work, capsys)
     assert not (work / "o.csv").exists() and not (work / "r").exists()
 
 
+def test_a_bag_in_ms_or_ma_is_refused_by_simulate_too(work, capsys):
+    from mr_strut_model.prediction_bag import write_prediction_bag
+
+    cols = read_columns(work / "run.csv", MEASURED)
+    for name, column, factor, needle in (("ms_bag", "time_s", 1e3, "looks like ms"),
+                                         ("ma_bag", "current_a", 1e3, "looks like mA")):
+        write_prediction_bag(work / name, {**cols, column: cols[column] * factor}, 1.7e9, {"generator": "a test"})
+        refused(capsys, ["simulate", name, "--out", "o.csv"], needle)
+        refused(capsys, ["validate", name, "--no-fit", "--quiet"], needle)
+    assert not (work / "o.csv").exists()
+
+
 def test_a_duplicated_column_and_an_over_long_row_are_refused(work, capsys):
     text = (work / "run.csv").read_text().splitlines()
     (work / "dup.csv").write_text("\n".join([text[0] + ",p_fluid_pa"] + [r + ",1.0" for r in text[1:]]) + "\n")
