@@ -163,17 +163,23 @@ def test_report_ladder_numbers_match_the_models(full_report):
     assert cells == pytest.approx([lad["ladder"][k]["nrmse"][c] for k in range(2) for c in CHANNELS], abs=1e-12)
 
 
-def test_report_ladder_is_the_diagnosis_ladder(campaign, tmp_path):
+def test_report_ladder_is_the_diagnosis_ladder(tmp_path):
     """The report's ladder table and ladder.json are the diagnosis result's ladder, and the
     figures' own predictions give the same campaign NRMSE (to 1e-9)."""
     from mr_strut_model.workbench import sensitivity as S
     from mr_strut_model.workbench.diagnose import diagnose, ladder_parameter_sets, nrmse_channels
 
-    truth, runs = campaign
-    sel = [r for r in runs if r.kind in ("quasi_steady", "half_sine", "sinusoid")]
+    truth = demo.truth_parameters(["minor_loss"])
+    # holds recorded as fast as the strokes (not isothermal), so the staged estimates find the
+    # holds' gas exponent: the one part of a diagnosis' models its JSON does not carry
+    truth.meta["stationary_m_poly"] = truth["m_poly"]
+    planned = [r for r in demo.compact_campaign()
+               if r.name in SUBSET and r.kind in ("stationary", "quasi_steady", "half_sine", "sinusoid")]
+    sel = demo.synthesize(truth, planned, seed=5)
     start = load_parameter_set("identified")
+    # started from the campaign's staged estimates, as mr-strut diagnose runs it
     res = diagnose(sel, start, effects=["minor_loss", "seal_friction"], max_effects=1, base_nfev=12, refit_nfev=8,
-                   polish_nfev=8, heldout=False)
+                   polish_nfev=8, heldout=False, staged_start=True)
     assert len(res["ladder"]) >= 1
     out = tmp_path / "rep"
     report.write_report(sel, out, diagnosis=res, start=start)
@@ -189,7 +195,9 @@ def test_report_ladder_is_the_diagnosis_ladder(campaign, tmp_path):
     assert np.max(np.abs(np.array(cells) - np.array(want))) <= 1e-9
     # the predictions the figures draw reproduce the diagnosis' numbers
     camp = S.Campaign.build(sel)
-    for (label, ps), step in zip(ladder_parameter_sets(res, start), res["ladder"]):
+    base = report.staged_start(sel, start)
+    assert base is not None and base.meta["stationary_m_poly"] > 1.2
+    for (label, ps), step in zip(ladder_parameter_sets(res, base), res["ladder"]):
         got = nrmse_channels(camp.y, camp.stack(S.simulate(ps, camp.runs)), camp)
         for c in CHANNELS:
             assert got[c] == pytest.approx(step["nrmse"][c], abs=1e-9), (label, c)

@@ -258,6 +258,22 @@ def ladder_figure(ax, ladder: list[tuple[str, dict]]) -> None:
     ax.legend(fontsize=7)
 
 
+def staged_start(runs: Sequence[TestRun], start: ParameterSet) -> ParameterSet | None:
+    """``start`` with what the campaign's staged estimates (``identify`` without its output-error
+    refinement, the start of ``mr-strut diagnose``) say about simulating its runs: the holds' gas
+    exponent of the stationary tests.  None when the campaign has no stationary test."""
+    if not any(_kind(r) == "stationary" for r in runs):
+        return None
+    from .identify import identify
+
+    found = identify(runs, start, progress=False, refine_fit=False).params
+    if "stationary_m_poly" not in found.meta:
+        return None
+    base = start.copy()
+    base.meta["stationary_m_poly"] = found.meta["stationary_m_poly"]
+    return base
+
+
 def campaign_ladder(camp: S.Campaign, preds_all: Sequence[tuple[str, dict]], stacks: Sequence[np.ndarray],
                     diagnosis: dict | None) -> tuple[list[tuple[str, dict]], str, float]:
     """The report's error ladder and a note on where its numbers come from.
@@ -362,6 +378,7 @@ def write_report(runs: Sequence[TestRun], out: str | Path, models: Sequence[tupl
 
     plt = _plt()
     out = Path(out)
+    from_diagnosis = models is None and bool(diagnosis)
     if models is None:
         models = ladder_parameter_sets(diagnosis, start) if diagnosis else [("model", start or load_parameter_set())]
     models = list(models)[:5]
@@ -373,9 +390,21 @@ def write_report(runs: Sequence[TestRun], out: str | Path, models: Sequence[tupl
     evaluated = {r.name for r in camp.runs}
     runs = [r for r in runs if r.name in evaluated]
     preds_all = [(label, S.simulate(ps, camp.runs)) for label, ps in models]
-    t_sim = time.perf_counter() - t0
     stacks = [camp.stack(p) for _, p in preds_all]
     ladder, ladder_note, worst = campaign_ladder(camp, preds_all, stacks, diagnosis)
+    if diagnosis and from_diagnosis and worst > LADDER_TOLERANCE:
+        # a diagnosis started from the campaign's staged estimates (mr-strut diagnose does)
+        # simulates the stationary tests with the holds' gas exponent those estimates found, which
+        # its JSON does not record: the same staged estimates give it back
+        staged = staged_start(runs, start or load_parameter_set())
+        if staged is not None:
+            retry = ladder_parameter_sets(diagnosis, staged)[:5]
+            preds_2 = [(label, S.simulate(ps, camp.runs)) for label, ps in retry]
+            stacks_2 = [camp.stack(p) for _, p in preds_2]
+            ladder_2, note_2, worst_2 = campaign_ladder(camp, preds_2, stacks_2, diagnosis)
+            if worst_2 < worst:
+                preds_all, stacks, ladder, ladder_note, worst = preds_2, stacks_2, ladder_2, note_2, worst_2
+    t_sim = time.perf_counter() - t0
     if strict and worst > LADDER_TOLERANCE:
         from ..io_csv import DataError
 
@@ -528,7 +557,8 @@ def main(args: argparse.Namespace) -> int:
     elif given:
         diagnosis = read_diagnosis(given[0])
     else:
-        diagnosis = diagnose(runs, start, progress=None if quiet else S.Progress(quiet=False))
+        # exactly as mr-strut diagnose runs it, so the ladder is the one diagnose --json gives
+        diagnosis = diagnose(runs, start, progress=None if quiet else S.Progress(quiet=False), staged_start=True)
     write_report(runs, args.out, models=models, diagnosis=diagnosis, start=start, quiet=quiet,
                  strict=bool(given), source=str(given[0]) if given else None)
     print(f"report: {Path(args.out) / 'index.html'}")
