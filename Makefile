@@ -48,7 +48,7 @@ bench: build
 	$(PY) bench/run_all.py
 
 bags: build
-	$(PY) -m mr_strut_hw.campaign --reference --out bags
+	$(PY) -m mr_strut_hw.campaign --reference --out bags --force
 
 clean:
 	rm -rf build install log
