@@ -27,11 +27,17 @@ QUICK_SEEDS = (1, 2, 5, 12, 15)
 IDENTIFIABLE = ("mu_pa_s", "tau_y_1a_pa", "i_sat_a", "beta_pa", "va0_m3", "m_poly", "tau_m_s")
 
 
+_MADE: dict[tuple, tuple[Path, dict]] = {}
+
+
 def _campaign(tmp_path: Path, seed: int, hidden: tuple[str, ...] = (), over: dict | None = None,
               ranges: Ranges = QUICK) -> tuple[Path, dict]:
-    out = tmp_path / f"layout_{seed}_{'_'.join(hidden) or 'null'}"
-    info = write_campaign(out, seed, hidden, over, ranges)
-    return out, info
+    """The campaign of a layout, written once per test session (tests only read it)."""
+    key = (seed, hidden, tuple(sorted((over or {}).items())), repr(ranges))
+    if key not in _MADE:
+        out = tmp_path / f"layout_{seed}_{'_'.join(hidden) or 'null'}"
+        _MADE[key] = (out, write_campaign(out, seed, hidden, over, ranges))
+    return _MADE[key]
 
 
 def _assert_recognised(d: Path, info: dict) -> list:
@@ -42,9 +48,13 @@ def _assert_recognised(d: Path, info: dict) -> list:
     return runs
 
 
-@pytest.mark.parametrize("seed", QUICK_SEEDS)
-def test_every_test_is_recognised_whatever_the_layout(tmp_path, seed):
-    d, info = _campaign(tmp_path, seed)
+@pytest.mark.parametrize("seed", [pytest.param(s, marks=pytest.mark.full) if s not in (2, 5, 12) else s
+                                  for s in QUICK_SEEDS] + [pytest.param(s, marks=pytest.mark.full)
+                                                           for s in range(20, 28)])
+def test_every_test_is_recognised_whatever_the_layout(tmp_path_factory, seed):
+    tmp_path = tmp_path_factory.getbasetemp()
+    ranges = QUICK if seed in QUICK_SEEDS else Ranges()  # the full sweep: holds to 5 s, steps from 1 mm, 1-20 kHz
+    d, info = _campaign(tmp_path, seed, ranges=ranges)
     runs = _assert_recognised(d, info)
     lay = info["layout"]
     stationary = [r for r in runs if r.kind == "stationary"]
@@ -59,8 +69,8 @@ def test_every_test_is_recognised_whatever_the_layout(tmp_path, seed):
         assert sum(1 for r in runs if "parent" in r.meta) > len(info["tests"]) // 2
 
 
-def test_split_files_join_in_time_order_whatever_their_names(tmp_path):
-    d, info = _campaign(tmp_path, 2)
+def test_split_files_join_in_time_order_whatever_their_names(tmp_path_factory):
+    d, info = _campaign(tmp_path_factory.getbasetemp(), 2)
     runs = load_campaign([d / "csv"])
     joined = [r for r in runs if "joined_from" in r.meta]
     assert joined
@@ -97,8 +107,9 @@ def _validate(d: Path, tmp_path: Path) -> dict:
     return json.loads(out.read_text())
 
 
-def test_the_baseline_fits_an_unseen_layout_to_the_noise(tmp_path):
-    d, info = _campaign(tmp_path, 2)  # 0.23 s holds, 4.3 mm steps, files split mid-test, no velocity column
+def test_the_baseline_fits_an_unseen_layout_to_the_noise(tmp_path_factory, tmp_path):
+    # 0.23 s holds, 4.3 mm steps, files split mid-test, no velocity column
+    d, info = _campaign(tmp_path_factory.getbasetemp(), 2)
     res = _validate(d, tmp_path)
     truth = info["truth"]["values"]
     for name in IDENTIFIABLE:
@@ -193,10 +204,10 @@ def test_layout_generator_draws_what_it_promises():
     assert draw_layout(7) == draw_layout(7)
 
 
-def test_inspect_says_what_it_recognised_and_why(tmp_path):
+def test_inspect_says_what_it_recognised_and_why(tmp_path_factory):
     from mr_strut_model.inspect_data import format_inspection, inspect_path
 
-    d, info = _campaign(tmp_path, 5)  # several tests a file
+    d, info = _campaign(tmp_path_factory.getbasetemp(), 5)  # several tests a file
     files = sorted((d / "csv").glob("*.csv"))
     found = [inspect_path(f) for f in files]
     assert sum(len(f["tests"]) for f in found) >= len(info["tests"])
