@@ -185,6 +185,7 @@ def test_report_ladder_is_the_diagnosis_ladder(tmp_path):
     report.write_report(sel, out, diagnosis=res, start=start)
     lad = json.loads((out / "ladder.json").read_text())
     assert lad["source"] == "diagnosis" and "differ" not in lad["note"]
+    assert json.loads((out / "diagnose.json").read_text())["ladder"] == res["ladder"]
     assert [s["model"] for s in lad["ladder"]] == [s["model"] for s in res["ladder"]]
     for mine, theirs in zip(lad["ladder"], res["ladder"]):
         for c in CHANNELS:

@@ -5,8 +5,8 @@ per channel as effects are added, the same numbers as ``mr-strut diagnose --json
 error is (each test kind, speed band and test's share of the baseline's squared error, per rung),
 links to one interactive page per test and channel (``tests/<test>__<channel>.html``: measured vs
 every rung over time with the residual beneath, see :mod:`.report_html`), then PNG figures
-(matplotlib, Agg).  ``ladder.json`` holds the ladder at full precision and ``figures.json`` what
-every figure and page draws.
+(matplotlib, Agg).  ``ladder.json`` holds the ladder at full precision, ``diagnose.json`` the
+diagnosis result it comes from and ``figures.json`` what every figure and page draws.
 
 The paper's figures are the templates (docs/model.md section 3): Fig 8 (quasi-steady mean pressure
 drop vs velocity at each current), Fig 10 (step-velocity transient), Fig 11 (gas: stationary
@@ -330,9 +330,10 @@ def index_page(runs: Sequence[TestRun], camp: S.Campaign, ladder: Sequence[tuple
     labels = [lab for lab, _ in ladder]
     head = "".join(f"<th>{c} NRMSE (fit)</th><th>change</th>" for c in chans)
     t_tests, t_kinds, t_bands = H.error_map_html(emap, labels, chans, pages)
-    diag_html = ""
+    diag_html = diag_link = ""
     if diagnosis:
         diag_html = f"<h2>Diagnosis</h2><pre>{html.escape(format_result(diagnosis))}</pre>"
+        diag_link = " The diagnosis result: <a href='diagnose.json'>diagnose.json</a>."
     links = "".join(f"<li>{html.escape(name)}: " + " ".join(f"<a href='{u}'>{c}</a>" for c, u in per.items())
                     + "</li>" for name, per in pages.items())
     body = "".join(f'<figure><img src="{n}" alt="{html.escape(c)}"><figcaption>{c}</figcaption></figure>'
@@ -349,7 +350,7 @@ Campaign NRMSE = ||y - yhat|| / ||y - mean(y)|| per channel, pooled over the cam
 (about {S.EVAL_RATE_HZ:g} Hz; samples at a transducer's range end left out); fit % = 100 (1 - NRMSE).</p>
 <div class="row"><div>
 <h2>Error ladder</h2><table id="ladder"><tr><th>model</th>{head}</tr>{_ladder_rows(ladder, chans)}</table>
-<p class="note">Numbers: {html.escape(ladder_note)}.</p></div>
+<p class="note">Numbers: {html.escape(ladder_note)}.{diag_link}</p></div>
 <figure><img src="ladder.png" alt="error ladder" style="max-width:520px"></figure></div>
 <h2>Where the error is</h2>
 <p class="note">Each cell: the group's squared error as a percentage of the baseline's campaign squared error in
@@ -499,6 +500,8 @@ def write_report(runs: Sequence[TestRun], out: str | Path, models: Sequence[tupl
                      "reading says only 'at or beyond the limit') and the statistics leave them out"] if n_clip else []
             H.write_compare_page(tmp / pages[r.name][c], fig,
                               f"{r.name} ({_kind(r) or 'test'}), {c}: measured vs model", nav, notes)
+    if diagnosis:  # the result the ladder is, beside it (mr-strut report DIR/diagnose.json ... reads it back)
+        (tmp / "diagnose.json").write_text(json.dumps(diagnosis, indent=2) + "\n")
     (tmp / "ladder.json").write_text(H.dump_json({
         "source": "diagnosis" if (diagnosis or {}).get("ladder") else "computed", "note": ladder_note,
         "ladder": [{"model": lab, "nrmse": nr} for lab, nr in ladder]}) + "\n")
