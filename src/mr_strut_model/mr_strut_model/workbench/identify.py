@@ -961,37 +961,35 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
 def robust_test_weights(runs: Sequence[TestRun], ps: ParameterSet) -> dict[str, float]:
     """Test weights that cap each test's share of the refinement cost (bounded influence).
 
-    At the staged estimates each test's error e is its residual RMS over its noise level (the
-    mean over its pressure channels of RMS(y - yhat) / sigma, sigma the white-noise level of the
-    measured channel, ``sensitivity.noise_sigma``): about 1 where the model follows the test to
-    the noise, whatever the test's own spread (a hold's pressures barely move, so its NRMSE says
-    nothing).  With m the median over tests (at least 1), w = min(1, ROBUST_FACTOR m / e)^2, so a
-    test the model cannot follow (an effect the baseline lacks) adds at most (ROBUST_FACTOR m)^2
-    noise variances a sample to the cost.  When the model fits every test alike all weights are 1.
+    At the staged estimates each test's error e is its mean NRMSE over its channels, compared
+    with the median m over tests: w = min(1, ROBUST_FACTOR m / e)^2, so a test the model cannot
+    follow (an effect the baseline lacks) adds at most (ROBUST_FACTOR m)^2 to the cost.  A test
+    is only down-weighted when its residual is also large on the scale of the noise (its RMS over
+    the channels' white-noise level above ROBUST_FACTOR times the median test's, and above
+    ROBUST_FACTOR): a hold's pressures barely move, so its NRMSE is large even where the model
+    follows it to the noise, and a slow move's small spread likewise.  When the model fits every
+    test alike all weights are 1.
     """
-    from .sensitivity import noise_sigma
+    from .metrics import noise_referenced, run_metrics
 
     runs = [r for r in runs if r.p_fluid_pa is not None]
     if len(runs) < 4:
         return {}
     preds = simulate_runs(ps, runs, max_step_s=fit_step_s(ps, runs))
-    err = {}
+    err: dict[str, float] = {}
+    noise: dict[str, float] = {}
     for r in runs:
-        vals = []
-        for ch in ("p_fluid", "p_gas"):
-            y = r.channel(ch)
-            if y is None:
-                continue
-            sig = noise_sigma(y)
-            e = y - preds[r.name].channel(ch)
-            if sig > 0 and np.all(np.isfinite(e)):
-                vals.append(float(np.sqrt(np.mean(e * e))) / sig)
+        vals = [e for e in run_metrics(r, preds[r.name])["nrmse"].values() if math.isfinite(e)]
+        ratios = [v for v in noise_referenced(r, preds[r.name])["rms_over_noise"].values() if math.isfinite(v)]
         if vals:
             err[r.name] = float(np.mean(vals))
+            noise[r.name] = float(np.mean(ratios)) if ratios else math.inf
     if not err:
         return {}
-    med = max(1.0, float(np.median(list(err.values()))))
-    return {n: (min(1.0, ROBUST_FACTOR * med / e) ** 2 if e > 0 else 1.0) for n, e in err.items()}
+    med = float(np.median(list(err.values())))
+    med_noise = max(1.0, float(np.median(list(noise.values()))))
+    return {n: (min(1.0, ROBUST_FACTOR * med / e) ** 2
+                if e > 0 and noise[n] > ROBUST_FACTOR * med_noise else 1.0) for n, e in err.items()}
 
 
 def identify(runs: Sequence[TestRun], start: ParameterSet, progress: bool = True, max_nfev: int = 8,
@@ -1074,8 +1072,8 @@ def identify(runs: Sequence[TestRun], start: ParameterSet, progress: bool = True
     timing["robust_weights_s"] = time.perf_counter() - t0
     low = sorted(n for n, w in weights.items() if w < 0.999)
     if low:
-        notes.append(f"refine: {len(low)} test(s) the baseline cannot follow at the staged estimates (residual "
-                     f"over {ROBUST_FACTOR:g} x the median test's, in noise standard deviations) weigh less, so "
+        notes.append(f"refine: {len(low)} test(s) the baseline cannot follow at the staged estimates (NRMSE and "
+                     f"residual in noise deviations over {ROBUST_FACTOR:g} x the median test's) weigh less, so "
                      "they do not drag the parameters: " + ", ".join(low))
     res = refine(runs, ps, free, progress=progress, max_nfev=max_nfev, workers=workers, notes=notes,
                  test_weights=weights)
