@@ -8,7 +8,6 @@ is never waited for: the frame is then answered at once with the safe current.
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
