@@ -595,6 +595,8 @@ class Diagnoser:
             "settings": {"alpha": self.alpha, "alpha_per_effect": level, "bic_margin": BIC_MARGIN,
                          "heldout_tests": sorted(self.held), "eval_rate_hz": S.EVAL_RATE_HZ,
                          "noise_sigma": camp.sigma, "simulations": self.ev.nsim,
+                         "stationary": {k: self.start.meta[k] for k in ("stationary_isothermal", "stationary_m_poly")
+                                        if k in self.start.meta},
                          "timing_s": {k: round(v, 3) for k, v in self.timing.items()}},
         }
 
@@ -725,6 +727,8 @@ def ladder_parameter_sets(res: dict, base: ParameterSet | None = None) -> list[t
         ps = base.with_effects(step["effects"])
         for k, v in step["parameters"].items():
             ps.values[k] = float(v)
+        # how the stationary tests were simulated (the holds' gas exponent), as in the diagnosis
+        ps.meta.update(res.get("settings", {}).get("stationary", {}))
         out.append((step["model"], ps))
     return out
 
