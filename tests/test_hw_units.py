@@ -179,7 +179,7 @@ def test_twin_reproduces_strut_model_simulate(k, method):
     run = paper_campaign()[k]
     truth = dataclasses.replace(load_truth("truth_ideal"), method=method)
     assert truth.params.effects == () and truth.sensor.ideal
-    pred = StrutModel(truth.params, max_step_s=truth.max_step_s, method=method).simulate(
+    pred = StrutModel(truth.physics_params, max_step_s=truth.max_step_s, method=method).simulate(
         run.time_s, run.displacement_m, run.velocity_m_s, run.current_a)
     be = SimBackend(truth, realtime=False, t0_s=0.0)
     sup = SafetySupervisor()
