@@ -189,10 +189,14 @@ def paper_tests(lay: Layout, rng: np.random.Generator, ranges: Ranges = Ranges()
 
 
 def _return_tail(test: _Test, fs: float, rng: np.random.Generator) -> _Test | None:
-    """A slow return from where the test ended to full extension at 0 A, then a rest."""
+    """The current off and a rest (the chambers settle through the open valve), then a slow return
+    from where the test ended to full extension at 0 A and a rest; only the rest when the test
+    ended there (listed as no test of its own)."""
     x_end = float(test.x[-1])
     if x_end < 0.5e-3:
-        return None
+        n = int(float(rng.uniform(0.3, 0.8)) * fs)
+        z = np.zeros(n)
+        return _Test(f"{test.name}_rest", "rest", np.arange(n) / fs, np.full(n, x_end), z, z.copy())
     speed = float(rng.uniform(0.01, 0.05))
     # the current off first, so the valve opens and the chambers settle, then back and rest
     segs = [(float(rng.uniform(0.2, 0.5)), 0.0)] + move_segments(-x_end, speed, 0.01) + [
@@ -243,11 +247,15 @@ def write_campaign(out: Path, seed: int, hidden: Sequence[str] = (), overrides: 
     # sequences: lists of tests simulated back to back in one time base
     seqs: list[list[_Test]] = []
     if lay.grouping == "joined":
+        # the staircase, simulated isothermal, keeps a file of its own; the others are recorded
+        # back to back, one simulation a file, so the strut's state carries from test to test
+        others = [t for t in tests if not t.isothermal]
         k = 0
-        while k < len(tests):
+        while k < len(others):
             size = int(rng.integers(2, 7))
-            seqs.append(tests[k:k + size])
+            seqs.append(others[k:k + size])
             k += size
+        seqs.insert(int(rng.integers(0, len(seqs) + 1)), [t for t in tests if t.isothermal])
     else:
         seqs = [[t] for t in tests]
     files: list[tuple[str, dict[str, np.ndarray]]] = []
@@ -265,18 +273,19 @@ def write_campaign(out: Path, seed: int, hidden: Sequence[str] = (), overrides: 
                                                              "current_a", "p_fluid_pa", "p_gas_pa", "force_n")}
         t0 = t_file0
         for part in parts:
-            sim = _simulate(truth, part, max_step_s)
             tt = t0 + part.t
-            records.append({"test": part.name, "kind": part.kind, "family": FAMILY[part.kind],
-                            "start_s": float(tt[0]), "stop_s": float(tt[-1]), "meta": part.meta})
+            if part.kind != "rest":
+                records.append({"test": part.name, "kind": part.kind, "family": FAMILY[part.kind],
+                                "start_s": float(tt[0]), "stop_s": float(tt[-1]), "meta": part.meta})
             cols["time_s"].append(tt)
             cols["displacement_m"].append(part.x)
             cols["velocity_m_s"].append(part.v)
             cols["current_a"].append(part.i)
-            for c in ("p_fluid_pa", "p_gas_pa", "force_n"):
-                cols[c].append(sim[c])
             t0 = float(tt[-1]) + 1.0 / fs
-        data = {c: np.concatenate(v) for c, v in cols.items()}
+        data = {c: np.concatenate(v) for c, v in cols.items() if v}
+        whole = _Test(f"seq{si}", parts[0].kind, data["time_s"] - data["time_s"][0], data["displacement_m"],
+                      data["velocity_m_s"], data["current_a"], isothermal=all(p.isothermal for p in parts))
+        data.update(_simulate(truth, whole, max_step_s))
         t_file0 = t0 + float(rng.uniform(5.0, 50.0))  # the next sequence later on the rig's clock
         if lay.grouping == "split" and si % 3 == 0 and data["time_s"].size > 2000:
             # this test over two or three files, cut anywhere (mid-motion too), time continuous

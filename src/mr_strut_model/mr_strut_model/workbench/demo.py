@@ -200,15 +200,20 @@ def main(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     if _hw_campaign(truth, data_dir, 0, quiet):
         source = "bags from mr_strut_hw.campaign"
-    else:
-        runs = synthesize(truth, compact_campaign(), seed=0)
+    else:  # the model kernel as the truth, with the vapour floor every twin truth has
+        floored = truth if "cavitation" in truth.effects else truth.with_effects([*truth.effects, "cavitation"])
+        runs = synthesize(floored, compact_campaign(), seed=0)
         _write_csv_campaign(runs, data_dir)
         source = "CSV runs from the model kernel + sensor noise"
     say(f"campaign: {source} -> {data_dir} ({time.perf_counter() - t0:.1f} s)")
     from .loading import load_campaign
 
     runs = load_campaign([data_dir])
-    start = load_parameter_set("identified")
+    # The twin's liquid never carries tension (every truth floors at the vapour pressure), and the
+    # campaign's fast extensions at current reach that floor: the model starts with it too, so
+    # that what the loop finds is the effect hidden, not the paper's model's lack of a floor
+    # (unless the floor is what is hidden: then the model starts without it).
+    start = load_parameter_set("identified", [] if "cavitation" in hidden else ["cavitation"])
     prog = None if quiet else S.Progress(quiet=False, stream=sys.stdout)
     t0 = time.perf_counter()
     res = diagnose(runs, start, progress=prog, staged_start=True)
@@ -218,7 +223,8 @@ def main(args: argparse.Namespace) -> int:
     rows = []
     first = next((c for c in res["candidates"]), None)
     if first is not None:
-        rows.append(("baseline (refit, no effects)", first["nrmse_before"]))
+        rows.append((f"baseline{' with ' + ', '.join(start.effects) if start.effects else ''} (refit)",
+                     first["nrmse_before"]))
     added: list[str] = []
     for e in res["verdict"]["missing"]:
         c = next(c for c in res["candidates"] if c["effect"] == e)
