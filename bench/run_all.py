@@ -53,7 +53,7 @@ def run_one(script: Path) -> tuple[int, float, str]:
     return proc.wait(), time.perf_counter() - t0, "".join(lines)
 
 
-def page(results: list[tuple[str, int, float, str]], started: datetime.datetime) -> str:
+def page(results: list[tuple[str, int, float, str]], started: datetime.datetime, subset: bool = False) -> str:
     out = [
         "# Benchmarks",
         "",
@@ -64,6 +64,8 @@ def page(results: list[tuple[str, int, float, str]], started: datetime.datetime)
         f"- machine: {cpu_model()}, {os.cpu_count()} logical cores, {platform.system()} {platform.release()}",
         f"- Python {platform.python_version()}",
         f"- date: {started:%Y-%m-%d %H:%M} UTC",
+        *([f"- a subset of the benchmarks: `python bench/run_all.py {' '.join(r[0] for r in results)}`; "
+           "`make bench` runs them all"] if subset else []),
         "",
         "| benchmark | status | wall time |",
         "|---|---|---|",
@@ -104,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
     out = Path(a.out)
     tmp = out.with_name(f".{out.name}.tmp")
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp.write_text(page(results, started))
+    tmp.write_text(page(results, started, subset=bool(a.names)))
     os.replace(tmp, out)
     failed = [n for n, rc, _, _ in results if rc != 0]
     print(f"\nwrote {out}" + (f"; failed: {', '.join(failed)}" if failed else ""))
