@@ -20,6 +20,7 @@ def _run(tmp_path, capsys, hidden="minor_loss"):
     return rc, out, text
 
 
+@pytest.mark.full  # the main job end to end (~2 min); `make run` is the same command
 def test_demo_chain(tmp_path, capsys):
     """The main job as `make run` runs it (about 2.5 min on 2 cores)."""
     rc, out, text = _run(tmp_path, capsys)

@@ -48,7 +48,7 @@ def _assert_recognised(d: Path, info: dict) -> list:
     return runs
 
 
-@pytest.mark.parametrize("seed", [pytest.param(s, marks=pytest.mark.full) if s not in (2, 5, 12) else s
+@pytest.mark.parametrize("seed", [pytest.param(s, marks=pytest.mark.full) if s not in (2, 5) else s
                                   for s in QUICK_SEEDS] + [pytest.param(s, marks=pytest.mark.full)
                                                            for s in range(20, 28)])
 def test_every_test_is_recognised_whatever_the_layout(tmp_path_factory, seed):

@@ -83,6 +83,7 @@ def test_baseline_fits_low_velocities_and_fails_at_the_3hz_half_sine(runs, basel
         assert e[n] > 2 * np.median(slow), (n, e[n], slow)
 
 
+@pytest.mark.full
 def test_the_effects_the_diagnosis_names_bring_the_high_velocity_error_down(runs, baseline):
     dyn = [r for r in runs if r.kind == "half_sine"
            or (r.kind == "quasi_steady" and np.max(np.abs(r.velocity_m_s)) > 0.09)]

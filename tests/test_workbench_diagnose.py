@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 
 import numpy as np
 import pytest
@@ -24,8 +23,7 @@ from mr_strut_model.workbench import demo
 from mr_strut_model.workbench import diagnose as D
 from mr_strut_model.workbench import sensitivity as S
 
-FULL = os.environ.get("MR_STRUT_FULL_SWEEP") == "1"
-DEFAULT_EFFECTS = ("minor_loss", "sensor_offset")
+DEFAULT_EFFECTS = ("minor_loss",)  # make test; sensor_offset and the other seven: make test-full
 
 # (magnitude overrides, noise seed, parameter identifiable on the compact campaign)
 CASES = {
@@ -114,7 +112,8 @@ def test_null_campaign_via_cli_gives_empty_missing(tmp_path):
     res = json.loads(out.read_text())
     assert res["verdict"]["missing"] == []
     assert min(c["p_value"] for c in res["candidates"]) > 1e-6, [(c["effect"], c["p_value"]) for c in res["candidates"]]
-    assert set(res["verdict"]) == {"missing", "ambiguous"}
+    assert set(res["verdict"]) == {"missing", "ambiguous", "unexplained"}
+    assert res["verdict"]["unexplained"] == []
     assert {c["effect"] for c in res["candidates"]} == set(all_effects())
     for c in res["candidates"]:
         assert {"effect", "significant", "nrmse_before", "nrmse_after", "parameters", "p_value",
@@ -141,7 +140,7 @@ def test_an_effect_the_data_cannot_show_is_reported_untestable(tmp_path, capsys)
     assert main(["diagnose", str(tmp_path), "--json", str(out), "--quiet"]) == 0
     text = capsys.readouterr().out
     res = json.loads(out.read_text())
-    assert res["verdict"]["missing"] == [] and set(res["verdict"]) == {"missing", "ambiguous"}
+    assert res["verdict"]["missing"] == [] and set(res["verdict"]) == {"missing", "ambiguous", "unexplained"}
     sf = candidate(res, "seal_friction")
     assert sf["testable"] is False and "needs force_n in every run" in sf["untestable_reason"]
     assert res["untestable"] == [{"effect": "seal_friction", "reason": sf["untestable_reason"]}]
@@ -174,16 +173,16 @@ def _check_hidden(effect, res, truth, identifiable):
         assert abs(got - want) <= 0.2 * abs(want), (eff.strength, got, want)
 
 
-@pytest.mark.parametrize("effect", sorted(CASES))
+@pytest.mark.parametrize("effect", [e if e in DEFAULT_EFFECTS else pytest.param(e, marks=pytest.mark.full)
+                                    for e in sorted(CASES)])
 def test_hidden_effect_found_first(effect):
-    if not FULL and effect not in DEFAULT_EFFECTS:
-        pytest.skip("full nine-effect sweep: set MR_STRUT_FULL_SWEEP=1")
     mags, seed, identifiable = CASES[effect]
     truth, runs = measured([effect], {effect: mags}, seed=seed)
     res = D.diagnose(runs, load_parameter_set("identified"))
     _check_hidden(effect, res, truth, identifiable)
 
 
+@pytest.mark.full
 def test_two_hidden_effects_both_found():
     hidden = ["minor_loss", "seal_friction"]
     truth, runs = measured(hidden, {"minor_loss": {"k_minor": 2.5}, "seal_friction": {"f_coulomb_n": 200.0}},
