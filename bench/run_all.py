@@ -39,6 +39,14 @@ def cpu_model() -> str:
     return platform.processor() or "unknown CPU"
 
 
+def purpose(name: str) -> str:
+    """The first line of a benchmark's docstring: what it measures."""
+    import ast
+
+    doc = ast.get_docstring(ast.parse((HERE / f"{name}.py").read_text())) or ""
+    return doc.splitlines()[0].rstrip(".") if doc else ""
+
+
 def run_one(script: Path) -> tuple[int, float, str]:
     """(exit status, wall seconds, output) of one benchmark, its output echoed as it comes."""
     t0 = time.perf_counter()
@@ -67,11 +75,11 @@ def page(results: list[tuple[str, int, float, str]], started: datetime.datetime,
         *([f"- a subset of the benchmarks: `python bench/run_all.py {' '.join(r[0] for r in results)}`; "
            "`make bench` runs them all"] if subset else []),
         "",
-        "| benchmark | status | wall time |",
-        "|---|---|---|",
+        "| benchmark | measures | status | wall time |",
+        "|---|---|---|---|",
     ]
     for name, rc, wall, _ in results:
-        out.append(f"| [{name}](#{name}) | {'ok' if rc == 0 else f'failed ({rc})'} | {wall:.0f} s |")
+        out.append(f"| [{name}](#{name}) | {purpose(name)} | {'ok' if rc == 0 else f'failed ({rc})'} | {wall:.0f} s |")
     for name, _rc, _wall, text in results:
         lines = text.rstrip("\n").splitlines()
         heads = [ln.strip() for ln in lines if HEADLINE.search(ln)]
