@@ -194,6 +194,7 @@ def test_two_hidden_effects_both_found():
     assert math.isclose(res["final_parameters"]["k_minor"], 2.5, rel_tol=0.2)
 
 
+@pytest.mark.full
 def test_ambiguity_reported_and_resolved_by_the_suggested_experiment():
     """One 0 A stroke at one velocity (noisy transducers, 20 kPa): a minor loss and shear thickening
     both explain the extra pressure drop, so the verdict names them as an ambiguous group with the
