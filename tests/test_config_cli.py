@@ -1,4 +1,4 @@
-"""Issue 2, bad input and the simulate command: one line naming the key or row, exit 2, no output."""
+"""Bad input and the simulate command: one line naming the key or row, exit 2, no output."""
 
 import subprocess
 import sys

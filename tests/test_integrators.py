@@ -61,7 +61,7 @@ def test_ab2_agrees_with_rk4_with_the_reference_effects():
 
 
 def test_ab2_conserves_mass_over_100_cycles():
-    """Issue 2 item 3 for AB2 (a linear method keeps the linear invariant m1 + m2)."""
+    """Mass conservation for AB2 (a linear method keeps the linear invariant m1 + m2)."""
     t = np.arange(0, 200.0, 1e-4)
     w = 2 * np.pi * 0.5
     x, xd = 0.030 - 0.025 * np.cos(w * t), 0.025 * w * np.sin(w * t)

@@ -1,4 +1,4 @@
-"""Issue 2, items 3-5: mass conservation vs the paper's drift, the yield-stress lag, stationary points."""
+"""Mass conservation vs the paper's drift, the yield-stress lag, stationary points."""
 
 import numpy as np
 import pytest

@@ -1,4 +1,4 @@
-"""Issue 2, items 1-2: the valve map (Eq 6) from the geometry, against Table 1 and a root-finder."""
+"""The valve map (Eq 6) from the geometry, against Table 1 and a root-finder."""
 
 import math
 

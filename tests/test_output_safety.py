@@ -1,4 +1,4 @@
-"""Never lose a user's data, never crash (issue 16): every row of its tables as a test.
+"""Never lose a user's data, never crash: every careless-user case as a test.
 
 Each refusal is exit 2 with exactly one line on stderr and no traceback, and the user's files
 survive byte for byte; each output is created new (no temporary left, the user's umask), and

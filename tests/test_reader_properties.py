@@ -1,4 +1,4 @@
-"""The readers never crash (issue 16, "Must show"): random corruptions of real files fed to the CSV
+"""The readers never crash: random corruptions of real files fed to the CSV
 reader (``validate``) and the bag reader (``simulate``), in process through the CLI's main.
 
 Truncation, flipped bytes, shuffled rows, swapped columns and unit changes: every outcome is

@@ -1,4 +1,4 @@
-"""Issue 4, "What it must show" 2: the paper's story, on the reference bags.
+"""The paper's story, on the reference bags.
 
 ``bags/`` is the paper's campaign recorded from the twin (``make bags``) with the truth of
 ``truth_reference.yaml``: the ``identified`` parameters plus minor losses (K 2.5), fluid

@@ -1,4 +1,4 @@
-"""Ctrl-C and SIGTERM never leave half an output (issue 16, "Must show").
+"""Ctrl-C and SIGTERM never leave half an output.
 
 SIGINT and SIGTERM at random moments during ``validate --json``, ``report --out``, ``simulate
 --out`` and ``mr_strut_hw.campaign --out`` (real processes, all started at once to keep the test

@@ -1,4 +1,4 @@
-"""Issue 4, "What it must show" 1 and 3: diagnose finds hidden effects on sim-twin campaigns.
+"""Diagnose finds hidden effects on sim-twin campaigns.
 
 Every campaign is the compact paper campaign (demo.compact_campaign, ~21 s at 10 kHz) simulated
 by the model kernel with the hidden effect(s) enabled and the baseline parameters moved 10-20 %
