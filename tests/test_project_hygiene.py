@@ -117,6 +117,16 @@ def test_no_dated_runs_in_readme_and_docs():
     assert not bad, "dated runs (figures of speed belong to docs/benchmarks.md):\n" + "\n".join(bad)
 
 
+TRACKER = re.compile(r"\b[Ii]ssue\s+#?\d+\b")
+
+
+def test_no_tracker_issue_numbers():
+    """The code and docs say what a thing does, not which tracker issue asked for it."""
+    assert _hits(TRACKER, "as issue 16 asks") and not _hits(TRACKER, "a known issue with the DAQ")
+    bad = [f"{p.relative_to(ROOT)}: {h}" for p in _project_files() for h in _hits(TRACKER, p.read_text())]
+    assert not bad, bad
+
+
 def test_nothing_points_outside_the_repository():
     bad = [f"{p.relative_to(ROOT)}: {h}" for p in _project_files() for pat in OUTSIDE
            for h in _hits(pat, p.read_text())]
