@@ -312,3 +312,16 @@ def test_a_run_the_model_cannot_simulate_is_named_before_any_fit(tmp_path, capsy
     assert len(err.splitlines()) == 1 and f"{measured[2].name}.csv" in err, err
     assert "the model's p_fluid prediction is not finite from t = " in err and "(identified)" in err, err
     assert not out.exists()
+
+
+def test_a_run_whose_channels_never_move_is_reported_not_crashed(tmp_path, capsys):
+    """A logger left running at rest, transducers steady to the last digit: no channel has a
+    spread, so the relative errors are undefined; they print as '-', not a crash."""
+    from mr_strut_model.cli import main
+
+    t = np.arange(0.0, 0.02, 1e-4)
+    write_columns(tmp_path / "rest.csv", {"time_s": t, "displacement_m": np.zeros_like(t),
+                                          "current_a": np.zeros_like(t), "p_fluid_pa": np.full_like(t, 7.5e5),
+                                          "p_gas_pa": np.full_like(t, 7.5e5), "force_n": np.full_like(t, 600.0)})
+    assert main(["validate", str(tmp_path / "rest.csv"), "--no-fit", "--quiet"]) == 0
+    assert "where it fails" in capsys.readouterr().out

@@ -278,12 +278,15 @@ def format_report(out: Mapping[str, Any]) -> str:
         extra = f"  +- {se:.3g}  95 % [{iv[0]:.4g}, {iv[1]:.4g}]" if se is not None and iv else "  (not fitted)"
         lines.append(f"  {n:<18} {v:<12.5g}{extra}")
     lines += ["", "where it fails (RMS error / channel std, pooled over tests):"]
+    def r3(v: Any) -> str:  # a relative RMS, or '-' where the channel had no spread (JSON null)
+        return f"{v:.3f}" if isinstance(v, (int, float)) and math.isfinite(v) else "-"
+
     for g, lab, ch, rel in out["worst"]:
-        lines.append(f"  {g:<18} {lab:<14} {ch:<8} {rel:.3f}")
+        lines.append(f"  {g:<18} {lab:<14} {ch:<8} {r3(rel)}")
     bd = out["breakdown"]
     for g in ("direction", "regime"):
         cells = bd.get(g, {})
-        row = ", ".join(f"{lab}: " + "/".join(f"{cells[lab][c]['rel_rms']:.3f}" for c in chans if c in cells[lab])
+        row = ", ".join(f"{lab}: " + "/".join(r3(cells[lab][c]["rel_rms"]) for c in chans if c in cells[lab])
                         for lab in cells)
         lines.append(f"  {g:<18} {row}  ({'/'.join(chans)})")
     lines += ["", "residuals (99 % bands, MATLAB resid):"]
