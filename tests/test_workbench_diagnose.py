@@ -112,7 +112,7 @@ def test_null_campaign_via_cli_gives_empty_missing(tmp_path):
     res = json.loads(out.read_text())
     assert res["verdict"]["missing"] == []
     assert min(c["p_value"] for c in res["candidates"]) > 1e-6, [(c["effect"], c["p_value"]) for c in res["candidates"]]
-    assert set(res["verdict"]) == {"missing", "ambiguous", "unexplained"}
+    assert set(res["verdict"]) == {"missing", "ambiguous", "unexplained", "likely_proxies"}
     assert res["verdict"]["unexplained"] == []
     assert {c["effect"] for c in res["candidates"]} == set(all_effects())
     for c in res["candidates"]:
@@ -140,7 +140,8 @@ def test_an_effect_the_data_cannot_show_is_reported_untestable(tmp_path, capsys)
     assert main(["diagnose", str(tmp_path), "--json", str(out), "--quiet"]) == 0
     text = capsys.readouterr().out
     res = json.loads(out.read_text())
-    assert res["verdict"]["missing"] == [] and set(res["verdict"]) == {"missing", "ambiguous", "unexplained"}
+    assert res["verdict"]["missing"] == []
+    assert set(res["verdict"]) == {"missing", "ambiguous", "unexplained", "likely_proxies"}
     sf = candidate(res, "seal_friction")
     assert sf["testable"] is False and "needs force_n in every run" in sf["untestable_reason"]
     assert res["untestable"] == [{"effect": "seal_friction", "reason": sf["untestable_reason"]}]
@@ -331,3 +332,22 @@ def test_offsets_of_one_atmosphere_are_noted_as_absolute_pressures(fluid_pa, gas
         assert "note: " + notes[0] in D.format_result({"candidates": [], "verdict": {"missing": ["sensor_offset"],
                                                        "ambiguous": []}, "notes": notes})
     assert D._notes([], ps) == []
+
+
+def test_an_effect_fitted_outside_its_plausible_range_is_a_likely_proxy():
+    """A named effect whose fit lands where no real strut is (a shear-thinning index of 0.47 for a
+    fluid that thickens) is reported as a likely proxy for other physics, not as a finding."""
+    ps = load_parameter_set("identified", ["herschel_bulkley", "minor_loss"])
+    ps.set("n_hb", 0.47)
+    ps.set("k_minor", 2.0)
+    got = D.likely_proxies(["herschel_bulkley", "minor_loss"], ps)
+    assert [(g["effect"], g["parameter"]) for g in got] == [("herschel_bulkley", "n_hb")]
+    assert got[0]["plausible"][0] > 0.47
+    text = D.format_result({"candidates": [], "verdict": {"missing": ["herschel_bulkley"], "ambiguous": [],
+                                                          "unexplained": [], "likely_proxies": got}})
+    assert "likely proxy: herschel_bulkley" in text
+    # every shipped effect declares where its strength is plausible
+    for name, eff in all_effects().items():
+        strength = next(p for p in eff.parameters if p.name == eff.strength)
+        assert strength.plausible is not None, name
+        assert strength.lower <= strength.plausible[0] < strength.plausible[1] <= strength.upper, name

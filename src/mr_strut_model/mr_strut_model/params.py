@@ -45,6 +45,9 @@ class Parameter:
     # the outputs are linear in it (an additive offset): a refit takes its Gauss-Newton step in
     # full, with no trust region, so its size does not limit how far one step goes
     linear: bool = False
+    # the range a real strut's value is expected in (SI), narrower than the fit's bounds: a named
+    # effect fitted outside it fits, but is likely standing in for other physics (None: no claim)
+    plausible: tuple[float, float] | None = None
 
     def check(self, value: Any, source: str = "") -> float:
         where = f"{source}: " if source else ""

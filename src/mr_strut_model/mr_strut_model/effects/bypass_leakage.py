@@ -45,7 +45,7 @@ EFFECT = Effect(
     parameters=(
         Parameter("g_leak_m3_s_pa", "m^3/(s Pa)", 1.0e-11, 0.0, 1.0e-8, "assumed",
                   "leak conductance (1/R_leak); default about 1.7 % of the open valve's 5.9e-10; "
-                  "0 switches the effect off"),
+                  "0 switches the effect off", plausible=(0.0, 1.0e-9)),
     ),
     hooks={"parallel_q": parallel_q},
     strength="g_leak_m3_s_pa",

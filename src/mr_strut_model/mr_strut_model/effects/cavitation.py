@@ -50,7 +50,7 @@ EFFECT = Effect(
     parameters=(
         Parameter("p_vap_pa", "Pa", 2.0e3, P_VAP_OFF_PA, 1.0e5, "assumed",
                   "absolute vapour / gas-release pressure of the MR fluid; -1e9 Pa (lower bound) "
-                  "switches the floor off"),
+                  "switches the floor off", plausible=(5.0e2, 3.0e4)),
     ),
     hooks={"pressure_floor": pressure_floor},
     strength="p_vap_pa",

@@ -117,7 +117,7 @@ EFFECT = Effect(
     parameters=(
         Parameter("phi_air", "1", 5e-3, 0.0, 0.2, "assumed",
                   "free-air volume per unit liquid volume at atmospheric pressure (the free-air volume "
-                  "fraction for small values); 0 switches the effect off"),
+                  "fraction for small values); 0 switches the effect off", plausible=(0.0, 0.05)),
     ),
     hooks={"eos_p": eos_p, "eos_rho": eos_rho, "eos_beta": eos_beta},
     strength="phi_air",

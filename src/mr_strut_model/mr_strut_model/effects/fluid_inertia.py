@@ -61,7 +61,7 @@ EFFECT = Effect(
     parameters=(
         Parameter("inertance_kg_m4", "kg/m^4", 1.03e6, 0.0, 1.0e8, "derived",
                   "valve fluid inertance I_h = 1.2 rho0 l/(b h) = 1.2*2370*0.014/(0.06415*0.0006); "
-                  "0 switches the effect off"),
+                  "0 switches the effect off", plausible=(1.0e5, 1.0e7)),
     ),
     hooks={"inertance": inertance},
     states=(StateDecl("q_m3_s", "m^3/s"),),

@@ -94,7 +94,7 @@ EFFECT = Effect(
                   "thermal time constant of the gas N cv/(h A); default: for nitrogen (gamma = 1.4) the "
                   "value for which Re n_eff = 1.4 - 0.4/(1 + (omega tau)^2) at the paper's 0.5 Hz "
                   "sinusoids equals the identified m = 1.33; the upper bound 1e6 s switches heat "
-                  "exchange off (adiabatic, the baseline)"),
+                  "exchange off (adiabatic, the baseline)", plausible=(0.05, 60.0)),
     ),
     hooks={"gas_exponent": gas_exponent, "gas_constant": gas_constant, "gas_deriv": gas_deriv},
     states=(StateDecl("ln_c_gas", "ln(Pa m^(3 gamma))"),),

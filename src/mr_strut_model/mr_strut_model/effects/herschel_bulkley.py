@@ -138,7 +138,7 @@ EFFECT = Effect(
     parameters=(
         Parameter("n_hb", "1", 1.3, 0.2, 3.0, "assumed",
                   "Herschel-Bulkley flow index; 1 = Bingham (off); > 1 shear thickening, which is what "
-                  "reproduces the paper's faster-than-linear growth of dP (Fig 14)"),
+                  "reproduces the paper's faster-than-linear growth of dP (Fig 14)", plausible=(0.8, 2.0)),
         Parameter("gamma_ref_1_s", "1/s", 3.0e4, 1.0, 1.0e7, "derived",
                   "reference shear rate at which the HB viscous stress equals mu gamma_ref: the nominal "
                   "Newtonian wall shear rate 6 a2i v/(b h^2) = 2.86e4 1/s at v = 0.1 m/s, rounded"),

@@ -52,7 +52,8 @@ EFFECT = Effect(
     parameters=(
         Parameter("k_minor", "1", 1.5, 0.0, 10.0, "assumed",
                   "minor-loss coefficient on the gap dynamic pressure; docs/effects.md gives K ~ 1-3; "
-                  "default = sharp entry (0.5) + full exit loss (1.0); 0 switches the effect off"),
+                  "default = sharp entry (0.5) + full exit loss (1.0); 0 switches the effect off",
+                  plausible=(0.1, 6.0)),
     ),
     hooks={"series_dp": series_dp, "series_ddp_dq": series_ddp_dq},
     strength="k_minor",

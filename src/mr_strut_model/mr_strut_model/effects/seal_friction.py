@@ -41,9 +41,11 @@ EFFECT = Effect(
     channels=("force",),
     parameters=(
         Parameter("f_coulomb_n", "N", 100.0, 0.0, 5.0e3, "assumed",
-                  "Coulomb (breakaway-free) seal friction; 0 switches the Coulomb part off", linear=True),
+                  "Coulomb (breakaway-free) seal friction; 0 switches the Coulomb part off", linear=True,
+                  plausible=(0.0, 2.0e3)),
         Parameter("c_visc_n_s_m", "N s/m", 0.0, 0.0, 1.0e5, "assumed",
-                  "viscous seal friction coefficient; default 0 so that f_coulomb_n = 0 is 'off'", linear=True),
+                  "viscous seal friction coefficient; default 0 so that f_coulomb_n = 0 is 'off'", linear=True,
+                  plausible=(0.0, 2.0e4)),
         Parameter("v_eps_m_s", "m/s", 1.0e-3, 1.0e-5, 0.1, "assumed",
                   "velocity over which the Coulomb force changes sign (tanh smoothing)"),
     ),

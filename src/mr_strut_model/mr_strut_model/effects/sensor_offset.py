@@ -45,10 +45,11 @@ EFFECT = Effect(
     channels=("p_fluid", "p_gas"),
     parameters=(
         Parameter("offset_fluid_pa", "Pa", 20.0e3, -1.0e6, 1.0e6, "assumed",
-                  "offset of the fluid-pressure transducer; default ~0.1 % of its 21 MPa span", linear=True),
+                  "offset of the fluid-pressure transducer; default ~0.1 % of its 21 MPa span", linear=True,
+                  plausible=(-1.5e5, 1.5e5)),
         Parameter("offset_gas_pa", "Pa", 0.0, -1.0e6, 1.0e6, "assumed",
                   "offset of the gas-pressure transducer; default 0 so that offset_fluid_pa = 0 is 'off'",
-                  linear=True),
+                  linear=True, plausible=(-1.5e5, 1.5e5)),
     ),
     hooks={"offset_fluid": offset_fluid, "offset_gas": offset_gas},
     strength="offset_fluid_pa",

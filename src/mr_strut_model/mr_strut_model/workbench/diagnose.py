@@ -563,6 +563,7 @@ class Diagnoser:
         # what the final model still leaves above the noise, and where (never "nothing missing"
         # over a misfit)
         unexplained = remainder.unexplained(camp, y, model.yhat, yhat_baseline)
+        proxies = likely_proxies(missing, model.params)
         level = self.level
         out_c = []
         untestable = []
@@ -585,7 +586,8 @@ class Diagnoser:
                                   c["p_value"] if c["p_value"] is not None else 1.0))
         return {
             "candidates": out_c,
-            "verdict": {"missing": missing, "ambiguous": ambiguous, "unexplained": unexplained},
+            "verdict": {"missing": missing, "ambiguous": ambiguous, "unexplained": unexplained,
+                        "likely_proxies": proxies},
             "candidates_considered": list(self.effects),
             "untestable": untestable,
             "notes": _notes(missing, model.params),
@@ -719,6 +721,22 @@ def _linear_parameters(sig: S.Signature, delta_u: np.ndarray) -> dict[str, float
     return out
 
 
+def likely_proxies(named: Sequence[str], ps: ParameterSet) -> list[dict]:
+    """Named effects whose fitted parameters lie outside the range the effect declares plausible
+    for a real strut (``Parameter.plausible``): the effect fits, but most likely stands in for
+    physics the library lacks (a shear-thinning index of 0.47 where MR fluids thicken)."""
+    out = []
+    for e in named:
+        for p in get_effect(e).parameters:
+            if p.name not in get_effect(e).fitted or p.plausible is None or p.name not in ps.values:
+                continue
+            v = float(ps.values[p.name])
+            if not p.plausible[0] <= v <= p.plausible[1]:
+                out.append({"effect": e, "parameter": p.name, "value": v, "plausible": list(p.plausible),
+                            "unit": p.unit})
+    return out
+
+
 def ladder_parameter_sets(res: dict, base: ParameterSet | None = None) -> list[tuple[str, ParameterSet]]:
     """The fitted models of a diagnosis result's ladder as parameter sets."""
     base = base or load_parameter_set("identified")
@@ -779,6 +797,10 @@ def format_result(res: dict) -> str:
     else:
         lines.append("missing: no candidate effect explains the misfit below (the verdict is unreliable "
                      "until the model fits)")
+    for px in v.get("likely_proxies") or []:
+        lines.append(f"likely proxy: {px['effect']} fitted {px['parameter']} = {px['value']:.4g} {px['unit']}, outside "
+                     f"the plausible {px['plausible'][0]:g}-{px['plausible'][1]:g}: it fits, but probably stands in "
+                     "for physics the library lacks")
     lines.extend(remainder.describe(left, v["missing"]))
     if not left:
         lines.append("the final model reaches the noise floor on every channel")
