@@ -40,7 +40,7 @@ from ..dataset import TEST_KINDS, TestRun, estimate_velocity
 MOVE_SPEED_M_S = 2e-3
 MIN_REST_S = 0.1   # a stop this long separates events; holds are 0.2 s or longer, reversals an instant
 REST_WINDOW_S = 0.05  # ... with the speed over this window
-REST_SPEED_M_S = 5e-4  # ... below this (or six noise deviations)
+HOLD_SPEED_M_S = 5e-4  # ... below this (or six noise deviations)
 STEP_RISE_S = 4e-3
 SMOOTH_S = 10e-3
 MIN_LOBE_M = 0.3e-3
@@ -124,12 +124,12 @@ def move_threshold_m_s(run: TestRun) -> float:
 
 def rest_intervals(run: TestRun) -> list[tuple[int, int]]:
     """[start, stop) of the rests: at least MIN_REST_S with the speed over a 50 ms window below
-    REST_SPEED_M_S or six times its noise.  The longer window tells a hold from the slow turn of
+    HOLD_SPEED_M_S or six times its noise.  The longer window tells a hold from the slow turn of
     a slow sinusoid, whose 10 ms speed stays as low for as long (0.15 s at 10 mm, 0.5 Hz) while
     the strut keeps moving."""
     need = max(3, int(round(MIN_REST_S / _dt(run))))
     vs = smoothed_velocity(run, REST_WINDOW_S)
-    thr = max(REST_SPEED_M_S, 6.0 * velocity_noise_m_s(run, REST_WINDOW_S))
+    thr = max(HOLD_SPEED_M_S, 6.0 * velocity_noise_m_s(run, REST_WINDOW_S))
     return [(a, b) for a, b in _intervals(np.abs(vs) <= thr) if b - a >= need]
 
 
