@@ -45,6 +45,7 @@ def test_ab2_agrees_with_rk4_on_the_paper_campaign(spec: str, bound: float):
     assert worst_nrmse(load_parameter_set(spec), paper_campaign()) < bound
 
 
+@pytest.mark.full  # regenerates / integrates the whole reference campaign
 def test_ab2_agrees_with_rk4_with_the_reference_effects():
     """Minor loss, fluid inertia, gas heat transfer and seal friction together, on the tests that
     show them: below 1e-4 of each channel's spread.  (Fluid inertia's flow lives at half steps
