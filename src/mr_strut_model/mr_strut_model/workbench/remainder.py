@@ -34,18 +34,14 @@ WHERE_TOP = 3             # cells listed per group (tests, regimes); every kind 
 WHERE_MIN_SHARE = 0.05
 
 
-def _cells(camp: Any, channel: str) -> list[tuple[str, str, slice, np.ndarray | None]]:
-    """(group, label, stacked slice, mask within the slice or None for all) for one channel."""
-    out: list[tuple[str, str, slice, np.ndarray | None]] = []
+def regime_labels(camp: Any) -> dict[str, np.ndarray]:
+    """Per run, each evaluated sample's regime cell ("0.02-0.05 m/s, 1 A, compression, steady").
+    A run's samples are decimated alike on every channel, so one array serves all of them."""
+    out: dict[str, np.ndarray] = {}
     for r in camp.runs:
-        sl = camp.index.get((r.name, channel))
-        if sl is None:
-            continue
-        out.append(("test", r.name, sl, None))
-        out.append(("kind", str(r.kind or "unknown"), sl, None))
         stride = camp.stride[r.name]
+        n = len(range(0, r.n, stride))
         cls = sample_classes(r)
-        n = sl.stop - sl.start
 
         def lab(group: str, cls: dict = cls, stride: int = stride, n: int = n) -> np.ndarray:
             labels = np.full(n, "", dtype=object)
@@ -53,19 +49,29 @@ def _cells(camp: Any, channel: str) -> list[tuple[str, str, slice, np.ndarray | 
                 labels[m[::stride][:n]] = label
             return labels
 
-        cell = (lab("velocity_band_m_s") + " m/s, " + lab("current_a") + " A, " + lab("direction") + ", "
-                + lab("regime"))
-        for label in np.unique(cell):
-            out.append(("regime", str(label), sl, cell == label))
+        out[r.name] = (lab("velocity_band_m_s") + " m/s, " + lab("current_a") + " A, " + lab("direction") + ", "
+                       + lab("regime"))
     return out
 
 
-def where(camp: Any, e: np.ndarray, channel: str) -> list[dict[str, Any]]:
-    """Shares of the channel's excess residual power by test, kind and regime cell (see module)."""
+def where(camp: Any, e: np.ndarray, channel: str, regimes: dict[str, np.ndarray]) -> list[dict[str, Any]]:
+    """Shares of the channel's excess residual power by test, kind and regime cell (see module);
+    ``regimes``: :func:`regime_labels` of the campaign."""
     excess: dict[tuple[str, str], float] = {}
-    for group, label, sl, m in _cells(camp, channel):
-        seg = e[sl] if m is None else e[sl][m]
+
+    def add(group: str, label: str, seg: np.ndarray) -> None:
         excess[(group, label)] = excess.get((group, label), 0.0) + float(np.sum(seg * seg - 1.0))
+
+    for r in camp.runs:
+        sl = camp.index.get((r.name, channel))
+        if sl is None:
+            continue
+        seg = e[sl]
+        add("test", r.name, seg)
+        add("kind", str(r.kind or "unknown"), seg)
+        cell = regimes[r.name]
+        for label in np.unique(cell):
+            add("regime", str(label), seg[cell == label])
     total = sum(v for (g, _), v in excess.items() if g == "test" and v > 0)
     if total <= 0:
         return []
@@ -83,6 +89,7 @@ def unexplained(camp: Any, y: np.ndarray, yhat_final: np.ndarray, yhat_baseline:
     """``verdict.unexplained``: one entry per channel whose final residual is above its floor."""
     out: list[dict[str, Any]] = []
     valid = camp.valid if camp.valid is not None else np.ones(camp.n, bool)
+    regimes: dict[str, np.ndarray] | None = None  # computed once, when a channel needs them
     for c in camp.channels:
         m = camp.channel_mask(c, runs) & valid
         n = int(m.sum())
@@ -100,9 +107,11 @@ def unexplained(camp: Any, y: np.ndarray, yhat_final: np.ndarray, yhat_baseline:
         ssr_base = float(np.sum((y[m] - yhat_baseline[m]) ** 2))
         base_excess = ssr_base - n
         share_left = 1.0 if base_excess <= 0 else float(min(1.0, max(0.0, (ssr - n) / base_excess)))
+        if regimes is None:
+            regimes = regime_labels(camp)
         out.append({"channel": c, "nrmse": math.sqrt(ssr) / den, "nrmse_floor": math.sqrt(n) / den,
                     "ratio_to_floor": ratio, "share_left": share_left,
-                    "nrmse_baseline": math.sqrt(ssr_base) / den, "where": where(camp, e, c)})
+                    "nrmse_baseline": math.sqrt(ssr_base) / den, "where": where(camp, e, c, regimes)})
     return out
 
 

@@ -290,8 +290,7 @@ def classify(run: TestRun) -> tuple[str, dict[str, object]]:
     stationary = [k for k, g in enumerate(groups) if g[0] == "stationary"]
     main = int(np.argmax(weights))
     if stationary and (main in stationary or sum(weights[k] for k in stationary) >= 0.5 * sum(weights)):
-        n_moves = sum(1 for ev in events if stationary and any(groups[k][1] <= ev.start < groups[k][2]
-                                                               for k in stationary))
+        n_moves = sum(1 for ev in events if any(groups[k][1] <= ev.start < groups[k][2] for k in stationary))
         info["why"] = f"a staircase: {n_moves} small slow moves with holds between them"
         info["holds"] = n_moves + 1
         return "stationary", info
