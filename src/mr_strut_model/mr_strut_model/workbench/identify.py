@@ -45,11 +45,12 @@ from scipy.optimize import least_squares, minimize_scalar
 
 from ..dataset import CHANNELS, TestRun
 from ..effects import get_effect
-from ..inputs import fuse
 from ..params import MODEL_PARAMETERS, ParameterSet, all_declarations
 from ..strut import MAX_STEP_S, Prediction, StrutModel, chamber_pole_s
 from ..valve import dp_of_q, yield_dp
+from .metrics import noise_referenced, run_metrics
 from .progress import Progress
+from .run_inputs import model_inputs, run_params
 from .segment import rest_intervals, smoothed_velocity, velocity_noise_m_s
 
 BASE_FREE: tuple[str, ...] = tuple(p.name for p in MODEL_PARAMETERS)
@@ -80,16 +81,6 @@ class IdentResult:
 
 
 # -- simulation ---------------------------------------------------------------------------------
-def run_params(params: ParameterSet, run: TestRun) -> ParameterSet:
-    """The parameter set a run is simulated with: stationary tests are isothermal (m = 1, the paper),
-    unless identification found otherwise from the holds: ``params.meta["stationary_m_poly"]``."""
-    if run.kind == "stationary":
-        m_st = float(params.meta.get("stationary_m_poly", 1.0))
-        if params.values.get("m_poly", 1.0) != m_st:
-            return params.copy(m_poly=m_st)
-    return params
-
-
 def fit_step_s(params: ParameterSet, runs: Sequence[TestRun], margin: float = 1.5) -> float:
     """Internal RK4 step for fitting: half the fastest pressure pole, capped at 100 us.
 
@@ -115,38 +106,6 @@ def decimated(run: TestRun, k: int) -> TestRun:
     return TestRun(run.name, cut(run.time_s), cut(run.displacement_m), cut(run.velocity_m_s), cut(run.current_a),
                    cut(run.p_fluid_pa), cut(run.p_gas_pa), cut(run.force_n), cut(run.current_cmd_a), run.kind,
                    run.meta)
-
-
-_INPUT_CACHE: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
-
-
-def model_inputs(run: TestRun) -> tuple[np.ndarray, np.ndarray]:
-    """(x, xdot) to drive the model with: a displacement consistent with the velocity channel.
-
-    With a velocity channel, x is the complementary fusion of :mod:`mr_strut_model.inputs`
-    (fast motion from the velocity's integral, level and slow drift from x's centred mean): the same
-    filter the live observer runs frame by frame, so a replayed bag gives this prediction.
-
-    A run without a velocity channel (``meta["velocity_estimated"]``) is driven by its
-    displacement as it is: the loader has already denoised it (``loading.denoise_input``), and
-    the integral of a velocity estimated from that same displacement would only add the
-    estimate's errors (at the 3 Hz half-sine's corners a 1.7 kPa bias in the predicted pressure,
-    against 0.3 kPa for the denoised displacement itself).  ``meta["raw_displacement"]``
-    (``--raw-displacement``) also leaves x as it is, and a run already fused
-    (``meta["displacement_fused"]``) is not fused twice.
-    """
-    m = run.meta
-    if m.get("velocity_estimated") or m.get("raw_displacement") or m.get("displacement_fused") or run.n < 2:
-        return run.displacement_m, run.velocity_m_s
-    key = id(run.displacement_m)
-    hit = _INPUT_CACHE.get(key)
-    if hit is not None and hit[0] is run.displacement_m and hit[1] is run.velocity_m_s:
-        return hit[2], run.velocity_m_s
-    xm = fuse(run.time_s, run.displacement_m, run.velocity_m_s)
-    if len(_INPUT_CACHE) > 256:
-        _INPUT_CACHE.clear()
-    _INPUT_CACHE[key] = (run.displacement_m, run.velocity_m_s, xm)
-    return xm, run.velocity_m_s
 
 
 def simulate_run(params: ParameterSet, run: TestRun, max_step_s: float = MAX_STEP_S) -> Prediction:
@@ -970,8 +929,6 @@ def robust_test_weights(runs: Sequence[TestRun], ps: ParameterSet) -> dict[str, 
     follows it to the noise, and a slow move's small spread likewise.  When the model fits every
     test alike all weights are 1.
     """
-    from .metrics import noise_referenced, run_metrics
-
     runs = [r for r in runs if r.p_fluid_pa is not None]
     if len(runs) < 4:
         return {}

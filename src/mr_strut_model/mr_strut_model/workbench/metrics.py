@@ -26,7 +26,7 @@ from scipy.signal import savgol_filter
 
 from ..dataset import CHANNELS, TestRun
 from .segment import smoothed_velocity
-from .sensitivity import clipped
+from .signals import clipped, noise_sigma
 
 Z99 = 2.5758293035489  # two-sided 99 % normal quantile
 VELOCITY_BANDS_M_S = (0.0, 0.005, 0.02, 0.05, 0.15, 0.3, math.inf)
@@ -59,7 +59,7 @@ def fit_percent(y: np.ndarray, yhat: np.ndarray) -> float:
 
 def residual(y: np.ndarray, yhat: np.ndarray) -> np.ndarray:
     """Measured minus model [unit of the channel], censored where the transducer sat at the end
-    of its range (``sensitivity.clipped``): there the reading only says "at or beyond the
+    of its range (``signals.clipped``): there the reading only says "at or beyond the
     limit", so a model beyond it agrees (0) and a model short of it is off by its distance to the
     limit.  A twin's fluid transducer floored at 0 Pa gauge through half of a 3 Hz half-sine's
     extension would otherwise count the model's sub-atmospheric prediction as its error."""
@@ -98,12 +98,10 @@ def noise_referenced(run: TestRun, pred: object) -> dict[str, dict[str, float]]:
 
     On a hold the pressures barely move, so ||y - mean(y)|| is the noise itself and the NRMSE of
     even a perfect model is about 1 (fit % near 0).  Per channel: ``noise`` (its white-noise
-    standard deviation estimated from the data, ``sensitivity.noise_sigma``, SI unit of the
+    standard deviation estimated from the data, ``signals.noise_sigma``, SI unit of the
     channel), ``rms_over_noise`` (residual RMS over that: 1 is at the noise floor) and
     ``spread_over_noise`` (the channel's standard deviation over it: below ``HOLD_SPREAD`` its
     NRMSE / fit % carry no information and the printout shows ``rms_over_noise`` instead)."""
-    from .sensitivity import noise_sigma
-
     out: dict[str, dict[str, float]] = {"noise": {}, "rms_over_noise": {}, "spread_over_noise": {}}
     for ch in run.measured_channels():
         y = run.channel(ch)

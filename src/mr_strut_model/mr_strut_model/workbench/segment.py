@@ -36,6 +36,7 @@ import numpy as np
 from scipy.signal import savgol_coeffs
 
 from ..dataset import TEST_KINDS, TestRun, estimate_velocity
+from .signals import noise_sigma
 
 MOVE_SPEED_M_S = 2e-3
 MIN_REST_S = 0.1   # a stop this long separates events; holds are 0.2 s or longer, reversals an instant
@@ -238,8 +239,6 @@ def settled(run: TestRun, a: int, b: int) -> bool:
     At 0 A the valve equalises the chambers in milliseconds; a locked plug keeps a difference."""
     if run.p_fluid_pa is None or run.p_gas_pa is None:
         return True
-    from .sensitivity import noise_sigma
-
     dp = run.p_fluid_pa - run.p_gas_pa
     h = dp[(a + b) // 2:b]
     if h.size < 5:

@@ -34,7 +34,8 @@ from ..dataset import CHANNELS, TestRun
 from ..effects import all_effects, get_effect
 from ..params import ParameterSet, all_declarations
 from ..strut import StrutModel, half_pole_step_s
-from .identify import model_inputs, run_params
+from .run_inputs import model_inputs, run_params
+from .signals import clipped, noise_sigma
 
 BASE_FREE = ("mu_pa_s", "tau_y_1a_pa", "i_sat_a", "beta_pa", "va0_m3", "m_poly", "tau_m_s")
 EVAL_RATE_HZ = 1000.0
@@ -97,18 +98,6 @@ def simulate(ps: ParameterSet, runs: Sequence[TestRun], max_step_s: float | None
     return out
 
 
-def noise_sigma(y: np.ndarray) -> float:
-    """Robust white-noise level of a sampled signal [its unit]: MAD of the second difference.
-
-    For a signal smooth on the sample scale the second difference is noise only, with variance
-    6 sigma^2; the median makes steps and edges irrelevant.
-    """
-    d2 = np.diff(np.asarray(y, float), 2)
-    if d2.size == 0:
-        return 0.0
-    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6.0))
-
-
 def clean_displacement(run: TestRun) -> TestRun:
     """The run with the displacement the model is driven by (``identify.model_inputs``: x fused
     with the velocity channel's integral, see :mod:`mr_strut_model.inputs`), computed once for
@@ -121,23 +110,6 @@ def clean_displacement(run: TestRun) -> TestRun:
                   run.force_n, run.current_cmd_a, run.kind, dict(run.meta))
     new.meta["displacement_fused"] = True
     return new
-
-
-def clipped(y: np.ndarray, run_length: int = 5) -> np.ndarray:
-    """Samples where a transducer sat at the end of its range: runs of >= run_length samples equal
-    to the signal's minimum or maximum (a noisy signal never repeats a value; a clipped one does).
-    They carry no information about the model and are left out of every fit and statistic."""
-    y = np.asarray(y, float)
-    out = np.zeros(y.size, bool)
-    for v in (float(np.min(y)), float(np.max(y))) if y.size else ():
-        at = y == v
-        if at.sum() < run_length:
-            continue
-        edges = np.diff(np.concatenate([[0], at.astype(np.int8), [0]]))
-        for a, b in zip(np.nonzero(edges == 1)[0], np.nonzero(edges == -1)[0]):
-            if b - a >= run_length:
-                out[a:b] = True
-    return out
 
 
 @dataclass
