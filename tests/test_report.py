@@ -167,7 +167,8 @@ def test_report_ladder_is_the_diagnosis_ladder(tmp_path):
     """The report's ladder table and ladder.json are the diagnosis result's ladder, and the
     figures' own predictions give the same campaign NRMSE (to 1e-9)."""
     from mr_strut_model.workbench import sensitivity as S
-    from mr_strut_model.workbench.diagnose import diagnose, ladder_parameter_sets, nrmse_channels
+    from mr_strut_model.workbench.diagnose import diagnose, ladder_parameter_sets
+    from mr_strut_model.workbench.scoring import campaign_nrmse
 
     truth = demo.truth_parameters(["minor_loss"])
     # holds recorded as fast as the strokes (not isothermal), so the staged estimates find the
@@ -199,7 +200,7 @@ def test_report_ladder_is_the_diagnosis_ladder(tmp_path):
     base = report.staged_start(sel, start)
     assert base is not None and base.meta["stationary_m_poly"] > 1.2
     for (label, ps), step in zip(ladder_parameter_sets(res, base), res["ladder"]):
-        got = nrmse_channels(camp.y, camp.stack(S.simulate(ps, camp.runs)), camp)
+        got = campaign_nrmse(camp.y, camp.stack(S.simulate(ps, camp.runs)), camp)
         for c in CHANNELS:
             assert got[c] == pytest.approx(step["nrmse"][c], abs=1e-9), (label, c)
 

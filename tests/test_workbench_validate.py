@@ -258,10 +258,12 @@ def test_validate_fits_and_shows_the_ladder(tmp_path, capsys, measured):
         assert n in notes
     # the fit brings the initial parameters toward the data (identified + noise), though va0 keeps its
     # start value (no stationary test) and so limits the gas-side fit
-    from mr_strut_model.workbench import metrics
+    from mr_strut_model.workbench import sensitivity as S
+    from mr_strut_model.workbench.scoring import campaign_errors
 
     runs = load_campaign([str(d)])
-    before = metrics.overall(runs, simulate_runs(load_parameter_set("initial"), runs))["fit_percent"]
+    camp = S.Campaign.build(runs)
+    before = campaign_errors(camp, S.simulate(load_parameter_set("initial"), runs))["fit_percent"]
     after = data["overall"]["fit_percent"]
     assert after["p_fluid"] > 90.0 and after["p_fluid"] > before["p_fluid"] + 10.0, (before, after)
     assert data["parameters"]["va0_m3"] == load_parameter_set("initial")["va0_m3"]

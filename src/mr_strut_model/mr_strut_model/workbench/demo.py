@@ -166,6 +166,13 @@ def _hw_campaign(truth: ParameterSet, out: Path, seed: int, quiet: bool) -> bool
     return any(out.iterdir())
 
 
+def ladder_rows(res: dict, start_effects: Sequence[str] = ()) -> list[tuple[str, dict]]:
+    """The diagnosis' own ladder as (label, campaign NRMSE per channel) rows: the numbers
+    ``validate``, ``diagnose --json`` and the report give for the same models."""
+    base = "baseline" + (f" with {', '.join(start_effects)}" if start_effects else "") + " (refit)"
+    return [(base if k == 0 else str(st["model"]), st["nrmse"]) for k, st in enumerate(res["ladder"])]
+
+
 def ladder_lines(rows: list[tuple[str, dict]]) -> list[str]:
     lines = [f"{'model':<40} {'p_fluid':>9} {'p_gas':>9} {'force':>9}   (campaign NRMSE; fit % = 100 (1 - NRMSE))"]
     for label, nr in rows:
@@ -220,16 +227,7 @@ def main(args: argparse.Namespace) -> int:
     say(f"diagnose ({time.perf_counter() - t0:.1f} s):")
     say(format_result(res))
     (work / "diagnose.json").write_text(json.dumps(res, indent=2) + "\n")
-    rows = []
-    first = next((c for c in res["candidates"]), None)
-    if first is not None:
-        rows.append((f"baseline{' with ' + ', '.join(start.effects) if start.effects else ''} (refit)",
-                     first["nrmse_before"]))
-    added: list[str] = []
-    for e in res["verdict"]["missing"]:
-        c = next(c for c in res["candidates"] if c["effect"] == e)
-        added.append(e)
-        rows.append(("+ " + " + ".join(added), c["nrmse_after"]))
+    rows = ladder_rows(res, start.effects)
     report_path = None
     try:
         from .report import write_report

@@ -57,6 +57,7 @@ from ..dataset import CHANNELS, COLUMNS, TestRun
 from ..effects import all_effects, get_effect
 from ..params import ParameterSet, all_declarations, load_parameter_set
 from . import remainder
+from .scoring import campaign_nrmse
 from . import sensitivity as S
 
 ALPHA = 1e-3                 # family-wise level of the score tests (Bonferroni over the effects)
@@ -236,20 +237,6 @@ def score_test(r: np.ndarray, x: np.ndarray, z: np.ndarray, slices: Sequence[sli
     return ScoreResult(stat, k, float(stats.chi2.sf(stat, k)), math.sqrt(max(stat, 0.0)), explained)
 
 
-def nrmse_channels(y: np.ndarray, yhat: np.ndarray, camp: S.Campaign, runs: set[str] | None = None
-                   ) -> dict[str, float | None]:
-    """Pooled NRMSE ||y - yhat|| / ||y - mean(y)|| per channel over the runs (docs/statistics.md)."""
-    out: dict[str, float | None] = {c: None for c in CHANNELS}
-    for c in camp.channels:
-        m = camp.channel_mask(c, runs)
-        if not m.any():
-            continue
-        yy = y[m]
-        den = float(np.linalg.norm(yy - yy.mean()))
-        out[c] = float(np.linalg.norm(yy - yhat[m]) / den) if den > 0 else None
-    return out
-
-
 def heldout_split(runs: Sequence[TestRun]) -> set[str]:
     """Every third test (campaign order) of each kind that has three or more (stratified, deterministic)."""
     by_kind: dict[str, list[str]] = {}
@@ -346,7 +333,7 @@ def _heldout_nrmse(y: np.ndarray, yhat: np.ndarray, camp: S.Campaign, held: set[
     """Held-out error: mean over channels of the pooled NRMSE on the held-out tests."""
     if not held:
         return None
-    vals = [v for v in nrmse_channels(y, yhat, camp, held).values() if v is not None]
+    vals = [v for v in campaign_nrmse(y, yhat, camp, held).values() if v is not None]
     return float(np.mean(vals)) if vals else None
 
 
@@ -426,7 +413,7 @@ class Diagnoser:
         missing: list[str] = []
         ambiguous: list[dict] = []
         ladder = [{"model": "baseline", "effects": list(model.params.effects),
-                   "nrmse": nrmse_channels(y, model.yhat, camp),
+                   "nrmse": campaign_nrmse(y, model.yhat, camp),
                    "parameters": {k: float(model.params.values[k]) for k in self.free_of(model.params)}}]
         cands: dict[str, Candidate] = {}
         remaining = list(self.effects)
@@ -449,7 +436,7 @@ class Diagnoser:
             slices = _mask_slices(camp, tr)
             r_t = r[idx]
             lag_tau = residual_lag(r_t, slices)
-            before_all = nrmse_channels(y, yhat, camp)
+            before_all = campaign_nrmse(y, yhat, camp)
             scores: dict[str, ScoreResult] = {}
             for e in remaining:
                 scores[e] = score_test(r_t, x[idx], sigs[e].columns[idx], slices, lag_tau[0], S.one_sided(e)
@@ -466,7 +453,7 @@ class Diagnoser:
                 a = np.hstack([x, sigs[e].columns])
                 delta = np.linalg.lstsq(a[idx], r_t, rcond=None)[0]
                 k = sigs[e].columns.shape[1]
-                c.nrmse_after = nrmse_channels(y, yhat + a @ delta, camp)
+                c.nrmse_after = campaign_nrmse(y, yhat + a @ delta, camp)
                 c.parameters = _linear_parameters(sigs[e], delta[-k:])
                 c.refit = "linearized"
             # nonlinear refits of the significant ones (best scores first), in parallel
@@ -492,7 +479,7 @@ class Diagnoser:
                 c, f = cands[e], fits[e]
                 c.fit = f
                 c.refit = "nonlinear"
-                c.nrmse_after = nrmse_channels(y, f.yhat, camp)
+                c.nrmse_after = campaign_nrmse(y, f.yhat, camp)
                 eff = get_effect(e)
                 c.parameters = {p: float(f.params.values[p]) for p in eff.fitted}
                 bic, n_eff = self._stats_model(f, len(f.free), lag_tau)
@@ -554,7 +541,7 @@ class Diagnoser:
             # the named effect's figures are those of the converged model it is added in (a
             # refit capped at refit_nfev may stop short: tau_th 1.0 s refit, 2.0 s polished)
             cands[best].parameters = {p: float(model.params.values[p]) for p in get_effect(best).fitted}
-            cands[best].nrmse_after = nrmse_channels(y, model.yhat, camp)
+            cands[best].nrmse_after = campaign_nrmse(y, model.yhat, camp)
             remaining.remove(best)
             ladder.append({"model": "+ " + " + ".join(missing), "effects": list(model.params.effects),
                            "nrmse": cands[best].nrmse_after,

@@ -118,24 +118,6 @@ def noise_referenced(run: TestRun, pred: object) -> dict[str, dict[str, float]]:
 HOLD_SPREAD = 10.0
 
 
-def campaign_nrmse(runs: Sequence[TestRun], preds: Mapping[str, object]) -> dict[str, float]:
-    """Campaign NRMSE per channel: the mean over tests of each test's NRMSE (tests weigh equally)."""
-    acc: dict[str, list[float]] = {}
-    for r in runs:
-        if r.name not in preds:
-            continue
-        for ch, v in run_metrics(r, preds[r.name])["nrmse"].items():
-            if math.isfinite(v):
-                acc.setdefault(ch, []).append(v)
-    return {ch: float(np.mean(v)) for ch, v in acc.items() if v}
-
-
-def overall(runs: Sequence[TestRun], preds: Mapping[str, object]) -> dict[str, dict[str, float]]:
-    """{"nrmse": campaign_nrmse, "fit_percent": 100 (1 - that)} per channel."""
-    nr = campaign_nrmse(runs, preds)
-    return {"nrmse": nr, "fit_percent": {ch: 100.0 * (1.0 - v) for ch, v in nr.items()}}
-
-
 # -- classes of samples ----------------------------------------------------------------------
 def _current_level(current_a: np.ndarray) -> np.ndarray:
     return np.round(np.abs(current_a) / 0.05) * 0.05

@@ -280,12 +280,12 @@ def campaign_ladder(camp: S.Campaign, preds_all: Sequence[tuple[str, dict]], sta
 
     With a diagnosis result, its ``ladder`` as it stands (the numbers ``mr-strut diagnose --json``
     gives for the same campaign); otherwise each model's campaign NRMSE by the diagnosis'
-    definition (``diagnose.nrmse_channels`` on the campaign's evaluation samples).  With a
+    definition (``scoring.campaign_nrmse`` on the campaign's evaluation samples).  With a
     diagnosis the figures' own predictions are checked against its numbers, and a difference is
     said on the page rather than shown as agreement.  Returns (ladder, note, largest difference)."""
-    from .diagnose import nrmse_channels
+    from .scoring import campaign_nrmse
 
-    computed = [(label, nrmse_channels(camp.y, yh, camp)) for (label, _), yh in zip(preds_all, stacks)]
+    computed = [(label, campaign_nrmse(camp.y, yh, camp)) for (label, _), yh in zip(preds_all, stacks)]
     steps = (diagnosis or {}).get("ladder") or []
     if not steps:
         return computed, "campaign NRMSE of each model, computed here as the diagnosis computes it", 0.0

@@ -94,7 +94,8 @@ def simulate(ps: ParameterSet, runs: Sequence[TestRun], max_step_s: float | None
         key = float(p.values.get("m_poly", 0.0))
         if key not in models:
             models[key] = StrutModel(p, max_step_s=step)
-        out[r.name] = models[key].simulate(r.time_s, r.displacement_m, r.velocity_m_s, r.current_a)
+        x, v = model_inputs(r)  # a run's own inputs (fused once: a Campaign's runs already are)
+        out[r.name] = models[key].simulate(r.time_s, x, v, r.current_a)
     return out
 
 

@@ -28,8 +28,8 @@ JSON (``--json FILE``, written atomically; nothing is written on error).  All va
   ``p_fluid``, ``p_gas``, ``force``), ``resid`` (per channel: ``white`` (bool), ``acf_outside``
   (fraction of lags 1..25 outside the 99 % band), ``independent`` (bool), ``xcf_outside``
   ({input: fraction}) at ``rate_hz``).
-* ``overall``: ``fit_percent`` and ``nrmse`` per channel: the mean over tests of each test's
-  NRMSE (every test weighs the same), fit % = 100 (1 - that).
+* ``overall``: ``fit_percent`` and ``nrmse`` per channel of the campaign (``scoring``: pooled
+  over the campaign's evaluation samples, the figures ``diagnose``, ``report`` and ``demo`` give).
 * ``parameters``: {name: value} of the final model (model and effect parameters; rig geometry
   is in ``rig`` and is never fitted); ``stderr``: {name: standard error} of the fitted ones
   (sandwich with Newey-West, i.e. robust to autocorrelated residuals); ``intervals``:
@@ -79,9 +79,10 @@ from .identify import (
     identify,
     refine,
     robust_test_weights,
-    simulate_runs,
 )
+from . import sensitivity as S
 from .loading import check_inputs, load_campaign
+from .scoring import campaign_errors
 
 RIG_NAMES = {p.name for p in RIG_PARAMETERS}
 
@@ -128,11 +129,15 @@ def model_parameters(ps: ParameterSet) -> dict[str, float]:
     return {k: v for k, v in ps.values.items() if k not in RIG_NAMES}
 
 
-def evaluate(params: ParameterSet, runs: Sequence[TestRun]) -> tuple[dict[str, Any], dict[str, Any]]:
-    """(predictions, {"tests": {name: run_metrics}, "overall": ...}) at the reference step."""
-    preds = simulate_runs(params, runs)
+def evaluate(params: ParameterSet, runs: Sequence[TestRun], camp: S.Campaign) -> tuple[dict[str, Any], dict[str, Any]]:
+    """(predictions, {"tests": {name: run_metrics}, "overall": campaign errors}).
+
+    The predictions are ``sensitivity.simulate``'s, the one prediction of a run every command
+    uses; ``overall`` is the campaign NRMSE and fit % of ``scoring`` (pooled over the campaign's
+    evaluation samples), the numbers ``diagnose``, ``report`` and ``demo`` print."""
+    preds = S.simulate(params, runs)
     tests = {r.name: metrics.run_metrics(r, preds[r.name]) for r in runs}
-    return preds, {"tests": tests, "overall": metrics.overall(runs, preds)}
+    return preds, {"tests": tests, "overall": campaign_errors(camp, preds)}
 
 
 def _ladder_step(label: str, params: ParameterSet, ev: Mapping[str, Any], res: IdentResult | None,
@@ -175,7 +180,8 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
         params = start
     timing["identify_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    preds, ev = evaluate(params, runs)
+    camp = S.Campaign.build(runs)
+    preds, ev = evaluate(params, runs, camp)
     timing["simulate_s"] = time.perf_counter() - t0
     ladder = [_ladder_step("baseline", params, ev, res, runs, preds)]
     final_res = res
@@ -199,7 +205,7 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
             notes.extend(f"+{eff}: {n}" for n in r_k.notes)
             p_k = r_k.params
             final_res = r_k
-        preds_k, ev_k = evaluate(p_k, runs)
+        preds_k, ev_k = evaluate(p_k, runs, camp)
         timing[f"effect_{eff}_s"] = time.perf_counter() - t0
         ladder.append(_ladder_step("+" + "+".join(added), p_k, ev_k, final_res if fit else None, runs, preds_k))
         params, preds, ev = p_k, preds_k, ev_k
@@ -266,7 +272,7 @@ def format_report(out: Mapping[str, Any]) -> str:
 
     for t in out["tests"]:
         lines.append(f"{t['name'][:34]:<34} {str(t['kind']):<13}" + "".join(f" {cell(t, c)}" for c in chans))
-    lines.append(f"{'overall (mean NRMSE)':<48}" + "".join(f" {f(out['overall']['fit_percent'].get(c))}"
+    lines.append(f"{'campaign (pooled NRMSE)':<48}" + "".join(f" {f(out['overall']['fit_percent'].get(c))}"
                                                              for c in chans))
     if any("N" in ln[48:] for ln in lines[4:]):
         lines.append("  (N: residual RMS in noise standard deviations, shown where the channel barely moves "
