@@ -73,6 +73,7 @@ from ..dataset import CHANNELS, TestRun
 from ..io_csv import atomic_write_text
 from ..params import RIG_PARAMETERS, ParameterSet, load_parameter_set
 from . import metrics
+from . import sensitivity as S
 from .identify import (
     IdentResult,
     effect_fit_parameters,
@@ -80,7 +81,6 @@ from .identify import (
     refine,
     robust_test_weights,
 )
-from . import sensitivity as S
 from .loading import check_inputs, load_campaign
 from .scoring import campaign_errors
 
