@@ -461,27 +461,118 @@ def test_writer_round_trip_rosbags_and_mcap(tmp_path: Path) -> None:
     np.testing.assert_array_equal(arrays["/strut/current/command"].timestamps_ns, js_b.stamp_ns)
 
 
-def test_writer_topics_are_byte_identical_to_rosbags_own_writer(tmp_path: Path) -> None:
-    """The bag writer emits the topics' QoS YAML with libyaml instead of rosbags' ruamel (a
-    speed-up of the campaign's ~4 ms per bag): the MCAP records and metadata.yaml are still byte
-    for byte what rosbags' own Writer gives for the same connections."""
-    from rosbags.rosbag2 import StoragePlugin, Writer
+def _mcap_records(path: Path) -> dict[str, object]:
+    """What an MCAP file holds, record by record, as the mcap library reads it (the header's
+    library and the chunk CRCs left out: they name the writer, or are optional)."""
+    from mcap.reader import make_reader
 
-    from mr_strut_model.bagio import _RosbagsWriter, qos_profiles
+    with path.open("rb") as fh:
+        reader = make_reader(fh)
+        summary = reader.get_summary()
+        assert summary is not None and summary.statistics is not None
+        st = summary.statistics
+        return {
+            "profile": reader.get_header().profile,
+            "schemas": {k: (v.name, v.encoding, v.data) for k, v in summary.schemas.items()},
+            "channels": {k: (v.topic, v.schema_id, v.message_encoding, v.metadata)
+                         for k, v in summary.channels.items()},
+            "statistics": (st.message_count, st.schema_count, st.channel_count, st.metadata_count, st.chunk_count,
+                           st.message_start_time, st.message_end_time, dict(st.channel_message_counts)),
+            "chunks": [(c.message_start_time, c.message_end_time, c.uncompressed_size, c.compression)
+                       for c in summary.chunk_indexes],
+            "metadata": [(m.name, {k: yaml.safe_load(v) for k, v in m.metadata.items()})
+                         for m in reader.iter_metadata()],
+            "messages": [(m.channel_id, m.sequence, m.log_time, m.publish_time, m.data)
+                         for _, _, m in reader.iter_messages(log_time_order=False)],
+        }
 
-    ts = get_typestore(Stores.ROS2_JAZZY)
-    files = []
-    for cls, name in ((Writer, "rosbags"), (_RosbagsWriter, "ours")):
-        w = cls(tmp_path / name / "bag", version=9, storage_plugin=StoragePlugin.MCAP)
-        w.open()
-        w.add_connection("/strut/daq/frames", "std_msgs/msg/Float64MultiArray", typestore=ts,
-                         offered_qos_profiles=qos_profiles("reliable"))
-        w.add_connection("/strut/joint_states", "sensor_msgs/msg/JointState", typestore=ts,
-                         offered_qos_profiles=qos_profiles("sensor_data"))
-        Writer.close(w)  # rosbags' close (ruamel) for both: only add_connection differs
-        files.append([(tmp_path / name / "bag" / f).read_bytes() for f in ("bag.mcap", "metadata.yaml")])
-    assert files[0] == files[1]
-    assert b"best_effort" in files[1][1] and b"reliable" in files[1][1]
+
+def test_writer_gives_the_records_of_rosbags_own_writer(tmp_path: Path) -> None:
+    """The bag writer writes MCAP and metadata.yaml itself (chunks closed on request, libyaml
+    instead of ruamel); for the same topics and messages its bag is record for record what
+    rosbags' own Writer gives: schemas, channels with their QoS text, messages, 1 MiB chunk
+    boundaries, statistics, the rosbag2 metadata record and metadata.yaml (but ros_distro)."""
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+
+    from mr_strut_model.bagio import qos_profiles
+
+    topics = [("/strut/daq/frames", FLOAT64_MULTIARRAY, "reliable"),
+              ("/strut/joint_states", JOINT_STATE, "sensor_data"), ("/strut/current/command", FLOAT64, None)]
+    C = len(frames.DAQ_CHANNELS)
+    frame_ts = [T0_NS + k * 1_000_000 for k in range(2500)]  # ~2.2 MB of frames: three chunks
+    frame_data = [encode_float64_multiarray(*frames.pack(frames.DAQ_CHANNELS, np.full((C, 10), float(k))))
+                  for k in range(len(frame_ts))]
+    js = [TS.serialize_cdr(T["sensor_msgs/msg/JointState"](
+        header=T["std_msgs/msg/Header"](stamp=T["builtin_interfaces/msg/Time"](sec=1, nanosec=k), frame_id=""),
+        name=["strut"], position=np.array([k * 1e-4]), velocity=np.array([0.1]), effort=np.empty(0)), JOINT_STATE)
+          for k in range(len(frame_ts))]
+    cur = [TS.serialize_cdr(T["std_msgs/msg/Float64"](data=k / 10), FLOAT64) for k in range(len(frame_ts))]
+    custom = {"test_kind": "quasi_steady", "truth": json.dumps({"k_minor": 2.5, "effects": ["minor_loss"]})}
+
+    ref = Writer(tmp_path / "rosbags" / "bag", version=9, storage_plugin=StoragePlugin.MCAP)
+    ref.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
+    ref.open()
+    conns = [ref.add_connection(name, msgtype, typestore=TS, offered_qos_profiles=qos_profiles(q))
+             for name, msgtype, q in topics]
+    for k, t in enumerate(frame_ts):  # interleaved, as a recorder sees them
+        ref.write(conns[0], t, frame_data[k])
+        ref.write(conns[1], t, js[k])
+        if k % 10 == 0:
+            ref.write(conns[2], t, cur[k])
+    for key, value in custom.items():
+        ref.set_custom_data(key, value)
+    ref.close()
+
+    with BagWriter(tmp_path / "ours" / "bag", custom, flush_interval_s=1e9) as w:
+        for name, msgtype, q in topics:
+            w.add_topic(name, msgtype, qos=q)
+        for k0 in range(0, len(frame_ts), 50):  # batches of one topic, then single writes
+            for k in range(k0, k0 + 50):
+                if k < 1000:
+                    w.write(topics[0][0], frame_ts[k], frame_data[k])
+                else:
+                    w.write_many(topics[0][0], frame_ts[k:k + 1], frame_data[k:k + 1])
+                w.write(topics[1][0], frame_ts[k], js[k])
+                if k % 10 == 0:
+                    w.write(topics[2][0], frame_ts[k], cur[k])
+
+    theirs, ours = (_mcap_records(tmp_path / name / "bag" / "bag.mcap") for name in ("rosbags", "ours"))
+    assert len(theirs["chunks"]) >= 3  # type: ignore[arg-type]
+    for key in theirs:
+        if key != "metadata":
+            assert ours[key] == theirs[key], key
+    (name_t, meta_t), = theirs["metadata"]  # type: ignore[misc]
+    (name_o, meta_o), = ours["metadata"]  # type: ignore[misc]
+    assert name_o == name_t == "rosbag2"
+    assert meta_t["serialized_metadata"].pop("ros_distro") == "rosbags"
+    assert meta_o["serialized_metadata"].pop("ros_distro") == "jazzy"
+    assert meta_o == meta_t
+    info_t, info_o = (yaml.safe_load((tmp_path / name / "bag" / "metadata.yaml").read_text())
+                      for name in ("rosbags", "ours"))
+    info_t["rosbag2_bagfile_information"].pop("ros_distro")
+    info_o["rosbag2_bagfile_information"].pop("ros_distro")
+    assert info_o == info_t
+    assert info_o["rosbag2_bagfile_information"]["custom_data"] == custom
+
+
+def test_writer_batches_give_the_same_file_as_single_writes(tmp_path: Path) -> None:
+    """write_many is a faster write, nothing else: the MCAP file (chunk boundaries included)
+    is byte for byte what one write per message gives, also across a time-based flush."""
+    C = len(frames.DAQ_CHANNELS)
+    ts = [T0_NS + k * 1_000_000 for k in range(3000)]
+    data = [encode_float64_multiarray(*frames.pack(frames.DAQ_CHANNELS, np.full((C, 10), float(k))))
+            for k in range(len(ts))]
+    for name, batch in (("single", 1), ("batched", 700)):
+        with BagWriter(tmp_path / name / "bag", {"a": "b"}, flush_interval_s=1e9) as w:
+            w.add_topic("/strut/daq/frames", FLOAT64_MULTIARRAY)
+            for k in range(0, len(ts), batch):
+                w.write_many("/strut/daq/frames", ts[k:k + batch], data[k:k + batch])
+                if k + batch == 1400:
+                    w.flush()  # a chunk closed early, as the flush interval does
+    single, batched = ((tmp_path / name / "bag" / "bag.mcap").read_bytes() for name in ("single", "batched"))
+    assert single == batched
+    chunk_ends = [end for _, end, _, _ in _mcap_records(tmp_path / "single" / "bag" / "bag.mcap")["chunks"]]  # type: ignore
+    assert T0_NS + 1399 * 1_000_000 in chunk_ends and len(chunk_ends) >= 3  # the flush, and two 1 MiB chunks
 
 
 def test_writer_refuses_existing_paths(tmp_path: Path) -> None:
