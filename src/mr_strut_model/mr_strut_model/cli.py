@@ -232,6 +232,21 @@ def _plan_outputs(a: argparse.Namespace) -> None:
                      command="report")
 
 
+def _effects_from_arg(s: argparse.ArgumentParser) -> None:
+    s.add_argument("--effects-from", action="append", default=[], metavar="PATH",
+                   help="load effect plug-ins from a .py file or a folder of them (repeatable; "
+                        "docs/effects.md); they join the effects by name like the shipped ones")
+
+
+def _run(a: argparse.Namespace) -> int:
+    """The command, after its plug-ins are loaded (a broken one is one line and exit 2)."""
+    if getattr(a, "effects_from", None):
+        from .effects import load_from
+
+        load_from(a.effects_from)
+    return int(a.func(a))
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="mr-strut", description="MR strut model workbench")
     sub = ap.add_subparsers(dest="command", required=True)
@@ -243,6 +258,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--force", action="store_true", help=FORCE_HELP)
     s.add_argument("--params", default="identified", help="initial | identified | FILE.yaml")
     s.add_argument("--effects", default="", help="comma-separated effect names")
+    _effects_from_arg(s)
     s.add_argument("--set", action="append", metavar="NAME=VALUE", help="override a parameter (SI)")
     s.add_argument("--form", default="mass", choices=["mass", "constant_density"],
                    help="chamber continuity: mass-conserving (default) or the paper's constant-density form")
@@ -267,6 +283,7 @@ def build_parser() -> argparse.ArgumentParser:
         s.add_argument("paths", nargs="+", help="bags, CSV files or directories of runs")
         s.add_argument("--params", default="identified", help="starting parameters: initial | identified | FILE")
         s.add_argument("--effects", default="", help="effects to include (comma-separated)")
+        _effects_from_arg(s)
         if name != "report":
             s.add_argument("--json", default=None, help="write machine-readable results here (a new file)")
         if name == "diagnose":
@@ -284,6 +301,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     s = sub.add_parser("demo", help="the main job: campaign on the sim twin with a hidden effect, then the loop")
     s.add_argument("--hidden", default="minor_loss", help="effect hidden in the twin's truth")
+    _effects_from_arg(s)
     s.add_argument("--out", default=None, help=f"working directory (default {DEMO_DEFAULT_OUT}, replaced on each run "
                                                "when it holds only the demo's earlier output)")
     s.add_argument("--force", action="store_true", help=FORCE_HELP)
@@ -385,7 +403,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     restore = outputs.install_signal_handlers()  # from the start: Ctrl-C while the modules load too
     try:
         a = build_parser().parse_args(argv)
-        return guarded(f"mr-strut {a.command}", lambda: a.func(a))
+        return guarded(f"mr-strut {a.command}", lambda: _run(a))
     except KeyboardInterrupt as exc:
         signum = exc.signum if isinstance(exc, outputs.Interrupted) else 2
         print(f"mr-strut: interrupted ({'SIGTERM' if signum == 15 else 'SIGINT'})", file=sys.stderr)

@@ -41,7 +41,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..params import Parameter
+from ..parameter import Parameter
 
 HOOKS = (
     "eos_p", "eos_rho", "eos_beta", "pressure_floor", "gas_exponent", "gas_constant", "gas_deriv",

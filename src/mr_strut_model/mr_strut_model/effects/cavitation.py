@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from ..params import Parameter
+from ..parameter import Parameter
 from .base import Effect
 
 I_PV = 0

@@ -35,7 +35,7 @@ from numba import njit
 
 from .. import fluid as _fluid
 from ..layout import P_BETA, P_PATM, P_RHO0
-from ..params import Parameter
+from ..parameter import Parameter
 from .base import Effect
 
 I_PHI = 0

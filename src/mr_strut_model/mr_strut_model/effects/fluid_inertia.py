@@ -27,10 +27,15 @@ the algebraic valve law, exactly the baseline.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numba import njit
 
-from ..params import Parameter, ParameterSet
+from ..parameter import Parameter
+
+if TYPE_CHECKING:
+    from ..params import ParameterSet
 from .base import Effect, StateDecl
 
 I_IH = 0

@@ -39,12 +39,16 @@ initial states before it knows x0).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numba import njit
 
 from ..layout import P_M, P_PA0, P_VA0
-from ..params import Parameter, ParameterSet
+from ..parameter import Parameter
+
+if TYPE_CHECKING:
+    from ..params import ParameterSet
 from .base import Effect, StateDecl
 
 I_TAU = 0     # thermal time constant [s]

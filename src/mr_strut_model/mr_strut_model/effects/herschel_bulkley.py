@@ -37,7 +37,7 @@ from numba import njit
 
 from .. import valve as _valve
 from ..layout import P_B, P_H, P_LA, P_MU
-from ..params import Parameter
+from ..parameter import Parameter
 from .base import Effect
 
 I_N = 0       # flow index n [1]

@@ -18,7 +18,7 @@ import numpy as np
 from numba import njit
 
 from ..layout import P_B, P_H
-from ..params import Parameter
+from ..parameter import Parameter
 from .base import Effect
 
 # parameter offsets inside this effect's block of the parameter vector

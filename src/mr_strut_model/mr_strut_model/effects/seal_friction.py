@@ -17,7 +17,7 @@ import math
 import numpy as np
 from numba import njit
 
-from ..params import Parameter
+from ..parameter import Parameter
 from .base import Effect
 
 I_FC = 0      # Coulomb force [N]

@@ -53,12 +53,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats
 
-from ..dataset import CHANNELS, COLUMNS, TestRun
-from ..effects import all_effects, get_effect
+from ..dataset import COLUMNS, TestRun
+from ..effects import all_effects, exclusive_conflict, get_effect
 from ..params import ParameterSet, all_declarations, load_parameter_set
 from . import remainder
-from .scoring import campaign_nrmse
 from . import sensitivity as S
+from .scoring import campaign_nrmse
 
 ALPHA = 1e-3                 # family-wise level of the score tests (Bonferroni over the effects)
 BIC_MARGIN = 10.0            # "very strong" evidence (Kass & Raftery 1995)
@@ -418,10 +418,23 @@ class Diagnoser:
         cands: dict[str, Candidate] = {}
         remaining = list(self.effects)
         rnd = 0
-        while remaining and len(missing) < self.max_effects:
+        skipped: list[dict] = []
+        while len(missing) < self.max_effects:
             rnd += 1
-            t0 = time.perf_counter()
             ps = model.params
+            # a candidate that replaces the same exclusive part of the model as one already in it
+            # cannot join this model: it leaves the race with a note, the diagnosis goes on
+            for e in list(remaining):
+                clash = exclusive_conflict([*ps.effects, e])
+                if clash is not None:
+                    remaining.remove(e)
+                    other = ", ".join(o for o in clash[1] if o != e)
+                    skipped.append({"effect": e, "round": rnd, "reason": (
+                        f"replaces '{clash[0]}' like {other}, which the model already has; enable only one")})
+                    self.progress(f"round {rnd}: {e} skipped: {skipped[-1]['reason']}")
+            if not remaining:
+                break
+            t0 = time.perf_counter()
             free = self.free_of(ps)
             yhat = model.yhat
             x = S.jacobian(self.ev, ps, free, yhat)
@@ -577,6 +590,7 @@ class Diagnoser:
                         "likely_proxies": proxies},
             "candidates_considered": list(self.effects),
             "untestable": untestable,
+            "skipped": skipped,
             "notes": _notes(missing, model.params),
             "final_parameters": {k: float(v) for k, v in model.params.values.items()
                                  if k in self.free_of(model.params)},
@@ -795,6 +809,8 @@ def format_result(res: dict) -> str:
         lines.append(f"ambiguous: {' / '.join(g['effects'])}: {g['separating_test']}")
     for u in res.get("untestable", []):
         lines.append(f"untestable: {u['effect']}: {u['reason']}")
+    for u in res.get("skipped", []):
+        lines.append(f"skipped: {u['effect']} (round {u['round']}): {u['reason']}")
     for note in res.get("notes", []):
         lines.append(f"note: {note}")
     return "\n".join(lines)
