@@ -53,12 +53,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats
 
-from ..dataset import COLUMNS, TestRun
+from ..dataset import CHANNELS, COLUMNS, TestRun
 from ..effects import all_effects, exclusive_conflict, get_effect
 from ..params import ParameterSet, all_declarations, load_parameter_set
 from . import remainder
-from . import sensitivity as S
 from .scoring import campaign_nrmse
+from . import sensitivity as S
 
 ALPHA = 1e-3                 # family-wise level of the score tests (Bonferroni over the effects)
 BIC_MARGIN = 10.0            # "very strong" evidence (Kass & Raftery 1995)

@@ -19,12 +19,12 @@ Stages (docs/model.md section 3), each cheap and each from the tests the paper u
 6. One output-error refinement: ``scipy.optimize.least_squares`` on the simulated residuals
    of the whole campaign, each channel scaled by its standard deviation and each test weighted
    equally (bounded influence for tests the model cannot follow), the pressures (the force too
-   when a force-only effect is enabled, see ``fit_channels``), compared at ``EVAL_RATE_HZ``
+   when a force-only effect is enabled, see ``fit_channels``), compared at ``REFINE_EVAL_RATE_HZ``
    (full rate for step tests), over the free model
    parameters (and any enabled effects' fit parameters).  Standard errors come from the
    sandwich (J'J)^-1 J' Omega J (J'J)^-1 with a Newey-West (Bartlett) estimate of Omega per
-   test, its bandwidth the lag at which the scores' autocorrelation dies out: simulation
-   residuals are autocorrelated and the plain (J'J)^-1 s^2 would be far too optimistic.
+   test (:mod:`.hac`, the diagnosis' estimator and bandwidth rule): simulation residuals are
+   autocorrelated and the plain (J'J)^-1 s^2 would be far too optimistic.
 
 Known rig geometry (docs/model.md section 2) is never refitted.  A parameter without a usable
 test keeps its start value, a note says why, and it stays out of the refinement.
@@ -48,13 +48,17 @@ from ..effects import get_effect
 from ..params import MODEL_PARAMETERS, ParameterSet, all_declarations
 from ..strut import MAX_STEP_S, Prediction, StrutModel, chamber_pole_s
 from ..valve import dp_of_q, yield_dp
+from .hac import hac_cov_fast, residual_lag
 from .metrics import noise_referenced, run_metrics
 from .progress import Progress
 from .run_inputs import model_inputs, run_params
 from .segment import rest_intervals, smoothed_velocity, velocity_noise_m_s
 
 BASE_FREE: tuple[str, ...] = tuple(p.name for p in MODEL_PARAMETERS)
-EVAL_RATE_HZ = 2000.0
+# the rate the refinement compares simulated and measured outputs at [Hz] (step tests: full rate);
+# not the diagnosis' sensitivity.CAMPAIGN_EVAL_RATE_HZ (1 kHz): at 1 kHz this fit's estimates move by
+# up to 1.4e-3 of their values and its standard errors grow by up to 40 % (docs/statistics.md)
+REFINE_EVAL_RATE_HZ = 2000.0
 FULL_RATE_KINDS = ("step_velocity", "current_step")
 MAX_FIT_STEP_S = 100e-6
 FD_STEP = 2e-3
@@ -665,7 +669,7 @@ def fit_channels(params: ParameterSet) -> tuple[str, ...]:
     return ("p_fluid", "p_gas", "force") if force_only else ("p_fluid", "p_gas")
 
 
-def eval_indices(run: TestRun, rate_hz: float = EVAL_RATE_HZ) -> np.ndarray:
+def eval_indices(run: TestRun, rate_hz: float = REFINE_EVAL_RATE_HZ) -> np.ndarray:
     """Samples the residuals are compared at (full rate for the step tests)."""
     if run.kind in FULL_RATE_KINDS or run.rate_hz <= rate_hz:
         return np.arange(run.n)
@@ -684,34 +688,18 @@ def _depends(name: str, run: TestRun, params: ParameterSet) -> bool:
     return True
 
 
-def _hac_meat(scores: np.ndarray) -> tuple[np.ndarray, int]:
-    """Newey-West sum of outer products of one test's score series (n, k), Bartlett weights.
-
-    Bandwidth: the first lag at which the autocorrelation of the scores' leading direction
-    drops below 0.05 (at most n / 4).
-    """
-    n, k = scores.shape
-    s = scores - 0.0
-    lead = s @ np.linalg.svd(s, full_matrices=False)[2][0] if n > 2 else s[:, 0]
-    lead = lead - lead.mean()
-    den = float(np.dot(lead, lead))
-    bw = 0
-    if den > 0:
-        f = np.fft.rfft(lead, 2 * n)
-        ac = np.fft.irfft(f * np.conj(f))[:n] / den
-        below = np.nonzero(ac < 0.05)[0]
-        bw = int(below[0]) if below.size else n // 4
-        bw = min(bw, n // 4)
-    meat = s.T @ s
-    for lag in range(1, bw + 1):
-        w = 1.0 - lag / (bw + 1.0)
-        g = s[lag:].T @ s[:-lag]
-        meat += w * (g + g.T)
-    return meat, bw
+def _score_hac(scores: np.ndarray) -> tuple[np.ndarray, int]:
+    """Newey-West estimate of the covariance of one test's score sum, scores (n, k) (``hac.hac_cov_fast``),
+    and its bandwidth [samples]: the workbench's one rule (``hac.residual_lag``) applied to the scores'
+    leading direction (the series of their largest singular value), capped at n / 4."""
+    n = scores.shape[0]
+    lead = scores @ np.linalg.svd(scores, full_matrices=False)[2][0] if n > 2 else scores[:, 0]
+    bw = residual_lag(lead, [slice(0, n)], max_lag=n // 4)[0]
+    return hac_cov_fast(scores, [slice(0, n)], bw), bw
 
 
 def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], progress: bool = True,
-           max_nfev: int = 8, rate_hz: float = EVAL_RATE_HZ, workers: int | None = None,
+           max_nfev: int = 8, rate_hz: float = REFINE_EVAL_RATE_HZ, workers: int | None = None,
            notes: list[str] | None = None, broyden: bool = True, exact_stderr: bool | None = None,
            test_weights: Mapping[str, float] | None = None, channels: Sequence[str] | None = None
            ) -> IdentResult:
@@ -875,7 +863,7 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
         jb = jz[row:row + nch * ns].reshape(nch, ns, k)
         rb = rz[row:row + nch * ns].reshape(nch, ns)
         scores = np.einsum("cnk,cn->nk", jb, rb)
-        m, bw = _hac_meat(scores)
+        m, bw = _score_hac(scores)
         meat += m
         bws[r.name] = bw
         row += nch * ns

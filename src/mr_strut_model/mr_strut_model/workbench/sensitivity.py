@@ -11,7 +11,7 @@ The diagnosis (``diagnose.py``) needs, at a fitted parameter point,
 
 Everything is evaluated on an :class:`Campaign`: the runs simulated at their full input rate
 (the kernel needs the full-rate excitation, docs/model.md section 1) and compared at a decimated
-evaluation rate (about 1 kHz: the outputs' bandwidth is set by the 2.5 ms pressure time
+evaluation rate (``CAMPAIGN_EVAL_RATE_HZ``, 1 kHz: the outputs' bandwidth is set by the 2.5 ms pressure time
 constant, so 1 kHz keeps the information and makes the statistics cheap).
 
 Simulations are independent, so a Jacobian's columns run in a thread pool (2 cores here).
@@ -38,7 +38,9 @@ from .run_inputs import model_inputs, run_params
 from .signals import clipped, noise_sigma
 
 BASE_FREE = ("mu_pa_s", "tau_y_1a_pa", "i_sat_a", "beta_pa", "va0_m3", "m_poly", "tau_m_s")
-EVAL_RATE_HZ = 1000.0
+# the rate a Campaign compares outputs at [Hz]: the diagnosis' fits and tests, the campaign NRMSE
+CAMPAIGN_EVAL_RATE_HZ = 1000.0
+EVAL_RATE_HZ = CAMPAIGN_EVAL_RATE_HZ  # its old name, still read by diagnose.py and report.py
 MAX_STEP_CAP_S = 100e-6
 
 # Plausible magnitudes of each effect's strength parameter (docs/effects.md and the
@@ -128,7 +130,7 @@ class Campaign:
     valid: np.ndarray | None = field(default=None, repr=False)
 
     @classmethod
-    def build(cls, runs: Sequence[TestRun], eval_rate_hz: float = EVAL_RATE_HZ) -> "Campaign":
+    def build(cls, runs: Sequence[TestRun], eval_rate_hz: float = CAMPAIGN_EVAL_RATE_HZ) -> "Campaign":
         runs = [clean_displacement(r) for r in runs if r.n >= 10]
         channels = tuple(c for c in CHANNELS if all(r.channel(c) is not None for r in runs))
         stride = {r.name: max(1, int(round(r.rate_hz / eval_rate_hz))) if r.rate_hz > 0 else 1 for r in runs}
