@@ -75,3 +75,38 @@ def test_report_and_demo_print_the_diagnosis_ladder(diagnosed, tmp_path):
     for line, step in zip(printed, res["ladder"], strict=True):
         nums = [float(v) for v in line.split()[-3:]]
         assert nums == pytest.approx([round(step["nrmse"][c], 4) for c in CHANNELS], abs=5e-5)
+
+
+def _ladder_checks(v: dict, diag: dict) -> None:
+    """validate --effects minor_loss reaches the diagnosis' final p_fluid NRMSE (within 5 %) and
+    adding the effect lowers no test's fit by more than 0.5 points."""
+    base, added = v["ladder"]
+    final = diag["ladder"][-1]["nrmse"]["p_fluid"]
+    assert added["overall"]["nrmse"]["p_fluid"] <= 1.05 * final, (added["overall"]["nrmse"], final)
+    for name, t in base["tests"].items():
+        for ch, before in t["fit_percent"].items():
+            after = added["tests"][name]["fit_percent"][ch]
+            assert after >= before - 0.5, (name, ch, before, after)
+
+
+def test_validate_effects_reaches_the_diagnosis_fit(diagnosed, tmp_path):
+    d, _runs, res = diagnosed
+    out = tmp_path / "v.json"
+    assert cli_main(["validate", str(d), "--effects", "minor_loss", "--json", str(out), "--quiet"]) == 0
+    _ladder_checks(json.loads(out.read_text()), res)
+
+
+@pytest.mark.full
+def test_validate_effects_reaches_the_demo_diagnosis(tmp_path):
+    """The demo's own campaign (minor loss hidden) and its diagnosis, as a user runs them."""
+    out = tmp_path / "demo"
+    assert cli_main(["demo", "--out", str(out), "--quiet"]) == 0
+    diag = json.loads((out / "diagnose.json").read_text())
+    assert diag["verdict"]["missing"] == ["minor_loss"]
+    start = tmp_path / "start.yaml"
+    ps = ladder_parameter_sets(diag)[0][1]  # the demo's model starts with the vapour floor
+    _write_params(ps.with_effects([e for e in ps.effects if e != "minor_loss"]), start)
+    v = tmp_path / "v.json"
+    assert cli_main(["validate", str(out / "campaign"), "--params", str(start), "--effects", "minor_loss",
+                     "--json", str(v), "--quiet"]) == 0
+    _ladder_checks(json.loads(v.read_text()), diag)

@@ -14,9 +14,12 @@ Compare the model with a campaign and show where it fails.
    extension, transient vs steady state); residual whiteness and residual-input
    cross-correlation against their 99 % bands (MATLAB ``resid``).
 4. ``--effects a,b``: refit with effect a added, then a and b, and show the error ladder
-   baseline -> +a -> +a+b per channel and per test.  Each refit frees every identified parameter
-   plus the effects' fit parameters (``Effect.fitted``), starting from the previous step (a
-   minor loss starts at the K the dP-v fit's quadratic term suggests).
+   baseline -> +a -> +a+b per channel and per test.  Each rung is the diagnosis' fit
+   (``pooled_fit``: every sample on the campaign's pooled, noise-weighted cost, the cost whose
+   face is the campaign NRMSE), freeing every baseline model parameter, as the diagnosis does
+   (those the staged baseline held or could not identify too), plus the effects' fit parameters
+   (``Effect.fitted``), from the rung before (a minor loss starts at the K the dP-v fit's
+   quadratic term suggests); HAC standard errors at its optimum.
 5. The fit uses the pressure channels (the force too when a force-only effect such as
    seal_friction is in the model): in the model the force follows from the pressures (Eq 1).
    fit % is reported for every channel.
@@ -78,10 +81,9 @@ from .identify import (
     IdentResult,
     effect_fit_parameters,
     identify,
-    refine,
-    robust_test_weights,
 )
 from .loading import check_inputs, load_campaign
+from .pooled_fit import PooledFit, pooled_fit
 from .scoring import campaign_errors
 
 RIG_NAMES = {p.name for p in RIG_PARAMETERS}
@@ -140,7 +142,7 @@ def evaluate(params: ParameterSet, runs: Sequence[TestRun], camp: S.Campaign) ->
     return preds, {"tests": tests, "overall": campaign_errors(camp, preds)}
 
 
-def _ladder_step(label: str, params: ParameterSet, ev: Mapping[str, Any], res: IdentResult | None,
+def _ladder_step(label: str, params: ParameterSet, ev: Mapping[str, Any], res: IdentResult | PooledFit | None,
                  runs: Sequence[TestRun], preds: Mapping[str, Any]) -> dict[str, Any]:
     bd = metrics.breakdown(runs, preds)
     by_band = {g: {lab: {ch: c["rel_rms"] for ch, c in chans.items()} for lab, chans in bd.get(g, {}).items()}
@@ -184,9 +186,7 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
     preds, ev = evaluate(params, runs, camp)
     timing["simulate_s"] = time.perf_counter() - t0
     ladder = [_ladder_step("baseline", params, ev, res, runs, preds)]
-    final_res = res
-    # the ladder refits every identified parameter with the effects (those the baseline held too)
-    base_free = (list(res.free) + [n for n in res.stages.get("held", []) if n not in res.free]) if res else []
+    final_res: IdentResult | PooledFit | None = res
     added: list[str] = []
     for eff in effects:
         if eff in params.effects:
@@ -199,9 +199,10 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
         if eff == "minor_loss" and k_eq and "k_minor" in p_k.values:  # seed K with the dP-v quadratic term
             p_k.set("k_minor", float(min(max(k_eq, 0.0), 10.0)))
         if fit:
-            free = base_free + [n for n in effect_fit_parameters(p_k.effects) if n not in base_free]
-            w_k = robust_test_weights(runs, p_k)  # bounded influence, as for the baseline fit
-            r_k = refine(runs, p_k, free, progress=progress, notes=[], test_weights=w_k)
+            # the diagnosis' fit: every sample of the campaign on its pooled cost (pooled_fit), so
+            # from the same start this rung reaches the model diagnose adds the effect in
+            free = [*S.BASE_FREE, *(n for n in effect_fit_parameters(p_k.effects) if n not in S.BASE_FREE)]
+            r_k = pooled_fit(camp, p_k, free)
             notes.extend(f"+{eff}: {n}" for n in r_k.notes)
             p_k = r_k.params
             final_res = r_k
