@@ -53,12 +53,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy import stats
 
-from ..dataset import CHANNELS, COLUMNS, TestRun
+from ..dataset import COLUMNS, TestRun
 from ..effects import all_effects, exclusive_conflict, get_effect
 from ..params import ParameterSet, all_declarations, load_parameter_set
 from . import remainder
-from .scoring import campaign_nrmse
 from . import sensitivity as S
+from .hac import hac_cov as hac_cov  # re-exported: tests check hac_cov_fast against it
+from .hac import hac_cov_fast, residual_lag
+from .scoring import campaign_nrmse
 
 ALPHA = 1e-3                 # family-wise level of the score tests (Bonferroni over the effects)
 BIC_MARGIN = 10.0            # "very strong" evidence (Kass & Raftery 1995)
@@ -70,7 +72,6 @@ SCREEN_P = 1.0               # refit every effect (simulations are cheap); set <
 # No wall-clock cap on a candidate refit: the verdict must not depend on how busy the machine is
 # (max_nfev bounds the work instead; a diverging refit is still not evidence).
 REFIT_SECONDS = math.inf
-MAX_LAG_EVAL = 2000          # longest HAC bandwidth, evaluation samples (2 s at 1 kHz)
 
 # Experiments that separate effects the standard campaign may confuse (docs/effects.md).
 SEPARATING_TESTS = {
@@ -119,81 +120,6 @@ def separating_test(names: Sequence[str]) -> str:
 
 
 # --- statistics ---------------------------------------------------------------------------------
-def _acov(u: np.ndarray, max_lag: int) -> np.ndarray:
-    """Autocovariance sums sum_t u_t u_{t+l}, l = 0..max_lag (FFT)."""
-    n = u.size
-    lag = min(max_lag, n - 1)
-    m = 1 << (2 * n - 1).bit_length()
-    f = np.fft.rfft(u, m)
-    ac = np.fft.irfft(f * np.conj(f), m)[:lag + 1]
-    out = np.zeros(max_lag + 1)
-    out[:lag + 1] = ac
-    return out
-
-
-def residual_lag(r: np.ndarray, slices: Sequence[slice], max_lag: int = MAX_LAG_EVAL) -> tuple[int, float]:
-    """HAC bandwidth L and integrated autocorrelation time tau_int of a segmented residual.
-
-    The pooled autocorrelation rho(l) over the (run, channel) segments; L is twice the first lag
-    where rho < 0.05 (at least 2), tau_int = 1 + 2 sum_{l<=L} (1 - l/(L+1)) rho(l).
-    """
-    ac = np.zeros(max_lag + 1)
-    for s in slices:
-        seg = r[s]
-        if seg.size > 2:
-            ac += _acov(seg - seg.mean(), max_lag)
-    if ac[0] <= 0:
-        return 2, 1.0
-    rho = ac / ac[0]
-    below = np.nonzero(rho < 0.05)[0]
-    first = int(below[0]) if below.size else max_lag
-    lag = int(min(max_lag, max(2, 2 * first)))
-    w = 1.0 - np.arange(1, lag + 1) / (lag + 1.0)
-    tau = 1.0 + 2.0 * float(np.sum(w * rho[1:lag + 1]))
-    return lag, float(max(tau, 1.0))
-
-
-def hac_cov(u: np.ndarray, slices: Sequence[slice], lag: int) -> np.ndarray:
-    """Newey-West (Bartlett) covariance of sum_t u_t, u (n, k), no cross-segment lags."""
-    k = u.shape[1]
-    v = np.zeros((k, k))
-    w = 1.0 - np.arange(0, lag + 1) / (lag + 1.0)
-    for s in slices:
-        seg = u[s]
-        n = seg.shape[0]
-        if n == 0:
-            continue
-        v += seg.T @ seg
-        for j in range(1, min(lag, n - 1) + 1):
-            g = seg[j:].T @ seg[:-j]
-            v += w[j] * (g + g.T)
-    return v
-
-
-def hac_cov_fast(u: np.ndarray, slices: Sequence[slice], lag: int) -> np.ndarray:
-    """As :func:`hac_cov` via FFT cross-covariances (fast for long bandwidths)."""
-    k = u.shape[1]
-    v = np.zeros((k, k))
-    w = 1.0 - np.arange(0, lag + 1) / (lag + 1.0)
-    for s in slices:
-        seg = u[s]
-        n = seg.shape[0]
-        if n < 2:
-            continue
-        m = 1 << (2 * n - 1).bit_length()
-        f = np.fft.rfft(seg, m, axis=0)
-        L = min(lag, n - 1)
-        for a in range(k):
-            for b in range(a, k):
-                cc = np.fft.irfft(f[:, a] * np.conj(f[:, b]), m)
-                # cc[l] = sum_t u_a[t+l] u_b[t]; negative lags at the end
-                tot = cc[0] + float(np.sum(w[1:L + 1] * (cc[1:L + 1] + cc[m - L:][::-1])))
-                v[a, b] += tot
-                if b != a:
-                    v[b, a] += tot
-    return v
-
-
 @dataclass
 class ScoreResult:
     stat: float
