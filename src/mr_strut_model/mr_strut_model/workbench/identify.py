@@ -766,7 +766,7 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
     cache: dict[bytes, list[np.ndarray]] = {}
     n_f = [0]
     n_jac = [0]
-    bar = Progress(f"refine {len(free)} parameters", total=max_nfev * (1 + len(free)), enabled=progress)
+    bar = Progress(f"refine {len(free)} parameters", total=max_nfev * (1 + len(free)), quiet=not progress)
     with CampaignEvaluator(runs, idx, params.effects, step, workers) as ev, \
             CampaignEvaluator(jruns, jidx, params.effects, step * kd, workers) as jev:
         def outputs(z: np.ndarray) -> list[np.ndarray]:

@@ -1,4 +1,5 @@
-"""A minimal stderr progress bar for long fits (off with ``--quiet`` or when stderr is no terminal)."""
+"""The workbench's progress output: a one-line bar for long fits and line messages, on stderr by default,
+nothing at all under ``--quiet``."""
 
 from __future__ import annotations
 
@@ -8,17 +9,25 @@ from typing import TextIO
 
 
 class Progress:
-    """``with Progress("refine", total=40) as bar: bar.update(); bar.note("cost 1.2")``.
+    """Progress of a long job, in two forms that can share one stream:
 
-    Draws ``label [#####.....] 12/40 3.1 s  note`` on one stderr line, redrawn at most 10 times a
-    second; nothing at all when disabled, so output piped to a file stays clean.
+    * a bar: ``with Progress("refine", total=40) as bar: bar.update(); bar.note("cost 1.2")`` draws
+      ``label [#####.....] 12/40 3.1 s  note`` on one line, redrawn at most 10 times a second, and only
+      when the stream is a terminal (a bar's carriage returns would clutter a log file);
+    * messages: ``progress("fitting the baseline")`` writes the text as a line of its own, on a terminal
+      or not (a log keeps the steps of a diagnosis); a bar being drawn is cleared first and redrawn after.
+      An instance is therefore the ``progress(text)`` callable that ``diagnose`` and ``lm_fit`` take.
+
+    ``quiet=True`` (``--quiet``) writes nothing at all, so output piped to a file stays clean.
+    ``stream`` defaults to ``sys.stderr`` as it is when something is written.
     """
 
-    def __init__(self, label: str, total: int | None = None, enabled: bool = True, stream: TextIO | None = None,
+    def __init__(self, label: str = "", total: int | None = None, quiet: bool = False, stream: TextIO | None = None,
                  width: int = 28):
-        self.stream = stream if stream is not None else sys.stderr
+        self._stream = stream
+        self.quiet = bool(quiet)
         isatty = getattr(self.stream, "isatty", None)
-        self.enabled = bool(enabled) and bool(isatty and isatty())
+        self.enabled = not self.quiet and bool(isatty and isatty())  # the bar is drawn
         self.label = label
         self.total = total
         self.count = 0
@@ -26,6 +35,11 @@ class Progress:
         self.text = ""
         self.t0 = time.perf_counter()
         self._last_draw = 0.0
+        self._drawn = False  # a bar is on the current line
+
+    @property
+    def stream(self) -> TextIO:
+        return self._stream if self._stream is not None else sys.stderr
 
     def __enter__(self) -> "Progress":
         self._draw(force=True)
@@ -33,6 +47,16 @@ class Progress:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def __call__(self, text: str) -> None:
+        """Write ``text`` as a line of its own (nothing when quiet)."""
+        if self.quiet:
+            return
+        if self._drawn:
+            self.stream.write("\r\x1b[K")
+        print(text, file=self.stream, flush=True)
+        if self._drawn:
+            self._draw(force=True)
 
     def update(self, n: int = 1, note: str | None = None) -> None:
         self.count += n
@@ -65,10 +89,13 @@ class Progress:
         line = f"\r{self.label} {bar} {el:5.1f} s  {self.text}"[:160]
         self.stream.write(line + "\x1b[K")
         self.stream.flush()
+        self._drawn = True
 
     def close(self) -> None:
+        """End the bar's line (messages can still be written afterwards)."""
         if self.enabled:
             self._draw(force=True)
             self.stream.write("\n")
             self.stream.flush()
             self.enabled = False
+            self._drawn = False

@@ -34,6 +34,7 @@ from ..dataset import CHANNELS, TestRun
 from ..effects import all_effects, get_effect
 from ..params import ParameterSet, all_declarations
 from ..strut import StrutModel, half_pole_step_s
+from .progress import Progress as Progress  # re-exported: diagnose, report and demo call S.Progress
 from .run_inputs import model_inputs, run_params
 from .signals import clipped, noise_sigma
 
@@ -58,20 +59,6 @@ NOMINAL_STRENGTH = {
 }
 PROBE_FRACTION = 0.5
 REFRESH_BELOW = 0.05   # LM: an accepted step that gains less than 5 % refreshes the Jacobian
-
-
-class Progress:
-    """Minimal progress sink: ``progress(text)``; the workbench's bars plug in here."""
-
-    def __init__(self, quiet: bool = True, stream=None):
-        self.quiet = quiet
-        self.stream = stream
-
-    def __call__(self, text: str) -> None:
-        if not self.quiet:
-            import sys
-
-            print(text, file=self.stream or sys.stderr, flush=True)
 
 
 def stable_step_s(ps: ParameterSet) -> float:
