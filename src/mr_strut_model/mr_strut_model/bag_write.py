@@ -29,6 +29,7 @@ import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from contextlib import suppress
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -81,6 +82,15 @@ def _qos_dicts(profiles: Sequence[Qos]) -> list[dict[str, Any]]:
             for q in profiles]
 
 
+@lru_cache(maxsize=64)
+def _qos_text(profiles: tuple[Qos, ...]) -> str:
+    """The offered QoS as the MCAP channel metadata holds it: YAML text, keys sorted (what
+    rosbag2 and rosbags write).  Cached: a campaign declares the same few profiles in every bag,
+    and PyYAML's representer costs ~2 ms a dump."""
+    return _yaml_text(_qos_dicts(profiles), sort_keys=True).strip()
+
+
+@lru_cache(maxsize=1)
 def _library() -> str:
     """The MCAP header's library field: this package and its version."""
     from importlib.metadata import PackageNotFoundError, version
@@ -263,10 +273,10 @@ class BagWriter:
                     # rosbag2's convention: a definition that starts with an IDL separator is IDL
                     fmt = "ros2idl" if text.startswith("=" * 80 + "\nIDL: ") else "ros2msg"
                     self._schemas[msgtype] = self._mcap.add_schema(msgtype, fmt, text.encode("utf-8"))
-                qos = _qos_dicts(profiles)
                 cid = self._mcap.add_channel(name, "cdr", self._schemas[msgtype],
-                                             {"offered_qos_profiles": _yaml_text(qos, sort_keys=True).strip()})
-                self._conns[name] = _Topic(cid, name, msgtype, qos, self._typestore.hash_rihs01(msgtype))
+                                             {"offered_qos_profiles": _qos_text(tuple(profiles))})
+                self._conns[name] = _Topic(cid, name, msgtype, _qos_dicts(profiles),
+                                           self._typestore.hash_rihs01(msgtype))
             except OSError as exc:
                 raise BagError(f"{self.path}: {one_line(exc)}") from None
             except Exception as exc:  # noqa: BLE001 - rosbags' definition generator on a broken type
