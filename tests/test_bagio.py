@@ -537,6 +537,13 @@ def test_writer_gives_the_records_of_rosbags_own_writer(tmp_path: Path) -> None:
                     w.write(topics[2][0], frame_ts[k], cur[k])
 
     theirs, ours = (_mcap_records(tmp_path / name / "bag" / "bag.mcap") for name in ("rosbags", "ours"))
+    from mcap.stream_reader import StreamReader
+
+    layouts = []  # the file's records in order; every chunk CRC ours writes is checked
+    for name in ("rosbags", "ours"):
+        with (tmp_path / name / "bag" / "bag.mcap").open("rb") as fh:
+            layouts.append([type(r).__name__ for r in StreamReader(fh, emit_chunks=True, validate_crcs=True).records])
+    assert layouts[0] == layouts[1]
     assert len(theirs["chunks"]) >= 3  # type: ignore[arg-type]
     for key in theirs:
         if key != "metadata":

@@ -52,7 +52,10 @@ def _service_event_types(text: str, msgtype: str) -> dict[str, Any]:
 
 
 def build_typestore(defs: Mapping[str, tuple[str, str]], notes: list[str]) -> Any:
-    """Jazzy typestore with the bag's own definitions registered first (they win on conflict)."""
+    """Jazzy typestore with the bag's own definitions registered first (they win on conflict).
+
+    ``defs`` maps a message type to (``ros2msg``/``ros2idl``, definition text) as the storage
+    carries it; a definition that does not parse costs only its type, with a line in ``notes``."""
     bag_types: dict[str, Any] = {}
     for msgtype, (fmt, text) in sorted(defs.items()):
         try:
