@@ -1,7 +1,7 @@
 """Smallest detectable magnitude of each hidden effect, beside a null baseline.
 
 For each effect of docs/effects.md the demo's compact campaign (20 tests) is synthesised
-with that effect hidden at a fraction of its plausible magnitude (``demo.DEMO_MAGNITUDE``; the
+with that effect hidden at a fraction of its plausible magnitude (``Effect.magnitude``; the
 strength parameter is scaled about its neutral value: neutral + f (m - neutral)), the baseline
 moved 10-20 % from ``identified`` and 4 kPa / 10 N transducer noise (see :func:`magnitudes` for
 the scaling of time constants and of the vapour pressure), and diagnosed from
@@ -39,7 +39,7 @@ def magnitudes(effect: str, fraction: float) -> dict[str, float]:
     is 'never' (gas heat transfer: the rate 1/tau_th scales) or an absolute pressure whose neutral
     is 'never reached' (cavitation: the vapour pressure above vacuum scales)."""
     eff = get_effect(effect)
-    mags = dict(demo.DEMO_MAGNITUDE[effect])
+    mags = demo.plausible_magnitude(effect)
     p = eff.strength
     m = mags[p]
     if p.startswith("tau_") and eff.neutral > m:

@@ -33,8 +33,8 @@ PATM = V["p_atm_pa"]
 PA0 = BASE.pa0_abs_pa()
 A2I, A1O = V["a2i_m2"], V["a1o_m2"]
 B, H, LA, LI = V["b_m"], V["h_m"], V["la_m"], V["li_m"]
-NINE = ("minor_loss", "herschel_bulkley", "fluid_inertia", "entrained_air", "gas_heat_transfer",
-        "bypass_leakage", "seal_friction", "cavitation", "sensor_offset")
+# every shipped effect, read from the registry (no list of names outside the effect files)
+SHIPPED = tuple(sorted(all_effects()))
 KINDS = ("stationary", "quasi_steady", "step_velocity", "sinusoid", "half_sine", "current_step")
 
 
@@ -76,11 +76,24 @@ def max_diff(a: Prediction, b: Prediction) -> float:
 # declarations
 # ---------------------------------------------------------------------------------------------
 
-def test_all_nine_effects_registered_with_complete_declarations():
+def test_every_shipped_effect_registered_with_complete_declarations():
+    from pathlib import Path
+
+    import mr_strut_model.effects as pkg
+
     effects = all_effects()
-    assert set(NINE) <= set(effects)
-    for name in NINE:
+    files = [f for f in Path(pkg.__file__).parent.glob("*.py") if f.stem != "base" and not f.stem.startswith("_")]
+    assert len(files) >= 9 and len(SHIPPED) == len(files)
+    for name in SHIPPED:
         eff = effects[name]
+        decls = {p.name: p for p in eff.parameters}
+        # a plausible magnitude inside the parameter's bounds, and confusions with known effects
+        assert eff.strength in eff.magnitude, name
+        for k, v in eff.magnitude.items():
+            assert decls[k].lower <= v <= decls[k].upper, (name, k)
+            if decls[k].plausible:
+                assert decls[k].plausible[0] <= v <= decls[k].plausible[1], (name, k)
+        assert set(eff.confused_with) <= set(effects) - {name}, name
         assert eff.physics and eff.equations and eff.signature and "docs/effects.md" in eff.equations
         assert eff.shows_in and set(eff.shows_in) <= set(KINDS), name
         assert eff.channels, name
@@ -121,7 +134,7 @@ def mixed_baseline() -> Prediction:
     return simulate(BASE, *_mixed_excitation())
 
 
-@pytest.mark.parametrize("name", NINE)
+@pytest.mark.parametrize("name", SHIPPED)
 def test_neutral_value_equals_baseline(name: str, mixed_baseline: Prediction):
     eff = get_effect(name)
     exc = _mixed_excitation()

@@ -17,7 +17,7 @@ from mr_strut_hw.protocols import by_name
 from mr_strut_hw.twin import CH, FLOOR_EFFECT, Twin, load_truth
 from mr_strut_model.effects import all_effects, get_effect
 from mr_strut_model.params import load_parameter_set
-from mr_strut_model.workbench.demo import DEMO_MAGNITUDE
+from mr_strut_model.workbench.demo import plausible_magnitude
 
 HALF_SINE = "half_sine_a25mm_f3_i1"
 P_VAP_PA = 2.0e3  # absolute floor the configs below set
@@ -46,7 +46,7 @@ def _truths():
     cases = [("baseline", [], {})]
     for name in sorted(all_effects()):
         eff = get_effect(name)
-        mags = dict(DEMO_MAGNITUDE.get(name, {}))
+        mags = plausible_magnitude(name)
         if not mags and eff.strength:
             mags = {eff.strength: next(p.default for p in eff.parameters if p.name == eff.strength)}
         mags.pop("p_vap_pa", None)

@@ -14,7 +14,9 @@ physics of the ``cavitation`` effect, ``P_abs = max(P_abs, p_vap)`` in both cham
 effects its config names: :attr:`TruthConfig.params` is the config as written (what a campaign
 hides from the model), :attr:`TruthConfig.physics_params` what the twin integrates.  A config sets
 the floor with ``truth.parameters.p_vap_pa`` (absolute Pa, above 0); the model side still
-adds or leaves out ``cavitation`` like any other effect.
+adds or leaves out ``cavitation`` like any other effect.  ``truth.effects_from`` (plug-in files or
+folders, relative to the config) loads effects from outside mr_strut_model first, so a campaign can
+hide physics the model side does not load by default.
 """
 
 from __future__ import annotations
@@ -27,7 +29,7 @@ from typing import Any
 
 import numpy as np
 
-from mr_strut_model.effects import get_effect
+from mr_strut_model.effects import get_effect, load_from
 from mr_strut_model.frames import DAQ_CHANNELS
 from mr_strut_model.params import ConfigError, ParameterSet, load_parameter_set
 from mr_strut_model.strut import METHODS, Simulator, StrutModel
@@ -109,6 +111,14 @@ def load_truth(spec: str | Path = "truth_default.yaml", ideal_sensor: bool = Fal
     if base not in ("initial", "identified"):
         bp = Path(base)
         base = str(bp if bp.is_absolute() else (path.parent / bp))
+    plugins = truth.get("effects_from") or []
+    if not isinstance(plugins, list) or not all(isinstance(e, str) for e in plugins):
+        raise HwConfigError(f"{where}: truth.effects_from must be a list of plug-in files or folders")
+    if plugins:  # the twin can hide physics the model side does not load by default
+        try:
+            load_from([Path(e) if Path(e).is_absolute() else path.parent / e for e in plugins])
+        except ConfigError as exc:
+            raise HwConfigError(f"{where}: truth.effects_from: {exc}") from None
     effects = truth.get("effects") or []
     if not isinstance(effects, list) or not all(isinstance(e, str) for e in effects):
         raise HwConfigError(f"{where}: truth.effects must be a list of effect names")

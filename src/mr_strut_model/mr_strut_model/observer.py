@@ -62,6 +62,8 @@ class ObserverConfig:
 
     params: str = "identified"
     effects: list[str] = field(default_factory=list)
+    # effect plug-ins from outside the package (.py files or folders; relative to the config file)
+    effects_from: list[str] = field(default_factory=list)
     overrides: dict[str, float] = field(default_factory=dict)
     current_source: str = "measured"          # measured (frame current_a) | command (current/command)
     sigma_p_fluid_pa: float = 5e3             # measurement noise std, fluid pressure
@@ -91,6 +93,13 @@ class ObserverConfig:
                 if not isinstance(val, list):
                     raise ConfigError(f"{where}: 'effects' must be a list of effect names")
                 val = [str(v) for v in val]
+            elif key == "effects_from":
+                if isinstance(val, str):
+                    val = [v.strip() for v in val.split(",") if v.strip()]
+                if not isinstance(val, list):
+                    raise ConfigError(f"{where}: 'effects_from' must be a list of plug-in paths")
+                base_dir = Path(where).parent if Path(where).suffix in (".yaml", ".yml") else Path.cwd()
+                val = [str(v if Path(str(v)).is_absolute() else base_dir / str(v)) for v in val]
             elif key == "overrides":
                 if not isinstance(val, dict):
                     raise ConfigError(f"{where}: 'overrides' must be a mapping NAME: VALUE")
@@ -102,6 +111,10 @@ class ObserverConfig:
         return cfg
 
     def parameter_set(self) -> ParameterSet:
+        if self.effects_from:
+            from .effects import load_from
+
+            load_from(self.effects_from)  # a broken plug-in: one-line ConfigError naming the file
         return load_parameter_set(self.params, effects=self.effects, overrides=self.overrides)
 
 

@@ -62,6 +62,7 @@ PARAMETERS: dict[str, Param] = {
                          "observer YAML (model, effects, EKF noise); the parameters below override it"),
     "params": Param("", "model parameter set: initial | identified | a parameter YAML ('' = config_file's)"),
     "effects": Param("", "comma-separated effect plug-ins switched on ('' = config_file's)"),
+    "effects_from": Param("", "comma-separated plug-in files or folders to load effects from ('' = config_file's)"),
     "overrides": Param("", "comma-separated NAME=VALUE model parameter overrides, SI ('' = config_file's)"),
     "current_source": Param("", "model current from: measured (daq/frames current_a) | command "
                                 "(current/command) ('' = config_file's)"),
@@ -100,6 +101,8 @@ class ObserverNode(Node):
                 chosen[key] = p[key]
         if p["effects"]:
             chosen["effects"] = [e.strip() for e in str(p["effects"]).split(",") if e.strip()]
+        if p["effects_from"]:
+            chosen["effects_from"] = str(p["effects_from"])
         if p["overrides"]:
             chosen["overrides"] = parse_overrides(str(p["overrides"]))
         if chosen:  # checked as the file's values are (current_source, positive numbers)

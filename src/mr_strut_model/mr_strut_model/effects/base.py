@@ -82,6 +82,12 @@ class Effect:
     # parameters diagnosis fits when it adds the effect (default: the strength parameter)
     fit: tuple[str, ...] = ()
     reference: str = ""
+    # a plausible magnitude on a real strut, {parameter: value (SI)}: the value a twin hides it
+    # at, and (its strength) the size of the diagnosis' probe; default: the strength's default
+    magnitude: Mapping[str, float] = field(default_factory=dict)
+    # effects the standard campaign may confuse it with: {other effect: the experiment that
+    # separates the two} (read by the diagnosis when it reports an ambiguity)
+    confused_with: Mapping[str, str] = field(default_factory=dict)
     extra: Mapping[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -96,6 +102,9 @@ class Effect:
         names = {p.name for p in self.parameters}
         if self.strength and self.strength not in names:
             raise ValueError(f"effect {self.name}: strength '{self.strength}' is not a parameter")
+        unknown_mag = set(self.magnitude) - names
+        if unknown_mag:
+            raise ValueError(f"effect {self.name}: magnitude of unknown parameter(s) {sorted(unknown_mag)}")
 
     @property
     def fitted(self) -> tuple[str, ...]:

@@ -51,5 +51,16 @@ EFFECT = Effect(
     strength="g_leak_m3_s_pa",
     neutral=0.0,
     fit=("g_leak_m3_s_pa",),
+    magnitude={"g_leak_m3_s_pa": 3e-11},
+    confused_with={
+        "herschel_bulkley": (
+            "holds under load at high current (below the yield pressure): a bypass leak lets the pressure "
+            "decay with time, a non-Newtonian index does not act without flow through the gap"
+        ),
+        "minor_loss": (
+            "slow constant-velocity strokes (0.005-0.01 m/s) at 2 A: a leak carries flow below the yield "
+            "pressure, a minor loss vanishes at low flow"
+        ),
+    },
     reference="docs/effects.md (bypass_leakage)",
 )

@@ -56,5 +56,12 @@ EFFECT = Effect(
     strength="p_vap_pa",
     neutral=P_VAP_OFF_PA,
     fit=("p_vap_pa",),
+    magnitude={"p_vap_pa": 2000.0},
+    confused_with={
+        "entrained_air": (
+            "fast extensions at 1-2 A from two gas pre-charges: cavitation floors chamber 2 at the vapour "
+            "pressure regardless of charge, entrained air softens the fluid at low pressure"
+        ),
+    },
     reference="docs/effects.md (cavitation)",
 )

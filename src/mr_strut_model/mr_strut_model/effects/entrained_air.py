@@ -123,5 +123,12 @@ EFFECT = Effect(
     strength="phi_air",
     neutral=0.0,
     fit=("phi_air",),
+    magnitude={"phi_air": 0.015},
+    confused_with={
+        "gas_heat_transfer": (
+            "stationary holds after fast moves: heat transfer relaxes the gas pressure with tau_th at "
+            "constant displacement, entrained air does not change the held pressure"
+        ),
+    },
     reference="docs/effects.md (entrained_air)",
 )

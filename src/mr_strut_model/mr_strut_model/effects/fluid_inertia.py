@@ -74,5 +74,13 @@ EFFECT = Effect(
     strength="inertance_kg_m4",
     neutral=0.0,
     fit=("inertance_kg_m4",),
+    magnitude={"inertance_kg_m4": 1000000.0},
+    confused_with={
+        "entrained_air": (
+            "velocity steps (0 -> 0.1 m/s, 1 ms ramp) at two gas pre-charges or displacements: inertia "
+            "rings at sqrt(beta / (I_h v2)) independent of pressure, entrained air slows the rise at low "
+            "pressure only"
+        ),
+    },
     reference="docs/effects.md (fluid_inertia)",
 )

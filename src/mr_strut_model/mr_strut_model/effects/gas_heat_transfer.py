@@ -106,5 +106,12 @@ EFFECT = Effect(
     strength="tau_th_s",
     neutral=TAU_OFF_S,
     fit=("tau_th_s",),
+    magnitude={"tau_th_s": 1.0},
+    confused_with={
+        "sensor_offset": (
+            "long stationary holds at several displacements: heat transfer decays with tau_th, an offset "
+            "is constant in time"
+        ),
+    },
     reference="docs/effects.md (gas_heat_transfer)",
 )

@@ -147,6 +147,7 @@ EFFECT = Effect(
     strength="n_hb",
     neutral=1.0,
     fit=("n_hb",),
+    magnitude={"n_hb": 1.4},
     reference=("Lee, D.Y., Wereley, N.M. (1999) Quasi-steady Herschel-Bulkley analysis of electro- and "
                "magneto-rheological flow mode dampers, J. Intell. Mater. Syst. Struct. 10, 761-769; "
                "docs/effects.md"),

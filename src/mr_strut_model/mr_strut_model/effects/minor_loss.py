@@ -59,5 +59,13 @@ EFFECT = Effect(
     strength="k_minor",
     neutral=0.0,
     fit=("k_minor",),
+    magnitude={"k_minor": 2.5},
+    confused_with={
+        "herschel_bulkley": (
+            "constant-velocity compressions at several currents (0, 0.5, 1, 2 A) at the same velocities "
+            "(0.05-0.4 m/s): a minor loss K rho Q|Q|/(2 (b h)^2) is the same at every current, shear "
+            "thickening scales with the shear rate in the active gap and shrinks as the plug grows"
+        ),
+    },
     reference="docs/effects.md (minor_loss)",
 )

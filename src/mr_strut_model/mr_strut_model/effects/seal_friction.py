@@ -53,5 +53,11 @@ EFFECT = Effect(
     strength="f_coulomb_n",
     neutral=0.0,
     fit=("f_coulomb_n", "c_visc_n_s_m"),
+    magnitude={"f_coulomb_n": 200.0},
+    confused_with={
+        "sensor_offset": (
+            "a stroke reversal at constant pressure: friction flips sign with velocity, an offset stays"
+        ),
+    },
     reference="docs/effects.md (seal_friction)",
 )

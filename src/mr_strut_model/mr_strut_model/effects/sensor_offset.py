@@ -55,5 +55,6 @@ EFFECT = Effect(
     strength="offset_fluid_pa",
     neutral=0.0,
     fit=("offset_fluid_pa", "offset_gas_pa"),
+    magnitude={"offset_fluid_pa": 30000.0},
     reference="docs/effects.md (sensor_offset)",
 )

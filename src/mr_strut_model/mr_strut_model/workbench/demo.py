@@ -34,18 +34,17 @@ NOISE_F_N = 10.0
 # Offsets of the baseline parameters in the twin's truth from `identified` (10-20 %).
 TRUTH_SHIFT = {"mu_pa_s": 1.15, "tau_y_1a_pa": 0.88, "beta_pa": 1.18, "va0_m3": 0.9, "m_poly": 1.1,
                "tau_m_s": 1.15, "i_sat_a": 1.0}
-# Plausible hidden magnitudes for the demo's default truth.
-DEMO_MAGNITUDE = {
-    "minor_loss": {"k_minor": 2.5},
-    "herschel_bulkley": {"n_hb": 1.4},
-    "fluid_inertia": {"inertance_kg_m4": 1.0e6},
-    "entrained_air": {"phi_air": 0.015},
-    "gas_heat_transfer": {"tau_th_s": 1.0},
-    "bypass_leakage": {"g_leak_m3_s_pa": 3.0e-11},
-    "seal_friction": {"f_coulomb_n": 200.0},
-    "cavitation": {"p_vap_pa": 2.0e3},
-    "sensor_offset": {"offset_fluid_pa": 30.0e3},
-}
+def plausible_magnitude(effect_name: str) -> dict[str, float]:
+    """The value a truth hides an effect at, {parameter: value (SI)}: what the effect declares
+    (``Effect.magnitude``), else its strength parameter's default."""
+    from ..effects import get_effect
+
+    eff = get_effect(effect_name)
+    if eff.magnitude:
+        return {k: float(v) for k, v in eff.magnitude.items()}
+    if not eff.strength:
+        return {}
+    return {eff.strength: float(next(p.default for p in eff.parameters if p.name == eff.strength))}
 
 
 def compact_campaign(fs_hz: float = 10_000.0) -> list[TestRun]:
@@ -81,7 +80,7 @@ def truth_parameters(hidden: Sequence[str] = ("minor_loss",), magnitudes: dict |
         ps.set(k, ps[k] * f)
     ps = ps.with_effects(list(hidden))
     for e in hidden:
-        for k, v in ((magnitudes or {}).get(e) or DEMO_MAGNITUDE.get(e, {})).items():
+        for k, v in ((magnitudes or {}).get(e) or plausible_magnitude(e)).items():
             ps.set(k, v)
     return ps
 
@@ -130,6 +129,8 @@ def write_truth_yaml(truth: ParameterSet, path: Path, seed: int) -> None:
     base = load_parameter_set("identified")
     params = {k: {"value": float(v), "provenance": "assumed"} for k, v in truth.values.items()
               if k not in base.values or base.values[k] != v}
+    from ..effects import origin_of
+
     data = {"truth": {"params": "identified", "effects": list(truth.effects), "parameters": params,
                       "form": "mass", "max_step_s": 5.0e-5},
             "sensor": {"seed": int(seed), "channels": {
@@ -138,6 +139,10 @@ def write_truth_yaml(truth: ParameterSet, path: Path, seed: int) -> None:
                 "displacement_m": {"noise_std": 5.0e-6, "range": [-0.005, 0.065], "bits": 16},
                 "force_n": {"noise_std": 10.0, "range": [-25000.0, 25000.0], "bits": 16},
                 "current_a": {"noise_std": 0.002, "range": [-3.0, 3.0], "bits": 16}}}}
+    # a hidden plug-in from a file (--effects-from): the twin loads the same file
+    files = sorted({origin_of(e) for e in truth.effects if origin_of(e).endswith(".py")})
+    if files:
+        data["truth"]["effects_from"] = [str(Path(f).resolve()) for f in files]
     path.write_text("# written by mr-strut demo: the hidden truth of the sim twin\n" + yaml.safe_dump(data))
 
 

@@ -73,42 +73,24 @@ SCREEN_P = 1.0               # refit every effect (simulations are cheap); set <
 # (max_nfev bounds the work instead; a diverging refit is still not evidence).
 REFIT_SECONDS = math.inf
 
-# Experiments that separate effects the standard campaign may confuse (docs/effects.md).
-SEPARATING_TESTS = {
-    frozenset({"minor_loss", "herschel_bulkley"}):
-        "constant-velocity compressions at several currents (0, 0.5, 1, 2 A) at the same velocities "
-        "(0.05-0.4 m/s): a minor loss K rho Q|Q|/(2 (b h)^2) is the same at every current, shear "
-        "thickening scales with the shear rate in the active gap and shrinks as the plug grows",
-    frozenset({"fluid_inertia", "entrained_air"}):
-        "velocity steps (0 -> 0.1 m/s, 1 ms ramp) at two gas pre-charges or displacements: inertia "
-        "rings at sqrt(beta / (I_h v2)) independent of pressure, entrained air slows the rise at low "
-        "pressure only",
-    frozenset({"entrained_air", "gas_heat_transfer"}):
-        "stationary holds after fast moves: heat transfer relaxes the gas pressure with tau_th at "
-        "constant displacement, entrained air does not change the held pressure",
-    frozenset({"bypass_leakage", "herschel_bulkley"}):
-        "holds under load at high current (below the yield pressure): a bypass leak lets the pressure "
-        "decay with time, a non-Newtonian index does not act without flow through the gap",
-    frozenset({"bypass_leakage", "minor_loss"}):
-        "slow constant-velocity strokes (0.005-0.01 m/s) at 2 A: a leak carries flow below the yield "
-        "pressure, a minor loss vanishes at low flow",
-    frozenset({"seal_friction", "sensor_offset"}):
-        "a stroke reversal at constant pressure: friction flips sign with velocity, an offset stays",
-    frozenset({"cavitation", "entrained_air"}):
-        "fast extensions at 1-2 A from two gas pre-charges: cavitation floors chamber 2 at the vapour "
-        "pressure regardless of charge, entrained air softens the fluid at low pressure",
-    frozenset({"gas_heat_transfer", "sensor_offset"}):
-        "long stationary holds at several displacements: heat transfer decays with tau_th, an offset "
-        "is constant in time",
-}
+def separating_tests() -> dict[frozenset[str], str]:
+    """{pair of effects: the experiment that separates them}, as the effects declare it
+    (``Effect.confused_with``)."""
+    out: dict[frozenset[str], str] = {}
+    for name, eff in all_effects().items():
+        for other, text in eff.confused_with.items():
+            out.setdefault(frozenset({name, other}), text)
+    return out
 
 
 def separating_test(names: Sequence[str]) -> str:
-    """The experiment that would tell these effects apart (a table, or built from signatures)."""
+    """The experiment that would tell these effects apart (declared by the effects, or built from
+    their signatures)."""
     key = frozenset(names)
-    if key in SEPARATING_TESTS:
-        return SEPARATING_TESTS[key]
-    for pair, text in SEPARATING_TESTS.items():
+    table = separating_tests()
+    if key in table:
+        return table[key]
+    for pair, text in table.items():
         if pair <= key:
             return text
     parts = []

@@ -44,19 +44,7 @@ CAMPAIGN_EVAL_RATE_HZ = 1000.0
 EVAL_RATE_HZ = CAMPAIGN_EVAL_RATE_HZ  # its old name, still read by diagnose.py and report.py
 MAX_STEP_CAP_S = 100e-6
 
-# Plausible magnitudes of each effect's strength parameter (docs/effects.md and the
-# issue's nominal values); the score-test probe is PROBE_FRACTION of these.  Keyed by effect
-# name so a new effect plug-in can instead declare ``extra={"nominal": value}``.
-NOMINAL_STRENGTH = {
-    "minor_loss": 2.5,
-    "fluid_inertia": 1.0e6,
-    "entrained_air": 0.015,
-    "gas_heat_transfer": 1.0,
-    "seal_friction": 200.0,
-    "cavitation": 2.0e3,
-    "sensor_offset": 30.0e3,
-    "herschel_bulkley": 1.4,
-}
+# The score-test probe is PROBE_FRACTION of an effect's plausible magnitude (``nominal_strength``).
 PROBE_FRACTION = 0.5
 REFRESH_BELOW = 0.05   # LM: an accepted step that gains less than 5 % refreshes the Jacobian
 
@@ -246,10 +234,8 @@ class Evaluator:
 def nominal_strength(effect_name: str) -> float:
     """A physically plausible value of the effect's strength parameter (its SI unit)."""
     eff = get_effect(effect_name)
-    if "nominal" in eff.extra:
-        return float(eff.extra["nominal"])
-    if effect_name in NOMINAL_STRENGTH:
-        return NOMINAL_STRENGTH[effect_name]
+    if eff.strength in eff.magnitude:  # the effect's own declaration (Effect.magnitude)
+        return float(eff.magnitude[eff.strength])
     decl = {p.name: p for p in eff.parameters}[eff.strength]
     if decl.default != eff.neutral:
         return float(decl.default)
