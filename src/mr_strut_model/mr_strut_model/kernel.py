@@ -43,7 +43,7 @@ from types import ModuleType
 from .effects import check_compatible, get_effect
 from .params import ConfigError
 
-KERNEL_VERSION = "25"
+KERNEL_VERSION = "26"
 
 
 def _cache_dir() -> Path:
@@ -117,6 +117,39 @@ def generate_source(effects: tuple[str, ...], form: str) -> str:
         return " + ".join([f"{alias}({args}, O_{i})" for alias, i in hooks.get(hook, [])]) or "0.0"
 
     floor_lines = "".join(f"    pa = {alias}(pa, p, O_{i})\n" for alias, i in hooks.get("pressure_floor", []))
+    # constitutive laws of the gap (yield stress, viscosity, gap) and the wall compliance; every
+    # piece below is spliced in only when an effect gives the hook, so a model without them
+    # compiles to the same code as before these hooks existed
+    tau_ss_expr = one("yield_stress", "_ys.tau_ss(cur, p)", "cur, p")
+    compliant = "compliance" in hooks
+    compliance_lines = "".join(f"    a, b = {alias}(ch, pa, p, O_{i})\n    dv += a\n    cv += b\n"
+                               for alias, i in hooks.get("compliance", []))
+    # gap and viscosity overwrite p[P_H], p[P_MU] of run's private copy of the parameter vector
+    # each evaluation (gap first: a viscosity law may read the gap), from the values at the start
+    # of the run, kc[KC_H0], kc[KC_MU0]: every law downstream (valve, series drops, effects'
+    # active-gap laws) then sees the effective values without an argument of its own
+    gap_visc = [f"        p[P_H] = {alias}(kc[KC_H0], tau, p2, p1, p, O_{i})\n" for alias, i in hooks.get("gap", [])]
+    gap_visc += [f"        p[P_MU] = {alias}(kc[KC_MU0], tau, p2, p1, p, O_{i})\n"
+                 for alias, i in hooks.get("viscosity", [])]
+    gap_visc_lines = "".join(gap_visc)
+    copy_p = "    p = p.copy()  # private: rhs overwrites the gap / viscosity entries (gap, viscosity hooks)\n" \
+        if gap_visc else ""
+    kc_lines = "    kc[KC_MU0] = p[P_MU]\n    kc[KC_H0] = p[P_H]\n" if gap_visc else ""
+    # sensors: each channel's chain of sensor hooks (effect order) maps the true value to the
+    # measured one and writes its states' derivatives; the measured value of the evaluation is
+    # kept in aux[A_SENS + channel] for sample_outputs
+    sensor_lines = ""
+    sensor_out = ""
+    for j, (ch, true_expr, col, absolute) in enumerate((
+            ("fluid", "p2 - p[P_PATM]", "O_P2", True), ("gas", "p1 - p[P_PATM]", "O_P1", True),
+            ("force", "(p2 - p1) * a2i + (p1 - p[P_PATM]) * a1o + extra_force(x, xd, p)", "O_FORCE", False))):
+        chain = hooks.get(f"sensor_{ch}", [])
+        if not chain:
+            continue
+        sensor_lines += f"    ms = {true_expr}\n"
+        sensor_lines += "".join(f"    ms = {alias}(ms, y, K_{i}, p, O_{i}, dy)\n" for alias, i in chain)
+        sensor_lines += f"    aux[A_SENS + {j}] = ms\n"
+        sensor_out += f"    out[i, {col}] = aux[A_SENS + {j}]" + (" + p[P_PATM]\n" if absolute else "\n")
     gas_deriv = "".join(f"    {alias}(p1, va, y, K_{i}, p, O_{i}, dy)\n" for alias, i in hooks.get("gas_deriv", []))
     closed_valve = not any(h in hooks for h in ("active_q", "series_dp"))
     bingham_active = "active_q" not in hooks
@@ -130,6 +163,8 @@ def generate_source(effects: tuple[str, ...], form: str) -> str:
     # (solve_va's series solve needs it too; a gas constant that is a state, as with heat
     # exchange, only rescales P1 at the kept root)
     base_eos = not any(h in hooks for h in ("eos_p", "eos_rho", "eos_beta"))
+    # solve_va's series solve knows the rigid chamber only: a compliant one goes to the Newton
+    series_va = base_eos and not compliant
     gas_c_const = "gas_constant" not in hooks
     if base_eos:
         inv_rho_body = """    irb = aux[A_IRB]
@@ -144,9 +179,30 @@ def generate_source(effects: tuple[str, ...], form: str) -> str:
     aux[A_IRB] = r
     return r"""
         fp_line = "fp = 1.0 + v1 * n * p1 * iva * kc[KC_IBETA]"
+        ibeta1 = "kc[KC_IBETA]"
     else:
         inv_rho_body = "    return 1.0 / eos_rho(p1, p)"
         fp_line = "fp = 1.0 + v1 * n * p1 * iva / eos_beta(p1, p)"
+        ibeta1 = "(1.0 / eos_beta(p1, p))"
+    f_line = "f = va + v1 - vt1"
+    if compliant:
+        # chamber 1's wall gives way: va + v1 = vt1 + dV1(P1), and d(-dV1)/dva = C1 n P1 / va
+        f_line = "dvc, cvc = compliance(1, p1, p)\n        f = va + v1 - vt1 - dvc"
+        fp_line = f"fp = 1.0 + n * p1 * iva * (v1 * {ibeta1} + cvc)"
+    # chamber 2 (mass form): rho2 = m2 / v2 and P2 = eos_p(rho2), or with a compliant wall the
+    # implicit m2 = rho(P2) (v2 + dV2(P2)) from the rigid chamber's P2
+    p2_mass = "p2 = floor(eos_p(rho2, p), p)"
+    if compliant:
+        p2_mass = "p2, rho2 = compliant_p2(m2, v2, eos_p(rho2, p), p)\n        p2 = floor(p2, p)"
+    # constant-density form: the compliances add to the fluid's v / beta (Eqs 3-5 with a wall)
+    cd_v = ""
+    cd_va = "dy[S_VA] = ((a2i - a1o) * xd - qt) / (1.0 + n * p1 * v1 / (eos_beta(p1, p) * va))"
+    cd_p2 = "dp2 = eos_beta(p2, p) * (a2i * xd - qt) / v2"
+    if compliant:
+        cd_v = ("        dv1, cv1 = compliance(1, p1, p)\n        v1 = v1 + dv1\n"
+                "        dv2, cv2 = compliance(2, p2, p)\n        v2 = v2 + dv2\n")
+        cd_va = "dy[S_VA] = ((a2i - a1o) * xd - qt) / (1.0 + n * p1 * (v1 / eos_beta(p1, p) + cv1) / va)"
+        cd_p2 = "dp2 = (a2i * xd - qt) / (v2 / eos_beta(p2, p) + cv2)"
 
     src = f'''# generated by mr_strut_model.kernel (version {KERNEL_VERSION}); effects: {", ".join(effects) or "none"};
 # form: {form}.  Do not edit: regenerated from the effect plug-ins.
@@ -192,14 +248,20 @@ A_TSV = A_W + 15
 A_AB = A_W + 16
 A_HP = A_W + 17
 A_FP = A_W + 18
-N_AUX = A_FP + N_STATE
+# aux[A_SENS + j]: the measured value (sensor hooks) of channel j = p_fluid, p_gas [Pa gauge], force [N]
+# at the last evaluation
+A_SENS = A_FP + N_STATE
+N_AUX = A_SENS + 3
 # run-time constants (computed once per run): gas constant C (of P va^n = C, unless an effect
 # makes it a state), exponent n, 1 / beta, and the binomial series of (1 + d)^-n to d^6
 KC_C = 0
 KC_N = 1
 KC_IBETA = 2
 KC_T = 3
-N_KC = KC_T + 6
+# viscosity and gap at the start of the run [Pa s], [m] (the gap and viscosity hooks' mu0, h0)
+KC_MU0 = KC_T + 6
+KC_H0 = KC_T + 7
+N_KC = KC_T + 8
 
 
 @njit(cache=True, error_model="numpy")
@@ -230,6 +292,44 @@ def gas_n(p):
 @njit(cache=True, error_model="numpy")
 def gas_c(y, p):
     return {one("gas_constant", "p[P_PA0] * p[P_VA0] ** p[P_M]", gas_c_args)}
+
+
+@njit(cache=True, error_model="numpy")
+def tau_ss(cur, p):
+    """Steady yield stress [Pa] at coil current cur [A], the target of Eq 7's lag (baseline:
+    yield_stress.tau_ss; or an effect's ``yield_stress``)."""
+    return {tau_ss_expr}
+
+
+@njit(cache=True, error_model="numpy")
+def compliance(ch, pa, p):
+    """Extra volume [m^3] of chamber ch (1 or 2) at absolute pressure pa [Pa] over the rigid one
+    (0 at the charge pressure Pa0) and its compliance d/dpa [m^3/Pa]: the effects' sum."""
+    dv = 0.0
+    cv = 0.0
+{compliance_lines}    return dv, cv
+
+
+@njit(cache=True, error_model="numpy")
+def compliant_p2(m2, v2, pg, p):
+    """Chamber-2 pressure [Pa, absolute] and density [kg/m^3] with compliant walls:
+    m2 = rho(P2) (v2 + dV2(P2)), v2 [m^3] the rigid volume, from pg, the rigid chamber's P2.
+
+    Newton on G(P) = eos_p(m2 / (v2 + dV2(P))) - P, G' = -(1 + beta C2 / (v2 + dV2)) (beta =
+    rho dP/drho); the wall is stiffer than the fluid, so two or three steps.  Returns P =
+    eos_p(rho) with rho at the last volume, so that P and rho agree exactly (with no
+    compliance, the rigid chamber's values unchanged)."""
+    pa = pg
+    for _ in range(50):
+        dv, cv = compliance(2, pa, p)
+        vv = v2 + dv
+        rho = m2 / vv
+        pn = eos_p(rho, p)
+        g = pn - pa
+        if abs(g) <= 1e-13 * abs(pa):
+            return pn, rho
+        pa = pa + g / (1.0 + eos_beta(pa, p) * cv / vv)
+    return pn, rho
 
 
 @njit(cache=True, error_model="numpy")
@@ -429,7 +529,7 @@ def constants(y, p, kc):
     n = gas_n(p)
     kc[KC_N] = n
     kc[KC_IBETA] = 1.0 / p[P_BETA]
-    a = 1.0
+{kc_lines}    a = 1.0
     for j in range(6):
         a *= (-n - j) / (j + 1.0)
         kc[KC_T + j] = a
@@ -483,7 +583,7 @@ def solve_va_newton(m1, vt1, c, n, p, aux, kc, va):
         p1 = c * gas_g(va, aux, kc)
         v1 = m1 * inv_rho(p1, p, aux, kc)
         iva = 1.0 / va
-        f = va + v1 - vt1
+        {f_line}
         {fp_line}
         dva = f / fp
         va_new = va - dva
@@ -514,7 +614,7 @@ def solve_va(m1, vt1, c, n, p, aux, kc):
     relative step <= 1e-8); any other case goes to solve_va_newton.
     """
     va = aux[A_VA]
-    if not {base_eos}:
+    if not {series_va}:
         return solve_va_newton(m1, vt1, c, n, p, aux, kc, va)
     cnt = aux[A_NCH]
     if aux[A_P1L] > 0.0 and cnt < 32.0:
@@ -628,12 +728,12 @@ def rhs(y, x, xd, cur, p, dy, aux, kc):
         p2 = floor(y[S_P2], p)
         p1 = c * va ** (-n)
         v1 = vt1 - va
-        dp = p2 - p1
+{cd_v}        dp = p2 - p1
         rho2 = eos_rho(p2, p)
-        q = valve_flow(y, dp, tau, rho2, p, dy, aux)
+{gap_visc_lines}        q = valve_flow(y, dp, tau, rho2, p, dy, aux)
         qt = q + parallel_q(dp, p)
-        dy[S_VA] = ((a2i - a1o) * xd - qt) / (1.0 + n * p1 * v1 / (eos_beta(p1, p) * va))
-        dp2 = eos_beta(p2, p) * (a2i * xd - qt) / v2
+        {cd_va}
+        {cd_p2}
         # at (or within 1 Pa of) a pressure floor chamber 2 does not fall further
         if dp2 < 0.0 and floor(y[S_P2] - 1.0, p) > y[S_P2] - 1.0:
             dp2 = 0.0
@@ -643,11 +743,11 @@ def rhs(y, x, xd, cur, p, dy, aux, kc):
         m1 = y[S_M1]
         m2 = y[S_M2]
         rho2 = m2 / v2
-        p2 = floor(eos_p(rho2, p), p)
+        {p2_mass}
         va, p1 = solve_va(m1, vt1, c, n, p, aux, kc)
         p1 = floor(p1, p)
         dp = p2 - p1
-        q = valve_flow(y, dp, tau, rho2, p, dy, aux)
+{gap_visc_lines}        q = valve_flow(y, dp, tau, rho2, p, dy, aux)
         qt = q + parallel_q(dp, p)
         mdot = rho2 * qt
         dy[S_M1] = mdot
@@ -655,10 +755,10 @@ def rhs(y, x, xd, cur, p, dy, aux, kc):
         mass = m1 + m2
     if cur != aux[A_IC] or aux[A_TSV] == 0.0:
         aux[A_IC] = cur
-        aux[A_TSS] = _ys.tau_ss(cur, p)
+        aux[A_TSS] = {tau_ss_expr}
         aux[A_TSV] = 1.0
     dy[S_TAU] = (aux[A_TSS] - tau) / p[P_TAU_M]  # Eq 7 (yield_stress.dtau_dt, its tau_ss cached)
-{gas_deriv}    aux[A_OUT + O_P2] = p2
+{gas_deriv}{sensor_lines}    aux[A_OUT + O_P2] = p2
     aux[A_OUT + O_P1] = p1
     aux[A_OUT + O_TAU] = tau
     aux[A_OUT + O_Q] = qt
@@ -717,7 +817,7 @@ def sample_outputs(out, i, x0, xd0, p, aux):
                            + extra_force(x0, xd0, p))
     for j in range(N_OUT):
         out[i, j] = aux[A_OUT + j]
-
+{sensor_out}
 
 @njit(cache=True, error_model="numpy", inline="always")
 def flow_half_step(y, xs, xds, cs, p, dy, aux, kc, hstep):
@@ -751,7 +851,7 @@ def run(p, t, x, xd, cur, n_sub, y, aux, out):
     dy = np.empty(ns)
     ys = np.empty(ns)
     kc = np.empty(N_KC)
-    constants(y, p, kc)
+{copy_p}    constants(y, p, kc)
     invalidate(aux)
     # the stage points u = j / (2 n_sub), j = 0 .. 2 n_sub
     hw = np.empty((2 * n_sub + 1, 9))
@@ -809,7 +909,7 @@ def run_ab2(p, t, x, xd, cur, n_sub, y, aux, out):
     ns = N_STATE
     dy = np.empty(ns)
     kc = np.empty(N_KC)
-    constants(y, p, kc)
+{copy_p}    constants(y, p, kc)
     invalidate(aux)
     hw = np.empty((n_sub + 1, 9))
     for j in range(n_sub + 1):

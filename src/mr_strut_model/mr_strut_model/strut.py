@@ -162,7 +162,7 @@ class StrutModel:
         y = np.zeros(k.N_STATE)
         aux = np.zeros(k.N_AUX)
         pa0 = ps.pa0_abs_pa()
-        y[L.S_TAU] = ps.tau_ss_pa(current_a)
+        y[L.S_TAU] = k.tau_ss(current_a, p)  # the baseline curve or an effect's yield_stress hook
         # effect states first: the gas law may depend on them
         kk = L.N_STATE_BASE
         for name in ps.effects:
@@ -177,12 +177,16 @@ class StrutModel:
         total_mass = rho_a * (v10 + v20)
         c = k.gas_c(y, p)
         n = k.gas_n(p)
+        # compliant chamber walls (compliance hooks): their extra volumes, 0 at the charge pressure
+        def wall_dv(pr: float) -> float:
+            return k.compliance(1, pr, p)[0] + k.compliance(2, pr, p)[0]
+
         if x0_m == 0.0:
             p_eq, va = pa0, va0
         else:
             def resid(pr: float) -> float:
                 va_ = (c / pr) ** (1.0 / n)
-                return total_mass / k.eos_rho(pr, p) - (v10 + v20 + va0 - a1o * x0_m - va_)
+                return total_mass / k.eos_rho(pr, p) - (v10 + v20 + va0 - a1o * x0_m - va_ + wall_dv(pr))
             p_eq = brentq(resid, 1e3, 1e9, xtol=1e-9, rtol=1e-15)
             va = (c / p_eq) ** (1.0 / n)
         rho = k.eos_rho(p_eq, p)
@@ -190,7 +194,7 @@ class StrutModel:
             y[L.S_VA] = va
             y[L.S_P2] = p_eq
         else:
-            v2 = v20 - a2i * x0_m
+            v2 = v20 - a2i * x0_m + k.compliance(2, p_eq, p)[0]
             y[L.S_M2] = rho * v2
             y[L.S_M1] = total_mass - y[L.S_M2]
         aux[0] = va

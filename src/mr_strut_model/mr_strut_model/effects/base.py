@@ -29,7 +29,44 @@ hook               signature                                      meaning
 ``force``          (x, xdot, p, o) -> F [N]                       extra strut force
 ``offset_fluid``   (p, o) -> Pa                                   sensor offset on p_fluid
 ``offset_gas``     (p, o) -> Pa                                   sensor offset on p_gas
+``yield_stress``   (cur, p, o) -> tau_ss [Pa]                     yield-stress curve tau_ss(I) [A]
+                                                                  that Eq 7 lags (one only)
+``viscosity``      (mu0, tau_y, p2_abs, p1_abs, p, o) -> mu       plastic viscosity [Pa s] of the
+                                                                  gap's fluid (one only)
+``gap``            (h0, tau_y, p2_abs, p1_abs, p, o) -> h         the gap [m] (one only)
+``compliance``     (ch, P_abs, p, o) -> (dV, C)                   chamber ch's (1, 2) wall: extra
+                                                                  volume [m^3], 0 at Pa0, and
+                                                                  C = d dV / dP [m^3/Pa] (summed)
+``sensor_fluid``   (v, y, k, p, o, dy) -> measured                transducer on p_fluid [Pa gauge]:
+                                                                  writes d/dt of its states
+``sensor_gas``     (v, y, k, p, o, dy) -> measured                ... on p_gas [Pa gauge]
+``sensor_force``   (v, y, k, p, o, dy) -> measured                ... on the force [N]
 =================  =============================================  ==================================
+
+The gap's laws.  ``yield_stress`` replaces tau_ss(I) = tau_sat tanh(|I| / i_sat) (the lag of
+Eq 7 still applies).  ``gap`` and ``viscosity`` are evaluated once per model evaluation, with
+the yield stress tau_y [Pa] (the field's state, Eq 7) and both chambers' absolute pressures
+[Pa] (the gap's wall sees P2 at its inlet and P1 at its outlet): a pressure-opened gap, a
+field-dependent or piezoviscous plastic viscosity.  ``h0`` [m] and ``mu0`` [Pa s] are the
+parameter set's values; the result replaces them everywhere in that evaluation, for every
+section of the gap (active and inactive: the same fluid and the same gap) and in every other
+hook (an effect's ``active_q`` or ``series_dp`` that reads ``p[P_H]``, ``p[P_MU]`` sees the
+effective value).  The gap is set first, so a viscosity law that reads ``p[P_H]`` sees it.
+
+``compliance``: the walls of chamber 1 or 2 give way with pressure, adding dV(P) to the
+chamber's volume (dV = 0 at the charge pressure Pa0 = ``p[P_PA0]``, where ``v10_m3``,
+``v20_m3`` are defined); the effects' volumes and compliances add.  Chamber 2's pressure
+becomes implicit, m2 = rho(P2) (v2 + dV2(P2)), solved by Newton.
+
+Sensors.  ``sensor_<channel>`` maps the true value v of the channel (gauge pressures, force
+with the extra forces) to the measured one.  Each sensor hook is called in every evaluation and
+must write the derivative of every one of its states, dy[k + j], on every call (dy is not
+cleared): the kernel integrates them with the strut's states (RK4 or AB2), so a transducer lag
+is a state like the gas temperature.  The sensors of a channel chain in effect order (the
+measured value of one is the input of the next); ``offset_fluid``/``offset_gas`` add to the
+result.  A lag's time constant must exceed the internal step (RK4 is stable for h < 2.78 tau,
+AB2 for h < tau; ``strut.half_pole_step_s`` does not know it).  The sensors change the
+measured channels only: the physics, and the force's terms, use the true pressures.
 
 Every hook must reduce exactly to the baseline when the effect's strength parameter is 0
 (or is at its neutral value) -- the tests check this to round-off.
@@ -46,10 +83,13 @@ from ..parameter import Parameter
 HOOKS = (
     "eos_p", "eos_rho", "eos_beta", "pressure_floor", "gas_exponent", "gas_constant", "gas_deriv",
     "active_q", "active_dpa", "series_dp", "series_ddp_dq", "parallel_q", "inertance", "force", "offset_fluid",
-    "offset_gas",
+    "offset_gas", "yield_stress", "viscosity", "gap", "compliance", "sensor_fluid", "sensor_gas", "sensor_force",
 )
 # Hooks of which at most one enabled effect may provide an implementation.
-EXCLUSIVE = ("eos_p", "gas_exponent", "active_q", "inertance")
+EXCLUSIVE = ("eos_p", "gas_exponent", "active_q", "inertance", "yield_stress", "viscosity", "gap")
+# Hooks that integrate the effect's states (write their derivatives, or advance them): an effect
+# with states needs one of them, or its states' derivatives would be whatever dy held.
+STATE_HOOKS = ("gas_deriv", "inertance", "sensor_fluid", "sensor_gas", "sensor_force")
 CHANNELS = ("p_fluid", "p_gas", "force")
 
 
@@ -96,6 +136,9 @@ class Effect:
             raise ValueError(f"effect {self.name}: unknown hooks {sorted(unknown)}")
         if "series_ddp_dq" in self.hooks and "series_dp" not in self.hooks:
             raise ValueError(f"effect {self.name}: series_ddp_dq without series_dp")
+        if self.states and not set(self.hooks) & set(STATE_HOOKS):
+            raise ValueError(f"effect {self.name}: states but no hook that integrates them "
+                             f"({', '.join(STATE_HOOKS)})")
         bad = set(self.channels) - set(CHANNELS)
         if bad:
             raise ValueError(f"effect {self.name}: unknown channels {sorted(bad)}")
