@@ -44,12 +44,13 @@ def test_a_simulated_bag_reads_back_as_the_csv_prediction(tmp_path, excitation, 
         np.testing.assert_array_equal(got, csv[c], err_msg=c)
     assert run.meta["generator"] == "mr-strut simulate" and run.meta["params"] == "identified"
     # validating the bag against the parameters that made it, driven as simulate drove it
-    # (displacement as recorded): nothing left to explain
+    # (displacement as recorded): nothing left to explain beyond the step (the workbench predicts
+    # at the chamber pole's stable step, <= 100 us; simulate at the 25 us reference step)
     js = tmp_path / "v.json"
     assert main(["validate", str(tmp_path / "pred_bag"), "--no-fit", "--quiet", "--raw-displacement",
                  "--json", str(js)]) == 0
     (test,) = json.loads(js.read_text())["tests"]
-    assert max(test["nrmse"].values()) < 1e-12, test["nrmse"]
+    assert max(test["nrmse"].values()) < 1e-6, test["nrmse"]
 
 
 def test_a_recorded_bag_drives_the_model_with_its_measured_inputs(tmp_path):
