@@ -258,7 +258,8 @@ class Diagnoser:
     def __init__(self, runs: Sequence[TestRun], start: ParameterSet, progress: Callable[[str], None] | None = None,
                  alpha: float = ALPHA, max_effects: int = 3, max_refits: int = 9, refit_nfev: int = 16,
                  base_nfev: int = 40, polish_nfev: int = 24, workers: int | None = None,
-                 effects: Sequence[str] | None = None, heldout: bool = True, staged_start: bool = False):
+                 effects: Sequence[str] | None = None, heldout: bool = True, staged_start: bool = False,
+                 clues: bool = True):
         self.camp = S.Campaign.build(runs)
         if not self.camp.channels:
             raise ValueError("no measured channel common to all runs")
@@ -285,6 +286,7 @@ class Diagnoser:
         self.train = self.camp.run_mask({r.name for r in self.camp.runs} - self.held)
         self.hmask = self.camp.run_mask(self.held)
         self.timing: dict[str, float] = {}
+        self.with_clues = clues  # verdict.clues when something is unexplained (False: skipped, for the bench)
 
     def free_of(self, ps: ParameterSet) -> tuple[str, ...]:
         free = list(S.BASE_FREE)
@@ -470,7 +472,16 @@ class Diagnoser:
         self.final = model
         # what the final model still leaves above the noise, and where (never "nothing missing"
         # over a misfit)
+        t0 = time.perf_counter()
         unexplained = remainder.unexplained(camp, y, model.yhat, yhat_baseline)
+        self._tick("remainder", t0)
+        # hints for a person: generic terms tested against what is left (clues.py; never a verdict)
+        t0 = time.perf_counter()
+        from . import clues
+
+        hints = (clues.from_diagnosis(self.ev, model.params, model.yhat, self.free_of(model.params), unexplained,
+                                      score_test) if self.with_clues and unexplained else [])
+        self._tick("clues", t0)
         proxies = likely_proxies(missing, model.params)
         level = self.level
         out_c = []
@@ -494,7 +505,7 @@ class Diagnoser:
                                   c["p_value"] if c["p_value"] is not None else 1.0))
         return {
             "candidates": out_c,
-            "verdict": {"missing": missing, "ambiguous": ambiguous, "unexplained": unexplained,
+            "verdict": {"missing": missing, "ambiguous": ambiguous, "unexplained": unexplained, "clues": hints,
                         "likely_proxies": proxies},
             "candidates_considered": list(self.effects),
             "untestable": untestable,
@@ -711,6 +722,9 @@ def format_result(res: dict) -> str:
                      f"the plausible {px['plausible'][0]:g}-{px['plausible'][1]:g}: it fits, but probably stands in "
                      "for physics the library lacks")
     lines.extend(remainder.describe(left, v["missing"]))
+    from . import clues
+
+    lines.extend(clues.describe(v.get("clues") or []))
     if not left:
         lines.append("the final model reaches the noise floor on every channel")
     for g in v["ambiguous"]:
