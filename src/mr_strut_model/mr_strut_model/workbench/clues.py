@@ -10,7 +10,7 @@ the diagnosis' effects (HAC covariance, the fitted parameters' Jacobian projecte
 A term is one column, or a small group of columns, in the campaign's weighted sample space (each
 channel divided by its noise level, so the noise floor is 1 per sample), built from the run's
 inputs and the fitted model's own prediction and internal signals (the valve flow Q, the predicted
-channels and their time derivatives).  For each term z, with X the Jacobian of the fitted
+channels and their rates, ``lag_rate``).  For each term z, with X the Jacobian of the fitted
 parameters and M_X = I - X X^+:
 
 * ``share``: the one-step least-squares estimate b = (M_X z)^+ M_X r (the term fitted together
@@ -21,7 +21,7 @@ parameters and M_X = I - X X^+:
   sqrt(2 n_c), so that a channel at the noise has no share to give;
 * ``stat``, ``p_value``: the diagnosis' score test of z against r, the HAC variance taken from the
   residual after the term (the robust form); a clue is listed only when p is below
-  ALPHA / (number of terms tested) (Bonferroni) and its share is at least MIN_CLUE_SHARE;
+  ALPHA / (number of terms built) (Bonferroni) and its share is at least MIN_CLUE_SHARE;
 * ``estimate``: b in the term's SI unit (a dict per group for the parameter splits, relative
   changes against the reference group), and ``words``: what that b means, in plain words.
 
@@ -315,8 +315,8 @@ def force_terms(sg: Signals) -> list[Term]:
 
 def sensor_terms(sg: Signals, channel: str) -> list[Term]:
     """Sensor terms of one channel: an offset (campaign-wide and per test), a gain (the model's own
-    prediction minus its mean), a lag or lead (the prediction's time derivative) and a drift in
-    campaign time."""
+    prediction, gauge: about the transducer's zero), a lag or lead (the signature of a first-order
+    lag of the prediction, at each of LAG_PROBES_S) and a drift in campaign time (from its start)."""
     camp = sg.camp
     w = sg.weight({channel: 1.0})
     rows = sg.rows[channel]
@@ -495,11 +495,11 @@ def find_clues(camp: S.Campaign, y: np.ndarray, yhat: np.ndarray, x: np.ndarray,
 
     ``camp``, ``y``, ``yhat``: the diagnosis' campaign and its weighted measurement and prediction;
     ``x``: d yhat / d (parameter / scale) of the fitted parameters ``free`` at ``ps`` (the nuisance
-    columns); ``preds``: ``sensitivity.simulate(ps, camp.runs)`` (for Q and the derivatives);
+    columns); ``preds``: ``sensitivity.simulate(ps, camp.runs)`` (for Q and the rates);
     ``score``: the diagnosis' score test (``diagnose.score_test``), ``lag_of``: the HAC bandwidth
     rule (``hac.residual_lag``), applied to the residual after the term.  Per channel (and, with
     two or more, over all of them as "all"), the ``top`` terms by share with share >= ``min_share``
-    and p < alpha / (terms tested), at most one per family."""
+    and p < alpha / (terms built), at most one per family."""
     channels = [c for c in channels if c in camp.channels]
     if not channels:
         return []
