@@ -266,7 +266,10 @@ def test_validate_fits_and_shows_the_ladder(tmp_path, capsys, measured):
     before = campaign_errors(camp, S.simulate(load_parameter_set("initial"), runs))["fit_percent"]
     after = data["overall"]["fit_percent"]
     assert after["p_fluid"] > 90.0 and after["p_fluid"] > before["p_fluid"] + 10.0, (before, after)
-    assert data["parameters"]["va0_m3"] == load_parameter_set("initial")["va0_m3"]
+    # the staged baseline keeps va0 (no hold to take it from); the +minor_loss rung is the
+    # diagnosis' fit, which frees every baseline parameter
+    assert data["ladder"][0]["parameters"]["va0_m3"] == load_parameter_set("initial")["va0_m3"]
+    assert set(data["free"]) >= {"va0_m3", "k_minor"}
     for s in data["ladder"]:
         assert set(s["tests"]) == {t["name"] for t in data["tests"]}
 
