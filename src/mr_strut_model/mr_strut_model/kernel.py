@@ -21,6 +21,16 @@ for beta = 1.7 GPa, docs/model.md section 1), inputs between output samples reco
 cubic Hermite interpolation of displacement with its velocity (so x and xdot stay
 consistent) and linear interpolation of current.
 
+Hooks that change the hot path are spliced in only when an enabled effect gives them, so a
+model without them compiles to the same machine code (checked by comparing ``run``'s assembly
+before and after each new hook).  ``gap`` and ``viscosity`` write the effective h and mu into
+run's private copy of the parameter vector once per evaluation (every law downstream reads them
+as usual); ``compliance`` makes chamber 2's pressure implicit (``compliant_p2``) and sends the
+gas volume to the Newton solve; the sensor hooks run at the end of each evaluation, so their
+states are integrated with the strut's (RK4 stages or AB2 steps), and their readings replace the
+channel columns of the output (the evaluation's true values stay in aux, where the fluid
+inertia step reads them).
+
 Two forms of chamber continuity:
 
 * ``mass`` (default): the states are the fluid masses m1, m2 of both chambers.  The valve mass
