@@ -12,6 +12,16 @@ loss (K = 2.5) and transducer noise.  In the same process it times
 * ``write_report()`` for the diagnosis ladder (simulating each rung and drawing the figures),
 
 then prints each as wall time and as a ratio to the one-simulation baseline, with PASS/FAIL.
+
+The overhead of what the diagnosis says about a misfit (``verdict.unexplained`` and
+``verdict.clues``, target: <= 1.20 x the diagnosis without them) is timed on a misfit campaign:
+the same campaign with a 3 ms first-order lag on the measured p_fluid, which no effect of the
+library models, so the final model leaves p_fluid above the noise and the clues are computed.
+It is diagnosed twice in the same process, with the clues and with ``clues=False``.  The ratio
+judged is the one inside the diagnosis with them: its wall time over that time less the
+remainder's and the clues' own (``settings.timing_s``), which no load on the machine between two
+runs can move.  The wall-time ratio of the two runs (the second less its remainder) is printed
+beside it; on a shared machine it varies from run to run by more than the clues cost.
 Usage: python bench/bench_diagnose.py [--compact] [--json FILE]
 """
 
@@ -33,6 +43,36 @@ from mr_strut_model.workbench import sensitivity as S  # noqa: E402
 
 DIAGNOSE_TARGET_S = 120.0
 REPORT_TARGET_S = 30.0
+CLUES_RATIO_TARGET = 1.20
+MISFIT_LAG_S = 3e-3      # first-order lag on the misfit campaign's p_fluid
+
+
+def lagged_p_fluid(runs: list, tau_s: float) -> list:
+    """The runs with their measured p_fluid through a first-order lag of tau_s [s]."""
+    from dataclasses import replace
+
+    from mr_strut_model.workbench.clues import lagged
+
+    return [replace(r, p_fluid_pa=lagged(r.p_fluid_pa, r.time_s, tau_s)) for r in runs]
+
+
+def clues_overhead(meas: list, start: object) -> dict:
+    """Wall times [s] of the diagnosis of a misfit campaign with and without its remainder and clues."""
+    misfit = lagged_p_fluid(meas, MISFIT_LAG_S)
+    t0 = time.perf_counter()
+    with_clues = diagnose.diagnose(misfit, start)
+    t_with = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    without = diagnose.diagnose(misfit, start, clues=False)
+    t_without = time.perf_counter() - t0 - without["settings"]["timing_s"].get("remainder", 0.0)
+    tm = with_clues["settings"]["timing_s"]
+    own = tm.get("remainder", 0.0) + tm.get("clues", 0.0)
+    return {"with_s": t_with, "without_s": t_without, "ratio": t_with / (t_with - own),
+            "ratio_two_runs": t_with / t_without,
+            "remainder_s": tm.get("remainder", 0.0), "clues_s": tm.get("clues", 0.0),
+            "unexplained": [u["channel"] for u in with_clues["verdict"]["unexplained"]],
+            "clues": [(c["channel"], c["family"], c["share"]) for c in with_clues["verdict"]["clues"]],
+            "same_verdict": with_clues["verdict"]["missing"] == without["verdict"]["missing"]}
 
 
 def main() -> int:
@@ -68,11 +108,22 @@ def main() -> int:
     print(f"report:   {len(res['ladder'])} models + figures                       {t_rep:7.2f} s  "
           f"{t_rep / t_sim:5.1f}x   {'PASS' if t_rep < REPORT_TARGET_S else 'FAIL'} (< {REPORT_TARGET_S:g} s)")
     print(f"verdict: missing {res['verdict']['missing']}, ambiguous {res['verdict']['ambiguous']}")
+    ov = clues_overhead(meas, start)
+    ok_clues = ov["ratio"] <= CLUES_RATIO_TARGET
+    print(f"misfit campaign: the same with a {1e3 * MISFIT_LAG_S:g} ms lag on p_fluid; unexplained "
+          f"{', '.join(ov['unexplained']) or 'none'}; {len(ov['clues'])} clues")
+    for ch, fam, share in ov["clues"][:5]:
+        print(f"    clue {ch:<8} {fam:<36} share {share:.2f}")
+    print(f"remainder + clues: diagnosis with them {ov['with_s']:7.2f} s, of which remainder {ov['remainder_s']:.2f} s "
+          f"and clues {ov['clues_s']:.2f} s; ratio {ov['ratio']:.3f}   "
+          f"{'PASS' if ok_clues else 'FAIL'} (<= {CLUES_RATIO_TARGET:g})")
+    print(f"    a second run with clues=False: {ov['without_s']:7.2f} s without its remainder "
+          f"(two-run wall ratio {ov['ratio_two_runs']:.3f}, load-dependent)")
     if a.json:
         Path(a.json).write_text(json.dumps({"sim_s": t_sim, "diagnose_s": t_diag, "report_s": t_rep,
                                             "timing_s": res["settings"]["timing_s"],
-                                            "missing": res["verdict"]["missing"]}, indent=2))
-    return 0 if (t_diag < DIAGNOSE_TARGET_S and t_rep < REPORT_TARGET_S) else 1
+                                            "missing": res["verdict"]["missing"], "clues_overhead": ov}, indent=2))
+    return 0 if (t_diag < DIAGNOSE_TARGET_S and t_rep < REPORT_TARGET_S and ok_clues) else 1
 
 
 if __name__ == "__main__":
