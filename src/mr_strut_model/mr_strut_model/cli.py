@@ -302,6 +302,9 @@ def build_parser() -> argparse.ArgumentParser:
     s = sub.add_parser("demo", help="the main job: campaign on the sim twin with a hidden effect, then the loop")
     s.add_argument("--hidden", default="minor_loss", help="effect hidden in the twin's truth")
     _effects_from_arg(s)
+    s.add_argument("--hide-from", action="append", default=[], metavar="PATH",
+                   help="load effect plug-ins for the twin's truth only (a .py file or a folder): the "
+                        "diagnosis does not consider them, as the library would not know such physics")
     s.add_argument("--out", default=None, help=f"working directory (default {DEMO_DEFAULT_OUT}, replaced on each run "
                                                "when it holds only the demo's earlier output)")
     s.add_argument("--force", action="store_true", help=FORCE_HELP)

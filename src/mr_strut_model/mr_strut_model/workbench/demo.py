@@ -26,6 +26,7 @@ from ..excitation import constant_velocity, half_sine, sinusoid, stationary
 from ..params import ConfigError, ParameterSet, load_parameter_set
 from ..strut import MAX_STEP_S
 from . import sensitivity as S
+from .progress import Progress
 
 # Sensor noise of the twin's transducers when the hw package is absent (assumed):
 # 0-21 MPa pressure transducers, ~0.02 % FS white noise; load cell ~10 N.
@@ -190,9 +191,12 @@ def ladder_lines(rows: list[tuple[str, dict]]) -> list[str]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from ..effects import get_effect
+    from ..effects import all_effects, get_effect, load_from
     from .diagnose import diagnose, format_result
 
+    # plug-ins for the twin's truth only: the model side's diagnosis does not know them, as a lab
+    # does not know the physics its strut has and the library lacks
+    unknown_to_model = set(load_from(list(getattr(args, "hide_from", None) or [])))
     hidden = [h.strip() for h in str(args.hidden).split(",") if h.strip()]
     for h in hidden:
         get_effect(h)
@@ -226,9 +230,10 @@ def main(args: argparse.Namespace) -> int:
     # that what the loop finds is the effect hidden, not the paper's model's lack of a floor
     # (unless the floor is what is hidden: then the model starts without it).
     start = load_parameter_set("identified", [] if "cavitation" in hidden else ["cavitation"])
-    prog = None if quiet else S.Progress(quiet=False, stream=sys.stdout)
+    prog = None if quiet else Progress(quiet=False, stream=sys.stdout)
     t0 = time.perf_counter()
-    res = diagnose(runs, start, progress=prog, staged_start=True)
+    candidates = [e for e in all_effects() if e not in unknown_to_model]
+    res = diagnose(runs, start, progress=prog, staged_start=True, effects=candidates)
     say(f"diagnose ({time.perf_counter() - t0:.1f} s):")
     say(format_result(res))
     (work / "diagnose.json").write_text(json.dumps(res, indent=2) + "\n")

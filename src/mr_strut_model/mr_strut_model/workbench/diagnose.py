@@ -60,6 +60,7 @@ from . import remainder
 from . import sensitivity as S
 from .hac import hac_cov as hac_cov  # re-exported: tests check hac_cov_fast against it
 from .hac import hac_cov_fast, residual_lag
+from .progress import Progress
 from .scoring import campaign_nrmse
 
 ALPHA = 1e-3                 # family-wise level of the score tests (Bonferroni over the effects)
@@ -314,7 +315,7 @@ class Diagnoser:
         camp, y = self.camp, self.camp.y
         t0 = time.perf_counter()
         free = self.free_of(self.start)
-        self.progress(f"diagnose: {len(camp.runs)} tests, {camp.n} samples at ~{S.EVAL_RATE_HZ:g} Hz, "
+        self.progress(f"diagnose: {len(camp.runs)} tests, {camp.n} samples at ~{S.CAMPAIGN_EVAL_RATE_HZ:g} Hz, "
                       f"{len(self.held)} held out; fitting the baseline ({', '.join(free)})")
         model = S.lm_fit(self.ev, self.start, free, mask=self.train, max_nfev=self.base_nfev,
                          progress=self.progress)
@@ -515,8 +516,9 @@ class Diagnoser:
                                  if k in self.free_of(model.params)},
             "ladder": ladder,
             "settings": {"alpha": self.alpha, "alpha_per_effect": level, "bic_margin": BIC_MARGIN,
-                         "heldout_tests": sorted(self.held), "eval_rate_hz": S.EVAL_RATE_HZ,
-                         "noise_sigma": camp.sigma, "simulations": self.ev.nsim,
+                         "heldout_tests": sorted(self.held), "eval_rate_hz": S.CAMPAIGN_EVAL_RATE_HZ,
+                         "noise_sigma": camp.sigma, "nrmse_floor": remainder.noise_floors(camp, y),
+                         "simulations": self.ev.nsim,
                          "stationary": {k: self.start.meta[k] for k in ("stationary_isothermal", "stationary_m_poly")
                                         if k in self.start.meta},
                          "timing_s": {k: round(v, 3) for k, v in self.timing.items()}},
@@ -758,7 +760,7 @@ def main(args: argparse.Namespace) -> int:
     unknown = [e for e in cands or () if e not in all_effects()]
     if unknown:
         raise ValueError(f"--candidates: unknown effect {', '.join(unknown)} (known: {', '.join(all_effects())})")
-    res = diagnose(runs, start, progress=None if quiet else S.Progress(quiet=False), effects=cands,
+    res = diagnose(runs, start, progress=None if quiet else Progress(quiet=False), effects=cands,
                    staged_start=True)
     res["settings"]["elapsed_s"] = round(time.perf_counter() - t0, 2)
     print(format_result(res))

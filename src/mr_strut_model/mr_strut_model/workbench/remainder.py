@@ -84,6 +84,18 @@ def where(camp: Any, e: np.ndarray, channel: str, regimes: dict[str, np.ndarray]
     return out
 
 
+def noise_floors(camp: Any, y: np.ndarray) -> dict[str, float]:
+    """Per channel, the campaign NRMSE of a model that explains all but the noise, sqrt(n) / D."""
+    valid = camp.valid if camp.valid is not None else np.ones(camp.n, bool)
+    out: dict[str, float] = {}
+    for c in camp.channels:
+        m = camp.channel_mask(c) & valid
+        den = float(np.linalg.norm(y[m] - y[m].mean())) if m.sum() >= 2 else 0.0
+        if den > 0:
+            out[c] = math.sqrt(int(m.sum())) / den
+    return out
+
+
 def unexplained(camp: Any, y: np.ndarray, yhat_final: np.ndarray, yhat_baseline: np.ndarray,
                 runs: set[str] | None = None) -> list[dict[str, Any]]:
     """``verdict.unexplained``: one entry per channel whose final residual is above its floor."""

@@ -37,6 +37,7 @@ from ..dataset import TestRun
 from ..params import ParameterSet, load_parameter_set
 from . import report_html as H
 from . import sensitivity as S
+from .progress import Progress
 
 COLOURS = ("tab:blue", "tab:red", "tab:green", "tab:purple", "tab:orange")
 MAX_POINTS = 4000
@@ -347,7 +348,7 @@ table{{border-collapse:collapse;margin:4px 0}} td,th{{border:1px solid #bbb;padd
 <h1>MR strut workbench report</h1>
 <p>{len(runs)} tests, {sum(r.duration_s for r in runs):.1f} s of data; {len(ladder)} models simulated in {t_sim:.1f} s.
 Campaign NRMSE = ||y - yhat|| / ||y - mean(y)|| per channel, pooled over the campaign's evaluation samples
-(about {S.EVAL_RATE_HZ:g} Hz; samples at a transducer's range end left out); fit % = 100 (1 - NRMSE).</p>
+(about {S.CAMPAIGN_EVAL_RATE_HZ:g} Hz; samples at a transducer's range end left out); fit % = 100 (1 - NRMSE).</p>
 <div class="row"><div>
 <h2>Error ladder</h2><table id="ladder"><tr><th>model</th>{head}</tr>{_ladder_rows(ladder, chans)}</table>
 <p class="note">Numbers: {html.escape(ladder_note)}.{diag_link}</p></div>
@@ -561,7 +562,7 @@ def main(args: argparse.Namespace) -> int:
         diagnosis = read_diagnosis(given[0])
     else:
         # exactly as mr-strut diagnose runs it, so the ladder is the one diagnose --json gives
-        diagnosis = diagnose(runs, start, progress=None if quiet else S.Progress(quiet=False), staged_start=True)
+        diagnosis = diagnose(runs, start, progress=None if quiet else Progress(quiet=False), staged_start=True)
     write_report(runs, args.out, models=models, diagnosis=diagnosis, start=start, quiet=quiet,
                  strict=bool(given), source=str(given[0]) if given else None)
     print(f"report: {Path(args.out) / 'index.html'}")

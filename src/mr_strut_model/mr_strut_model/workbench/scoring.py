@@ -5,7 +5,7 @@ A campaign's NRMSE on a channel is **pooled**: one ||y - yhat|| / ||y - mean(y)|
 evaluated sample of every test that measured the channel, where
 
 * the samples are the campaign's evaluation samples (``sensitivity.Campaign``: each test
-  decimated to about ``EVAL_RATE_HZ``), the ones the diagnosis fits and tests on;
+  decimated to about ``sensitivity.CAMPAIGN_EVAL_RATE_HZ``), the ones the diagnosis fits and tests on;
 * samples at which the transducer sat at the end of its range (``Campaign.valid``) are left out:
   such a reading says only "at or beyond the limit";
 * the model's prediction of each test is ``sensitivity.simulate`` (the test's own inputs, the

@@ -34,14 +34,12 @@ from ..dataset import CHANNELS, TestRun
 from ..effects import all_effects, get_effect
 from ..params import ParameterSet, all_declarations
 from ..strut import StrutModel, half_pole_step_s
-from .progress import Progress as Progress  # re-exported: diagnose, report and demo call S.Progress
 from .run_inputs import model_inputs, run_params
 from .signals import clipped, noise_sigma
 
 BASE_FREE = ("mu_pa_s", "tau_y_1a_pa", "i_sat_a", "beta_pa", "va0_m3", "m_poly", "tau_m_s")
 # the rate a Campaign compares outputs at [Hz]: the diagnosis' fits and tests, the campaign NRMSE
 CAMPAIGN_EVAL_RATE_HZ = 1000.0
-EVAL_RATE_HZ = CAMPAIGN_EVAL_RATE_HZ  # its old name, still read by diagnose.py and report.py
 MAX_STEP_CAP_S = 100e-6
 
 # The score-test probe is PROBE_FRACTION of an effect's plausible magnitude (``nominal_strength``).
