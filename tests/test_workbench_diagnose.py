@@ -112,7 +112,7 @@ def test_null_campaign_via_cli_gives_empty_missing(tmp_path):
     res = json.loads(out.read_text())
     assert res["verdict"]["missing"] == []
     assert min(c["p_value"] for c in res["candidates"]) > 1e-6, [(c["effect"], c["p_value"]) for c in res["candidates"]]
-    assert set(res["verdict"]) == {"missing", "ambiguous", "unexplained", "likely_proxies"}
+    assert set(res["verdict"]) == {"missing", "ambiguous", "unexplained", "likely_proxies", "clues"}
     assert res["verdict"]["unexplained"] == []
     assert {c["effect"] for c in res["candidates"]} == set(all_effects())
     for c in res["candidates"]:
@@ -141,7 +141,7 @@ def test_an_effect_the_data_cannot_show_is_reported_untestable(tmp_path, capsys)
     text = capsys.readouterr().out
     res = json.loads(out.read_text())
     assert res["verdict"]["missing"] == []
-    assert set(res["verdict"]) == {"missing", "ambiguous", "unexplained", "likely_proxies"}
+    assert set(res["verdict"]) == {"missing", "ambiguous", "unexplained", "likely_proxies", "clues"}
     sf = candidate(res, "seal_friction")
     assert sf["testable"] is False and "needs force_n in every run" in sf["untestable_reason"]
     assert res["untestable"] == [{"effect": "seal_friction", "reason": sf["untestable_reason"]}]
@@ -167,6 +167,9 @@ def _check_hidden(effect, res, truth, identifiable):
     # the channel it affects most: NRMSE at least halved there
     ch = max(eff.channels, key=lambda k: (c["nrmse_before"][k] or 0) / max(c["nrmse_after"][k] or 1e-12, 1e-12))
     assert c["nrmse_after"][ch] <= 0.5 * c["nrmse_before"][ch], (ch, c)
+    # once the hidden effect is in, nothing is left above the noise (no false alarm, no clue)
+    assert res["verdict"]["unexplained"] == [], res["verdict"]["unexplained"]
+    assert res["verdict"]["clues"] == []
     if identifiable:
         got, want = c["parameters"][eff.strength], truth.values[eff.strength]
         if effect == "herschel_bulkley":  # the index: relative to its neutral value n = 1
