@@ -196,15 +196,14 @@ def test_neutral_value_equals_baseline(eff: Effect, method: str, mixed_baseline:
 
 
 def test_baseline_source_has_none_of_the_new_hooks():
-    """Without the hooks the kernel's hot path is the one before they existed: no private
-    parameter copy, no compliance solve, no sensor."""
+    """Without the hooks the kernel's hot path is the one before they existed: the module
+    constants that switch the core's branches (numba prunes them) are off -- no private
+    parameter copy, no compliance solve, no sensor -- and the yield stress is the baseline's."""
     for effects in ((), ("minor_loss",)):
         src = generate_source(effects, "mass")
-        rhs = src[src.index("def rhs("):src.index("def rhs_cold(")]
-        for absent in ("compliance(", "compliant_p2(", "A_SENS", "p[P_MU] =", "p[P_H] ="):
-            assert absent not in rhs, absent
-        assert "p = p.copy()" not in src
-        assert "aux[A_TSS] = _ys.tau_ss(cur, p)" in rhs
+        for off in ("COMPLIANT", "PRIVATE_P", "SENSOR_FLUID", "SENSOR_GAS", "SENSOR_FORCE"):
+            assert f"\n{off} = False\n" in src, off
+        assert "def tau_ss(cur, p):\n    return _ys.tau_ss(cur, p)\n" in src
 
 
 # ---------------------------------------------------------------------------------------------

@@ -196,7 +196,8 @@ def test_minor_loss_valve_solve_matches_a_bracketed_root(analytic: bool, monkeyp
         monkeypatch.setattr(effects_pkg, "all_effects", lambda: registry)
         monkeypatch.setattr(kernel_mod, "get_effect", lambda n: registry[n])
     src = kernel_mod.generate_source(("minor_loss",), "mass")
-    assert f"if {analytic}:\n                ds = series_ddp(qm, rho, p)" in src
+    assert f"\nANALYTIC_SERIES = {analytic}\n" in src  # the switch of the core's branch below
+    assert "if ANALYTIC_SERIES:\n                ds = series_ddp(qm, rho, p)" in src
     mod = kernel_mod.load_kernel.__wrapped__(("minor_loss",), "mass")
     k_minor, rho = 2.5, 2371.0
     ps = with_effect("minor_loss", k_minor=k_minor)

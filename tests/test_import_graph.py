@@ -5,8 +5,8 @@ statement counts, at module level and inside functions alike, so a cycle cannot 
 moved into a function.  An edge goes from a module to each mr_strut_model module it names (``from .x
 import y`` names ``x.y`` when that is a module, else ``x``).
 
-Which modules must form an acyclic graph is ``CHECKED``: the workbench today.  The package-wide check
-(``effects`` and ``params`` import each other) is switched on by adding the package to it.
+Which modules must form an acyclic graph is ``CHECKED``: the whole package (the effect registry
+never runs the model: the neutrality check of plug-ins lives above it, in ``plugins``).
 """
 
 from __future__ import annotations
@@ -18,8 +18,8 @@ import pytest
 
 PACKAGE = "mr_strut_model"
 ROOT = Path(__file__).resolve().parents[1] / "src" / "mr_strut_model" / PACKAGE
-# module-name prefixes whose import graph must be acyclic; add PACKAGE itself for the whole package
-CHECKED = (f"{PACKAGE}.workbench",)
+# module-name prefixes whose import graph must be acyclic
+CHECKED = (PACKAGE,)
 
 
 def module_files(root: Path = ROOT) -> dict[str, Path]:

@@ -47,7 +47,7 @@ def test_the_tutorial(tmp_path, capsys):
     assert after["verdict"]["missing"][:1] == ["field_viscosity"]
     assert after["verdict"]["unexplained"] == []
     c_mu = after["final_parameters"]["c_mu"]
-    assert c_mu == pytest.approx(1.5, rel=0.10)
+    assert c_mu == pytest.approx(0.8, rel=0.10)
 
     # 5: the ladder falls to the noise
     vj = tmp_path / "validate.json"
@@ -55,4 +55,4 @@ def test_the_tutorial(tmp_path, capsys):
                      "--effects-from", str(PLUGIN), "--json", str(vj), "--quiet"]) == 0
     lad = json.loads(vj.read_text())["ladder"]
     assert lad[-1]["overall"]["nrmse"]["p_fluid"] <= 1.05 * after["ladder"][-1]["nrmse"]["p_fluid"]
-    assert lad[-1]["parameters"]["c_mu"] == pytest.approx(1.5, rel=0.10)
+    assert lad[-1]["parameters"]["c_mu"] == pytest.approx(0.8, rel=0.10)

@@ -94,7 +94,8 @@ def test_a_folder_of_plug_ins_loads_and_its_effect_is_used_by_name(tmp_path, exc
 
 
 def test_the_shipped_examples_load(tmp_path):
-    from mr_strut_model.effects import get_effect, load_from, origin_of
+    from mr_strut_model.effects import get_effect, origin_of
+    from mr_strut_model.plugins import load_from
 
     load_from([EXAMPLES])  # (again: a file already loaded is not loaded twice)
     load_from([EXAMPLES])

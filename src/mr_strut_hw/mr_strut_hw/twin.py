@@ -29,9 +29,10 @@ from typing import Any
 
 import numpy as np
 
-from mr_strut_model.effects import get_effect, load_from
+from mr_strut_model.effects import get_effect
 from mr_strut_model.frames import DAQ_CHANNELS
 from mr_strut_model.params import ConfigError, ParameterSet, load_parameter_set
+from mr_strut_model.plugins import load_from
 from mr_strut_model.strut import METHODS, Simulator, StrutModel
 
 from .config import config_dirs, find_config, number, read_yaml, section, string

@@ -54,7 +54,9 @@ class UsageError(ValueError):
 
 
 def _effects_arg(text: str | None) -> list[str]:
-    return [e.strip() for e in text.split(",") if e.strip()] if text else []
+    from .effects import names_of
+
+    return names_of(text)
 
 
 def _set_args(items: Sequence[str] | None) -> dict[str, float]:
@@ -239,9 +241,13 @@ def _effects_from_arg(s: argparse.ArgumentParser) -> None:
 
 
 def _run(a: argparse.Namespace) -> int:
-    """The command, after its plug-ins are loaded (a broken one is one line and exit 2)."""
+    """The command, after its plug-ins are loaded and checked (a broken one is one line and exit 2)."""
+    if a.command in ("simulate", "validate", "diagnose", "report", "demo"):
+        from .plugins import check_installed
+
+        check_installed()
     if getattr(a, "effects_from", None):
-        from .effects import load_from
+        from .plugins import load_from
 
         load_from(a.effects_from)
     return int(a.func(a))

@@ -112,7 +112,7 @@ class ObserverConfig:
 
     def parameter_set(self) -> ParameterSet:
         if self.effects_from:
-            from .effects import load_from
+            from .plugins import load_from
 
             load_from(self.effects_from)  # a broken plug-in: one-line ConfigError naming the file
         return load_parameter_set(self.params, effects=self.effects, overrides=self.overrides)

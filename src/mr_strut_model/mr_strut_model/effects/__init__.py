@@ -2,15 +2,15 @@
 
 The shipped effects are the modules of this folder that define ``EFFECT``; installed
 distributions add theirs through the entry-point group ``mr_strut_model.effects``; a user's own
-files join at run time through :func:`load_from` (``--effects-from PATH``).  All go through the
-same checks (``_loader``) and, once registered, are used alike by the model, the fit, the
-diagnosis, the report, the observer and the twin.
+files join at run time (``mr_strut_model.plugins.load_from``, ``--effects-from PATH``).  All go
+through the same interface checks (``_loader``); the check that a plug-in from outside is neutral
+needs the model and lives above it (``mr_strut_model.plugins``).  Once registered, an effect is
+used alike by the model, the fit, the diagnosis, the report, the observer and the twin.
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from pathlib import Path
 
 from ..parameter import ConfigError, Parameter
 from . import _loader
@@ -18,13 +18,13 @@ from ._loader import ENTRY_POINT_GROUP, PluginError
 from .base import EXCLUSIVE, Effect, StateDecl
 
 __all__ = ["Effect", "StateDecl", "PluginError", "ENTRY_POINT_GROUP", "all_effects", "get_effect",
-           "declared_parameters", "effect_names", "check_compatible", "exclusive_conflict", "load_from",
-           "origin_of"]
+           "declared_parameters", "effect_names", "check_compatible", "exclusive_conflict", "register",
+           "unregister", "external_effects", "origin_of", "names_of"]
 
 _registry: dict[str, Effect] | None = None
 _origin: dict[str, str] = {}
-_from_paths: dict[str, Effect] = {}   # effects loaded by load_from, in load order
-_loaded_files: set[Path] = set()
+_external: dict[str, str] = {}                       # entry-point effects: name -> where
+_from_paths: dict[str, tuple[Effect, str]] = {}      # registered at run time (plugins.load_from)
 
 
 def _add(found: dict[str, Effect], eff: Effect, where: str) -> None:
@@ -35,7 +35,7 @@ def _add(found: dict[str, Effect], eff: Effect, where: str) -> None:
 
 
 def all_effects() -> dict[str, Effect]:
-    """Every registered effect by name: shipped, from entry points, then loaded from paths."""
+    """Every registered effect by name: shipped, from entry points, then registered at run time."""
     global _registry
     if _registry is not None:
         return _registry
@@ -43,63 +43,52 @@ def all_effects() -> dict[str, Effect]:
     _origin.clear()
     for eff in _loader.shipped_effects(__name__, __path__):
         _add(found, eff, f"{__name__} ({eff.name})")
-    external = []
     for eff, where in _loader.entry_point_effects():
         _add(found, eff, where)
-        external.append((eff, where))
-    for eff in _from_paths.values():
-        found[eff.name] = eff
+        _external[eff.name] = where
+    for eff, where in _from_paths.values():
+        _add(found, eff, where)
     _registry = found
-    try:
-        for eff, where in external:
-            _loader.check_neutral(eff, where)
-    except PluginError:
-        _registry = None
-        raise
     return found
 
 
-def load_from(paths: Sequence[str | Path]) -> list[str]:
-    """Register the plug-ins of each path (a .py file or a folder of them); returns their names.
-    A broken plug-in raises PluginError (one line naming the file and the fault) and registers
-    nothing of that call."""
-    global _registry
-    known = dict(all_effects())
-    new: list[tuple[Effect, str, Path]] = []
-    for p in paths:
-        for f in _loader.files_of(p):
-            key = f.resolve()
-            if key in _loaded_files:
-                continue
-            eff = _loader.load_file(f)
-            if eff.name in known:
-                raise PluginError(f"{f}: effect name '{eff.name}' is taken (by {_origin.get(eff.name, 'another')})")
-            known[eff.name] = eff
-            new.append((eff, str(f), key))
-    if not new:
-        return []
-    previous = _registry
-    _registry = known
-    for eff, where, _key in new:
+def external_effects() -> dict[str, str]:
+    """{name: where} of the registered effects from outside the package (entry points, files)."""
+    all_effects()
+    return {**_external, **{n: w for n, (_e, w) in _from_paths.items()}}
+
+
+def register(effects: Sequence[tuple[Effect, str]]) -> None:
+    """Add effects loaded at run time, (effect, where) each; a name already taken is refused."""
+    known = all_effects()
+    for eff, where in effects:
+        if eff.name in known:
+            raise PluginError(f"{where}: effect name '{eff.name}' is taken (by {_origin.get(eff.name, 'another')})")
+    for eff, where in effects:
+        known[eff.name] = eff
         _origin[eff.name] = where
-    try:
-        for eff, where, _key in new:
-            _loader.check_neutral(eff, where)
-    except PluginError:
-        _registry = previous
-        for eff, _w, _k in new:
-            _origin.pop(eff.name, None)
-        raise
-    for eff, _where, key in new:
-        _from_paths[eff.name] = eff
-        _loaded_files.add(key)
-    return [eff.name for eff, _w, _k in new]
+        _from_paths[eff.name] = (eff, where)
+
+
+def unregister(names: Sequence[str]) -> None:
+    """Remove effects added by :func:`register` (a plug-in that failed a later check)."""
+    known = all_effects()
+    for n in names:
+        if n in _from_paths:
+            del _from_paths[n]
+            known.pop(n, None)
+            _origin.pop(n, None)
 
 
 def origin_of(name: str) -> str:
     """Where an effect was loaded from (module, entry point or file)."""
     all_effects()
     return _origin.get(name, "")
+
+
+def names_of(text: str | None) -> list[str]:
+    """Effect names from a comma-separated list (``--effects a,b``), blanks dropped."""
+    return [e.strip() for e in text.split(",") if e.strip()] if text else []
 
 
 def effect_names() -> list[str]:

@@ -14,7 +14,7 @@ A plug-in is refused (:class:`PluginError`, a one-line ``ConfigError`` naming th
 point and the fault) when it does not compile, fails on import, defines no ``EFFECT``, uses a
 hook the model does not have, gives a hook a signature other than the documented one, or, for a
 plug-in from outside the package, does not reduce to the baseline model at its neutral value
-(checked by simulating a short stroke with and without it, ``check_neutral``).
+(``mr_strut_model.plugins.check_neutral``: the registry itself never runs the model).
 """
 
 from __future__ import annotations
@@ -36,8 +36,6 @@ from . import base
 from .base import HOOKS, Effect
 
 ENTRY_POINT_GROUP = "mr_strut_model.effects"
-# neutral means "the baseline to round-off": a relative difference above this is a fault
-NEUTRAL_RTOL = 1e-7
 
 
 class PluginError(ConfigError):
@@ -170,39 +168,3 @@ def shipped_effects(package: str, path: list[str]) -> Iterator[Effect]:
         mod = importlib.import_module(f"{package}.{info.name}")
         if getattr(mod, "EFFECT", None) is not None:
             yield effect_of_module(mod, f"{package}.{info.name}")
-
-
-def check_neutral(eff: Effect, where: str) -> None:
-    """Refuse an effect that does not give the baseline model at its neutral value: a short
-    stroke at two currents, simulated with and without it, must agree to NEUTRAL_RTOL."""
-    import numpy as np
-
-    from ..params import load_parameter_set
-    from ..strut import StrutModel
-
-    if not eff.strength:
-        raise PluginError(f"{where}: effect {eff.name}: declares no strength parameter (the one whose "
-                          "neutral value switches it off)")
-    t = np.arange(0.0, 0.12, 1e-4)
-    x = 0.01 * (1.0 - np.cos(2.0 * np.pi * 8.0 * t))
-    v = np.gradient(x, t)
-    cur = np.where(t < 0.06, 0.0, 1.0)
-    base_ps = load_parameter_set("identified")
-    with_ps = base_ps.with_effects([eff.name])
-    with_ps.values[eff.strength] = float(eff.neutral)
-    try:
-        a = StrutModel(base_ps).simulate(t, x, v, cur)
-        b = StrutModel(with_ps).simulate(t, x, v, cur)
-    except ConfigError:
-        raise
-    except Exception as exc:  # noqa: BLE001  (the plug-in's hooks fail inside the model)
-        text = " ".join(str(exc).split())[:200] or type(exc).__name__
-        raise PluginError(f"{where}: effect {eff.name}: the model fails with it: {type(exc).__name__}: {text}"
-                          ) from None
-    for ch in ("p_fluid", "p_gas", "force"):
-        ya, yb = np.asarray(a.channel(ch)), np.asarray(b.channel(ch))
-        span = float(np.ptp(ya)) or 1.0
-        worst = float(np.max(np.abs(ya - yb))) if ya.size else 0.0
-        if not np.isfinite(worst) or worst > NEUTRAL_RTOL * span:
-            raise PluginError(f"{where}: effect {eff.name}: not neutral at {eff.strength} = {eff.neutral:g}: "
-                              f"{ch} differs from the baseline by {worst:.3g} (span {span:.3g})")

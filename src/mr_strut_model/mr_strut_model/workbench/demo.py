@@ -191,7 +191,8 @@ def ladder_lines(rows: list[tuple[str, dict]]) -> list[str]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from ..effects import all_effects, get_effect, load_from
+    from ..effects import all_effects, get_effect
+    from ..plugins import load_from
     from .diagnose import diagnose, format_result
 
     # plug-ins for the twin's truth only: the model side's diagnosis does not know them, as a lab

@@ -54,7 +54,7 @@ import numpy as np
 from scipy import stats
 
 from ..dataset import COLUMNS, TestRun
-from ..effects import all_effects, exclusive_conflict, get_effect
+from ..effects import all_effects, exclusive_conflict, get_effect, names_of
 from ..params import ParameterSet, all_declarations, load_parameter_set
 from . import remainder
 from . import sensitivity as S
@@ -747,16 +747,15 @@ def load_runs(paths: Sequence[str], raw_displacement: bool = False) -> list[Test
 
 
 def main(args: argparse.Namespace) -> int:
-    from ..cli import _effects_arg
     from ..io_csv import atomic_write_text
     from .loading import check_inputs
 
     runs = load_runs(args.paths, bool(getattr(args, "raw_displacement", False)))
-    start = load_parameter_set(args.params, _effects_arg(getattr(args, "effects", "")))
+    start = load_parameter_set(args.params, names_of(getattr(args, "effects", "")))
     check_inputs(runs, start)
     quiet = bool(getattr(args, "quiet", False))
     t0 = time.perf_counter()
-    cands = _effects_arg(getattr(args, "candidates", "") or "") or None
+    cands = names_of(getattr(args, "candidates", "") or "") or None
     unknown = [e for e in cands or () if e not in all_effects()]
     if unknown:
         raise ValueError(f"--candidates: unknown effect {', '.join(unknown)} (known: {', '.join(all_effects())})")

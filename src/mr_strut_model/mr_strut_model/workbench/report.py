@@ -34,6 +34,7 @@ import numpy as np
 
 from .. import outputs
 from ..dataset import TestRun
+from ..effects import names_of
 from ..params import ParameterSet, load_parameter_set
 from . import report_html as H
 from . import sensitivity as S
@@ -539,7 +540,6 @@ def main(args: argparse.Namespace) -> int:
     ``mr-strut diagnose --json`` for the same runs), else the diagnosis this command runs, exactly
     as ``mr-strut diagnose`` with the same arguments would.  ``--no-fit``: the given parameters
     alone, no fitting."""
-    from ..cli import _effects_arg
     from ..io_csv import DataError
     from .diagnose import diagnose, load_runs
     from .loading import check_inputs
@@ -551,7 +551,7 @@ def main(args: argparse.Namespace) -> int:
     if not paths:
         raise DataError(f"{given[0]}: a diagnosis result needs the runs it was made from beside it")
     runs = load_runs(paths, bool(getattr(args, "raw_displacement", False)))
-    start = load_parameter_set(args.params, _effects_arg(getattr(args, "effects", "")))
+    start = load_parameter_set(args.params, names_of(getattr(args, "effects", "")))
     check_inputs(runs, start)
     quiet = bool(getattr(args, "quiet", False))
     diagnosis: dict | None = None
