@@ -302,7 +302,7 @@ def format_report(out: Mapping[str, Any]) -> str:
                      f"{100 * v['independent_fraction']:.0f} %, mean {100 * v['mean_acf_outside']:.0f} % of lags "
                      "outside the band")
     if len(out["ladder"]) > 1:
-        lines += ["", "error ladder (overall fit %):"]
+        lines += ["", "error ladder (campaign fit %):"]
         lines.append(f"  {'model':<40}" + "".join(f" {c:>10}" for c in chans))
         for step in out["ladder"]:
             lines.append(f"  {step['model'][:40]:<40}" + "".join(
