@@ -151,3 +151,29 @@ def test_an_entry_point_of_an_installed_distribution_is_an_effect(tmp_path, exci
                          capture_output=True, text=True, env=env, timeout=300)
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
     assert "entry point ep_damper" in bad.stderr and "syntax error" in bad.stderr
+
+
+def test_the_observer_and_the_twin_load_plug_ins_from_their_configs(tmp_path):
+    """effects_from in the observer's config and truth.effects_from in the twin's (relative to the
+    file) make a plug-in's effect usable by name there; a broken path is one line naming it."""
+    import yaml
+
+    from mr_strut_hw.errors import HwConfigError
+    from mr_strut_hw.twin import load_truth
+    from mr_strut_model.observer import ObserverConfig
+
+    folder = tmp_path / "cfg"
+    (folder / "plugins").mkdir(parents=True)
+    (folder / "plugins" / "cfg_damper.py").write_text(GOOD.format(name="cfg_damper"))
+    obs = folder / "observer.yaml"
+    obs.write_text(yaml.safe_dump({"effects_from": ["plugins/cfg_damper.py"], "effects": ["cfg_damper"]}))
+    ps = ObserverConfig.from_yaml(obs).parameter_set()
+    assert "cfg_damper" in ps.effects and ps["cfg_damper_c_n_s_m"] == 100.0
+    truth = folder / "truth.yaml"
+    truth.write_text(yaml.safe_dump({"truth": {"effects_from": ["plugins"], "effects": ["cfg_damper"],
+                                               "parameters": {"cfg_damper_c_n_s_m": 300.0}}}))
+    t = load_truth(str(truth))
+    assert "cfg_damper" in t.params.effects and t.params["cfg_damper_c_n_s_m"] == 300.0
+    truth.write_text(yaml.safe_dump({"truth": {"effects_from": ["nowhere.py"], "effects": []}}))
+    with pytest.raises(HwConfigError, match="truth.effects_from: .*nowhere.py: no such file"):
+        load_truth(str(truth))
