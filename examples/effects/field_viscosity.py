@@ -69,6 +69,6 @@ EFFECT = Effect(
     hooks={"active_q": active_q, "active_dpa": active_dpa},
     strength="c_mu",
     neutral=0.0,
-    magnitude={"c_mu": 1.5},
+    magnitude={"c_mu": 0.8},
     reference="examples/effects/field_viscosity.py (assumed law, for the tutorial)",
 )

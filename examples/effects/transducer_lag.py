@@ -59,6 +59,6 @@ EFFECT = Effect(
     init_states=_init_states,
     strength="tau_pt_s",
     neutral=0.0,
-    magnitude={"tau_pt_s": 3.0e-3},
+    magnitude={"tau_pt_s": 1.0e-3},
     reference="examples/effects/transducer_lag.py (for the tutorial)",
 )
