@@ -183,7 +183,10 @@ def mixed_baseline() -> Prediction:
 # (a) neutral = baseline, every hook
 # ---------------------------------------------------------------------------------------------
 
-@pytest.mark.parametrize("eff", ALL, ids=lambda e: e.name)
+# each throwaway effect compiles its own kernels (10-20 s each on a fresh cache): make test checks
+# neutrality for the sensor with a state under both integrators, make test-full for all of them
+@pytest.mark.parametrize("eff", [e if e is LAG_FLUID else pytest.param(e, marks=pytest.mark.full) for e in ALL],
+                         ids=lambda e: e.name)
 @pytest.mark.parametrize("method", ["rk4", "ab2"])
 def test_neutral_value_equals_baseline(eff: Effect, method: str, mixed_baseline: Prediction):
     exc = mixed_excitation()
@@ -261,6 +264,7 @@ def test_gap_hook_dilating_gap_lowers_the_newtonian_drop_by_h_cubed():
     assert float(np.max(h / H)) > 1.04
 
 
+@pytest.mark.full
 def test_gap_and_viscosity_reach_the_other_effects_and_leave_the_parameters_alone():
     """The effective gap is what minor loss's area b h sees (its drop falls as 1/h^2), and the
     parameter vector the caller holds keeps h0 (a second run gives the same outputs)."""
@@ -369,6 +373,7 @@ def test_sensor_gas_drift_state_is_integrated_by_both_integrators():
         np.testing.assert_array_equal(meas.p_fluid_pa, true.p_fluid_pa)
 
 
+@pytest.mark.full
 def test_sensor_force_lag_filters_the_force_with_the_extra_forces():
     """A load cell with a 2 ms lag on a 2 Hz sinusoid with seal friction: the reading is the
     first-order filter of the true force (Eq 1 plus the friction), which the kernel now forms in
@@ -386,6 +391,7 @@ def test_sensor_force_lag_filters_the_force_with_the_extra_forces():
     assert np.max(np.abs(meas.force_n - true.force_n)) > 0.02 * np.ptp(true.force_n)
 
 
+@pytest.mark.full
 def test_sensor_chain_and_offsets_compose():
     """The offset hooks (sensor_offset) add to a sensor hook's reading."""
     t, x, xd, cur = mixed_excitation()

@@ -49,6 +49,17 @@ BROKEN = {
 }
 
 
+@pytest.fixture(autouse=True)
+def own_registry():
+    """Plug-ins a test loads are forgotten after it: later tests see the shipped effects only."""
+    from mr_strut_model.effects import all_effects
+    from mr_strut_model.plugins import unload
+
+    before = set(all_effects())
+    yield
+    unload([n for n in all_effects() if n not in before])
+
+
 @pytest.fixture(scope="module")
 def excitation(tmp_path_factory) -> Path:
     from mr_strut_model.excitation import sinusoid
@@ -93,6 +104,7 @@ def test_a_folder_of_plug_ins_loads_and_its_effect_is_used_by_name(tmp_path, exc
     np.testing.assert_allclose(b["force_n"] - a["force_n"], 2000.0 * a["velocity_m_s"], atol=1e-6)
 
 
+@pytest.mark.full  # (the tutorial's test loads and uses both examples)
 def test_the_shipped_examples_load(tmp_path):
     from mr_strut_model.effects import get_effect, origin_of
     from mr_strut_model.plugins import load_from

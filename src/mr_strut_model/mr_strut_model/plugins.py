@@ -101,4 +101,13 @@ def load_from(paths: Sequence[str | Path]) -> list[str]:
     return list(dict.fromkeys(names))
 
 
-__all__ = ["load_from", "check_installed", "check_neutral", "NEUTRAL_RTOL"]
+def unload(names: Sequence[str]) -> None:
+    """Forget plug-ins :func:`load_from` registered (a test's, or a long-running tool's), so that
+    later diagnoses no longer consider them."""
+    unregister(list(names))
+    for key in [k for k, n in _loaded_files.items() if n in names]:
+        del _loaded_files[key]
+    _checked.difference_update(names)
+
+
+__all__ = ["load_from", "unload", "check_installed", "check_neutral", "NEUTRAL_RTOL"]

@@ -131,12 +131,14 @@ def model_parameters(ps: ParameterSet) -> dict[str, float]:
     return {k: v for k, v in ps.values.items() if k not in RIG_NAMES}
 
 
-def evaluate(params: ParameterSet, runs: Sequence[TestRun], camp: S.Campaign) -> tuple[dict[str, Any], dict[str, Any]]:
+def evaluate(params: ParameterSet, runs: Sequence[TestRun], camp: S.Campaign | None = None
+             ) -> tuple[dict[str, Any], dict[str, Any]]:
     """(predictions, {"tests": {name: run_metrics}, "overall": campaign errors}).
 
     The predictions are ``sensitivity.simulate``'s, the one prediction of a run every command
     uses; ``overall`` is the campaign NRMSE and fit % of ``scoring`` (pooled over the campaign's
     evaluation samples), the numbers ``diagnose``, ``report`` and ``demo`` print."""
+    camp = camp if camp is not None else S.Campaign.build(runs)
     preds = S.simulate(params, runs)
     tests = {r.name: metrics.run_metrics(r, preds[r.name]) for r in runs}
     return preds, {"tests": tests, "overall": campaign_errors(camp, preds)}
