@@ -234,6 +234,7 @@ def test_yield_stress_hook_raises_low_speed_dp_by_the_yield_pressure():
     assert rise == pytest.approx(2 * 0.5 * tau1 * LA / H, rel=0.1)
 
 
+@pytest.mark.full
 def test_viscosity_hook_barus_law_scales_the_newtonian_drop():
     """0 A, 0.2 m/s compression: the valve is Newtonian, dP = 12 mu(Pm) (la + li) Q / (b h^3), with
     the Barus viscosity mu0 exp(alpha (Pm - Patm)) at the gap's mean pressure Pm."""
@@ -250,6 +251,7 @@ def test_viscosity_hook_barus_law_scales_the_newtonian_drop():
     assert float(np.mean(ratio)) > 1.04  # the viscosity is ~5 % higher at ~1 MPa mean pressure
 
 
+@pytest.mark.full
 def test_gap_hook_dilating_gap_lowers_the_newtonian_drop_by_h_cubed():
     """0 A, 0.2 m/s compression: with h = h0 (1 + c (Pm - Patm)) the Newtonian drop is
     12 mu (la + li) Q / (b h^3), every section at the effective gap."""

@@ -60,6 +60,7 @@ def _mcap_frames(path):
     return np.concatenate(idx)
 
 
+@pytest.mark.full  # 20-30 s of real time at 10 kHz; make test records a campaign test over DDS
 def test_record_10khz_realtime_zero_gaps_and_sigterm(tmp_path):
     dom = domain_id(3)
     env = ros_env(dom)

@@ -44,6 +44,9 @@ def diagnosed(tmp_path_factory):
     res = diagnose(runs, effects=["minor_loss", "seal_friction"], max_effects=1, base_nfev=10, refit_nfev=6,
                    polish_nfev=6, heldout=False)
     assert [s["model"] for s in res["ladder"]][:1] == ["baseline"] and len(res["ladder"]) == 2
+    # the hidden minor loss is what the diagnosis names, and nothing is left above the noise
+    assert res["verdict"]["missing"] == ["minor_loss"]
+    assert res["verdict"]["unexplained"] == []
     return d, runs, res
 
 

@@ -23,7 +23,9 @@ from mr_strut_model.workbench import demo
 from mr_strut_model.workbench import diagnose as D
 from mr_strut_model.workbench import sensitivity as S
 
-DEFAULT_EFFECTS = ("minor_loss",)  # make test; sensor_offset and the other seven: make test-full
+# the nine hidden cases on the compact campaign run in make test-full; make test finds a hidden minor
+# loss on a smaller campaign (tests/test_one_number.py)
+DEFAULT_EFFECTS: tuple[str, ...] = ()
 
 # (magnitude overrides, noise seed, parameter identifiable on the compact campaign)
 CASES = {
