@@ -30,16 +30,18 @@ run: build
 	$(VENV)/bin/mr-strut demo $(ARGS)
 
 # `make test` is what CI runs (under 8 minutes on 2 cores); tests marked `full` are the long
-# diagnosis sweeps over many campaigns and layouts, run by `make test-full`.
+# diagnosis sweeps over many campaigns and layouts, run by `make test-full`.  Both run two pytest
+# workers (one test file each at a time), each simulating in one thread (MR_STRUT_WORKERS=1), so
+# the rig's timing tests in one worker keep a core while the other fits.
 test: build chromium
-	$(PY) -m pytest -q -rR -p no:cacheprovider --durations=10 -m "not full" tests
+	MR_STRUT_WORKERS=1 $(PY) -m pytest -q -rR -p no:cacheprovider --durations=10 -n 2 --dist loadfile -m "not full" tests
 
 # headless Chromium (Debian's package) for the report's browser test, installed when missing
 chromium:
 	@bash .ci/ensure_chromium
 
 test-full: build
-	$(PY) -m pytest -q -rR -p no:cacheprovider --durations=20 tests
+	MR_STRUT_WORKERS=1 $(PY) -m pytest -q -rR -p no:cacheprovider --durations=20 -n 2 --dist loadfile tests
 
 lint: build
 	$(VENV)/bin/ruff check src tests bench

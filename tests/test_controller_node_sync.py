@@ -16,6 +16,7 @@ from mr_strut_model import frames
 
 rclpy = pytest.importorskip("rclpy")
 
+from mr_strut_hw.testing import domain_id  # noqa: E402
 from mr_strut_model.node_common import block_msg  # noqa: E402
 
 SAFE_A = 0.3
@@ -31,7 +32,7 @@ def node(tmp_path):
     values = {"mode": "passive", "passive_current_a": PASSIVE_A, "safe_current_a": SAFE_A, "wait_for_state": True,
               "stale_timeout_s": 0.2, "rate_limit_a_per_s": 1e6}
     ctx = Context()
-    rclpy.init(context=ctx, domain_id=96, args=["--ros-args", *[a for k, v in values.items()
+    rclpy.init(context=ctx, domain_id=domain_id(31), args=["--ros-args", *[a for k, v in values.items()
                                                                 for a in ("-p", f"{k}:={str(v).lower()}")]])
     n = ControllerNode(context=ctx)
     sent: list[tuple[float, bool]] = []  # (sample time answered, answered with the safe current)

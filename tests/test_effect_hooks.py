@@ -184,10 +184,10 @@ def mixed_baseline() -> Prediction:
 # ---------------------------------------------------------------------------------------------
 
 # each throwaway effect compiles its own kernels (10-20 s each on a fresh cache): make test checks
-# neutrality for the sensor with a state under both integrators, make test-full for all of them
+# neutrality for the sensor with a state under RK4, make test-full for all of them under both
 @pytest.mark.parametrize("eff", [e if e is LAG_FLUID else pytest.param(e, marks=pytest.mark.full) for e in ALL],
                          ids=lambda e: e.name)
-@pytest.mark.parametrize("method", ["rk4", "ab2"])
+@pytest.mark.parametrize("method", ["rk4", pytest.param("ab2", marks=pytest.mark.full)])
 def test_neutral_value_equals_baseline(eff: Effect, method: str, mixed_baseline: Prediction):
     exc = mixed_excitation()
     base = mixed_baseline if method == "rk4" else simulate(BASE, *exc, method=method)
@@ -287,7 +287,7 @@ def test_gap_and_viscosity_reach_the_other_effects_and_leave_the_parameters_alon
     np.testing.assert_allclose((first.p_fluid_pa - first.p_gas_pa)[sel], expected, rtol=1e-8)
 
 
-@pytest.mark.parametrize("chamber", [2, 1])
+@pytest.mark.parametrize("chamber", [2, pytest.param(1, marks=pytest.mark.full)])
 def test_compliance_hook_softens_a_closed_chamber(chamber: int):
     """2 A, compression by 0.2 mm at 10 mm/s: the plug holds (no flow), so each chamber keeps its
     fluid mass.  With a wall compliance c, chamber 2: m2 = rho(P2) (v20 - a2i x + c (P2 - Pa0));
@@ -324,6 +324,7 @@ def test_compliance_hook_softens_a_closed_chamber(chamber: int):
         assert rise_on / rise_base == pytest.approx(0.5, rel=0.01)
 
 
+@pytest.mark.full
 def test_compliance_hook_constant_density_form_and_a_start_away_from_zero():
     """The constant-density form adds c to v2 / beta (dP2/dt = a2i xdot / (v2 / beta + c): half
     the baseline's rate at c = v20 / beta), and a start at rest at x0 = 50 mm includes the walls'
@@ -363,6 +364,7 @@ def test_sensor_fluid_lag_delays_a_pressure_step_by_tau():
     assert np.max(np.abs(meas.p_fluid_pa - want)) < 2e-3 * step
 
 
+@pytest.mark.full
 def test_sensor_gas_drift_state_is_integrated_by_both_integrators():
     """A zero drifting at r = 2 kPa/s: p_gas reads the true value plus r t, exactly (a constant
     derivative), with RK4 and with AB2; the other channels are untouched."""

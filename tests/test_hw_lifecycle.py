@@ -142,7 +142,9 @@ def test_joint_states_and_pressures_carry_each_frames_last_sample(tmp_path):
         hw.wait_for("ready")
         c.wait_services()
         assert c.transition("configure")  # inactive: acquiring and publishing
-        c.wait(lambda: len(c.state_rows("pressure/gas")) > 500, 30, "500 pressure/gas messages")
+        # (on a loaded machine the client's best-effort frame subscription drops some frames: wait
+        # for enough messages that a few hundred of them meet a frame the client kept)
+        c.wait(lambda: len(c.state_rows("pressure/gas")) > 1000, 30, "1000 pressure/gas messages")
         s = c.samples()
         js, pf, pg = (c.state_rows(t) for t in ("joint_states", "pressure/fluid", "pressure/gas"))
     finally:
@@ -160,14 +162,14 @@ def test_joint_states_and_pressures_carry_each_frames_last_sample(tmp_path):
 
     k = frame_of(js[:, 0])
     ok = k >= 0  # (a frame the client's frame subscription did not keep: before its match)
-    assert ok.sum() > 400
+    assert ok.sum() > 200
     np.testing.assert_array_equal(js[ok, 1], s["displacement_m"][k[ok]])
     np.testing.assert_array_equal(js[ok, 2], s["velocity_m_s"][k[ok]])
     np.testing.assert_array_equal(js[ok, 3], s["force_n"][k[ok]])
     for rows, ch in ((pf, "p_fluid_pa"), (pg, "p_gas_pa")):
         k = frame_of(rows[:, 0])
         ok = k >= 0
-        assert ok.sum() > 400
+        assert ok.sum() > 200
         want = s[ch][k[ok]] + 101325.0
         np.testing.assert_allclose(rows[ok, 1], want, rtol=0, atol=1e-6)
         assert np.all(want > 0.8e6)  # absolute: the gas charge is 0.85 MPa absolute

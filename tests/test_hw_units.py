@@ -21,7 +21,7 @@ from mr_strut_hw.gaps import GapCounter
 from mr_strut_hw.protocols import by_name, campaign_protocols, from_run
 from mr_strut_hw.safety import SafetyLimits, SafetySupervisor, clamp_current
 from mr_strut_hw.sensor import SensorModel
-from mr_strut_hw.testing import ROOT, SRC_PATHS
+from mr_strut_hw.testing import ROOT, SRC_PATHS, domain_id
 from mr_strut_hw.twin import Twin, load_truth
 from mr_strut_model.excitation import paper_campaign
 from mr_strut_model.frames import DAQ_CHANNELS
@@ -304,7 +304,7 @@ def test_nidaq_scaling_and_driver_import_only_when_opened():
 
 def _run(args):
     env = {**os.environ, "PYTHONPATH": ":".join(SRC_PATHS), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST",
-           "ROS_DOMAIN_ID": "97"}
+           "ROS_DOMAIN_ID": str(domain_id(29))}
     return subprocess.run([sys.executable, "-m", *args], env=env, capture_output=True, text=True, cwd=ROOT,
                           timeout=120)
 

@@ -33,7 +33,13 @@ def ros_env(offset: int, extra_pythonpath: list[str] | None = None) -> dict[str,
 
 
 def domain_id(offset: int) -> int:
-    """A test-unique domain id in 100..229 (valid for Fast DDS on localhost)."""
+    """A test-unique domain id in 100..229 (valid for Fast DDS on localhost); under pytest-xdist
+    each worker draws from its own slice, so concurrent tests never share a domain."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    workers = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1))
+    if worker.startswith("gw") and worker[2:].isdigit() and workers > 1:
+        span = 130 // workers
+        return 100 + int(worker[2:]) % workers * span + (os.getpid() + 7 * offset) % span
     return 100 + (os.getpid() + 7 * offset) % 130
 
 

@@ -87,6 +87,7 @@ def test_a_broken_plug_in_is_refused_in_one_line(kind, tmp_path, excitation):
     assert not out.exists()
 
 
+@pytest.mark.full  # (make test loads a folder through the twin's truth below)
 def test_a_folder_of_plug_ins_loads_and_its_effect_is_used_by_name(tmp_path, excitation):
     folder = tmp_path / "mine"
     folder.mkdir()

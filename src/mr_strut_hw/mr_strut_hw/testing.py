@@ -18,7 +18,15 @@ SRC_PATHS = [str(ROOT / "src" / p) for p in ("mr_strut_model", "mr_strut_hw", "m
 
 
 def domain_id(offset: int) -> int:
-    """A test-unique ROS domain id (pid-derived, offset per test) in 1..99."""
+    """A test-unique ROS domain id (pid-derived, offset per test) in 1..99.
+
+    Under pytest-xdist each worker (``PYTEST_XDIST_WORKER`` gw0, gw1, ...) draws from its own
+    slice of the range, so tests running at the same time in two workers never share a domain."""
+    worker = os.environ.get("PYTEST_XDIST_WORKER", "")
+    workers = max(1, int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1") or 1))
+    if worker.startswith("gw") and worker[2:].isdigit() and workers > 1:
+        span = 99 // workers
+        return 1 + int(worker[2:]) % workers * span + (os.getpid() * 3 + 11 * offset) % span
     return 1 + (os.getpid() * 3 + 11 * offset) % 99
 
 

@@ -346,6 +346,19 @@ def _expected(exc: BaseException) -> bool:
     return any(c.__name__ in EXPECTED_ERRORS for c in type(exc).__mro__)
 
 
+def _interrupt_behind(exc: BaseException) -> KeyboardInterrupt | None:
+    """The SIGINT/SIGTERM an exception was raised in the course of (numpy's or numba's extension
+    modules turn one that lands while they initialise into ImportError), else None."""
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        if isinstance(e, KeyboardInterrupt):
+            return e
+        seen.add(id(e))
+        e = e.__cause__ or e.__context__
+    return None
+
+
 def guarded(prog: str, run: Callable[[], int]) -> int:
     """Run a command on the one error path: its deferred outputs renamed into place when it
     succeeds, every temporary removed when it does not; bad input, any OSError or decoding
@@ -378,6 +391,17 @@ def guarded(prog: str, run: Callable[[], int]) -> int:
                 os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 128 + signal.SIGPIPE
     except Exception as exc:
+        interrupt = _interrupt_behind(exc)
+        received = outputs.signal_received()
+        if interrupt is not None or (isinstance(exc, ImportError) and received is not None):
+            # a signal inside a C extension's initialisation surfaces as ImportError
+            with outputs.signals_ignored():
+                outputs.discard_pending()
+                signum = (interrupt.signum if isinstance(interrupt, outputs.Interrupted)
+                          else received if received is not None else 2)
+                print(f"{prog}: interrupted ({'SIGTERM' if signum == 15 else 'SIGINT'}); no partial output left",
+                      file=sys.stderr)
+            return 128 + signum
         with outputs.signals_ignored():
             outputs.discard_pending()
             if _expected(exc):

@@ -87,8 +87,18 @@ _pending_signal: int | None = None
 _swallowed_signal: int | None = None  # raised where Python ignores exceptions (a __del__, a weakref callback)
 
 
+_last_signal: int | None = None   # the last SIGINT/SIGTERM received, whatever became of its exception
+
+
+def signal_received() -> int | None:
+    """The last SIGINT or SIGTERM the handlers received (None: none).  An extension module that
+    is initialising when one lands turns its exception into ImportError; this says what it was."""
+    return _last_signal
+
+
 def _on_signal(signum: int, frame: FrameType | None) -> None:
-    global _pending_signal
+    global _pending_signal, _last_signal
+    _last_signal = signum
     if _held:
         _pending_signal = signum
         return

@@ -173,7 +173,9 @@ class Evaluator:
         self.nsim = 0
         self.sim_seconds = 0.0
         n_cpu = os.cpu_count() or 1
-        self.workers = max(1, min(n_cpu, 2) if workers is None else workers)
+        env = os.environ.get("MR_STRUT_WORKERS")  # as identify's: the thread count of one process
+        default = int(env) if env and env.isdigit() else min(n_cpu, 2)
+        self.workers = max(1, default if workers is None else workers)
         self._pool: ThreadPoolExecutor | None = None
 
     def __enter__(self) -> "Evaluator":
