@@ -6,13 +6,12 @@ the active-gap hook, a sensor model with a state) go through the same checks."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
 import sys
-import textwrap
 from pathlib import Path
 
 import pytest
+from plugin_dist import install_effect_distribution
 
 from mr_strut_model.cli import main as cli_main
 
@@ -86,25 +85,7 @@ def test_installed_as_an_entry_point_it_is_named(hidden, tmp_path):
     """The same plug-in in a throwaway distribution installed with pip, found through the group
     mr_strut_model.effects by a fresh interpreter."""
     name, out, _text, _res = hidden
-    pkg = tmp_path / "src" / f"{name}_pkg"
-    pkg.mkdir(parents=True)
-    (pkg / "__init__.py").write_text((EXAMPLES / f"{name}.py").read_text())
-    (tmp_path / "src" / "pyproject.toml").write_text(textwrap.dedent(f"""
-        [build-system]
-        requires = ["setuptools"]
-        build-backend = "setuptools.build_meta"
-        [project]
-        name = "{name.replace('_', '-')}-plugin"
-        version = "0.1"
-        [project.entry-points."mr_strut_model.effects"]
-        {name} = "{name}_pkg"
-        [tool.setuptools]
-        packages = ["{name}_pkg"]
-    """))
-    site = tmp_path / "site"
-    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--no-index",
-                    "--target", str(site), str(tmp_path / "src")], check=True, timeout=600)
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(site), os.environ.get("PYTHONPATH", "")]))
+    env = install_effect_distribution(tmp_path, name, (EXAMPLES / f"{name}.py").read_text())
     dj = tmp_path / "after.json"
     proc = subprocess.run([sys.executable, "-m", "mr_strut_model.cli", "diagnose", str(out / "campaign"),
                            "--effects", "cavitation", "--json", str(dj), "--quiet"],

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from plugin_dist import install_effect_distribution
 
 from mr_strut_model.cli import main as cli_main
 from mr_strut_model.effects import PluginError
@@ -123,42 +124,18 @@ def test_the_shipped_examples_load(tmp_path):
 def test_an_entry_point_of_an_installed_distribution_is_an_effect(tmp_path, excitation):
     """A throwaway distribution, installed with pip into a directory on the path of a fresh
     interpreter, declares its effect in the group mr_strut_model.effects."""
-    src = tmp_path / "src"
-    (src / "ep_damper_pkg").mkdir(parents=True)
-    (src / "ep_damper_pkg" / "__init__.py").write_text(GOOD.format(name="ep_damper"))
-    (src / "pyproject.toml").write_text(textwrap.dedent("""
-        [build-system]
-        requires = ["setuptools"]
-        build-backend = "setuptools.build_meta"
-        [project]
-        name = "ep-damper"
-        version = "0.1"
-        [project.entry-points."mr_strut_model.effects"]
-        ep_damper = "ep_damper_pkg"
-        [tool.setuptools]
-        packages = ["ep_damper_pkg"]
-    """))
-    target = tmp_path / "site"
-    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
-                    "--no-index", "--target", str(target), str(src)], check=True, timeout=300)
-    import os
-
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(target), os.environ.get("PYTHONPATH", "")]))
+    env = install_effect_distribution(tmp_path, "ep_damper", GOOD.format(name="ep_damper"))
     probe = subprocess.run([sys.executable, "-c", "from mr_strut_model.effects import origin_of, get_effect; "
                             "get_effect('ep_damper'); print(origin_of('ep_damper'))"],
                            capture_output=True, text=True, env=env, timeout=300)
     assert probe.returncode == 0, probe.stderr
-    assert "entry point ep_damper = ep_damper_pkg (ep-damper)" in probe.stdout
+    assert "entry point ep_damper = ep_damper_pkg (ep-damper-plugin)" in probe.stdout
     out = tmp_path / "out.csv"
     run = subprocess.run([*MR_STRUT, "simulate", str(excitation), "--out", str(out), "--effects", "ep_damper"],
                          capture_output=True, text=True, env=env, timeout=300)
     assert run.returncode == 0 and out.exists(), run.stderr
     # a broken entry point is refused in one line naming it, once effects are looked up
-    (src / "ep_damper_pkg" / "__init__.py").write_text("EFFECT = None\nX = (\n")
-    toml = src / "pyproject.toml"
-    toml.write_text(toml.read_text().replace('version = "0.1"', 'version = "0.2"'))
-    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation", "--no-index",
-                    "--upgrade", "--target", str(target), str(src)], check=True, timeout=300)
+    install_effect_distribution(tmp_path, "ep_damper", "EFFECT = None\nX = (\n", version="0.2")
     bad = subprocess.run([*MR_STRUT, "simulate", str(excitation), "--out", str(tmp_path / "o2.csv"),
                           "--effects", "ep_damper"],
                          capture_output=True, text=True, env=env, timeout=300)

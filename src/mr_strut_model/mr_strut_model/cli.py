@@ -53,12 +53,6 @@ class UsageError(ValueError):
     """Bad command-line input."""
 
 
-def _effects_arg(text: str | None) -> list[str]:
-    from .effects import names_of
-
-    return names_of(text)
-
-
 def _set_args(items: Sequence[str] | None) -> dict[str, float]:
     out: dict[str, float] = {}
     for item in items or ():
@@ -105,11 +99,12 @@ def _params_input(spec: str | None) -> list[str]:
 def cmd_simulate(a: argparse.Namespace) -> int:
     import numpy as np
 
+    from .effects import names_of
     from .io_csv import DataError, write_columns
     from .params import load_parameter_set
     from .strut import StrutModel, outside_stroke, stroke_hint
 
-    params = load_parameter_set(a.params, _effects_arg(a.effects), _set_args(a.set))
+    params = load_parameter_set(a.params, names_of(a.effects), _set_args(a.set))
     to_bag = not a.out.lower().endswith(".csv")
     inputs = [a.input, *_params_input(a.params)]
     # refused now, before the simulation, not after it
@@ -359,6 +354,15 @@ def _interrupt_behind(exc: BaseException) -> KeyboardInterrupt | None:
     return None
 
 
+def _interrupted(prog: str, signum: int) -> int:
+    """End a command on SIGINT or SIGTERM: temporaries removed, one line, exit 128 + signal."""
+    with outputs.signals_ignored():  # a second Ctrl-C while cleaning up changes nothing
+        outputs.discard_pending()
+        name = "SIGTERM" if signum == 15 else "SIGINT"
+        print(f"{prog}: interrupted ({name}); no partial output left", file=sys.stderr)
+    return 128 + signum
+
+
 def guarded(prog: str, run: Callable[[], int]) -> int:
     """Run a command on the one error path: its deferred outputs renamed into place when it
     succeeds, every temporary removed when it does not; bad input, any OSError or decoding
@@ -372,12 +376,7 @@ def guarded(prog: str, run: Callable[[], int]) -> int:
             outputs.commit_pending()
         return rc
     except KeyboardInterrupt as exc:
-        with outputs.signals_ignored():  # a second Ctrl-C while cleaning up changes nothing
-            outputs.discard_pending()
-            signum = exc.signum if isinstance(exc, outputs.Interrupted) else 2
-            name = "SIGTERM" if signum == 15 else "SIGINT"
-            print(f"{prog}: interrupted ({name}); no partial output left", file=sys.stderr)
-        return 128 + signum
+        return _interrupted(prog, exc.signum if isinstance(exc, outputs.Interrupted) else 2)
     except SystemExit:
         with outputs.signals_ignored():
             outputs.discard_pending()
@@ -395,13 +394,8 @@ def guarded(prog: str, run: Callable[[], int]) -> int:
         received = outputs.signal_received()
         if interrupt is not None or (isinstance(exc, ImportError) and received is not None):
             # a signal inside a C extension's initialisation surfaces as ImportError
-            with outputs.signals_ignored():
-                outputs.discard_pending()
-                signum = (interrupt.signum if isinstance(interrupt, outputs.Interrupted)
-                          else received if received is not None else 2)
-                print(f"{prog}: interrupted ({'SIGTERM' if signum == 15 else 'SIGINT'}); no partial output left",
-                      file=sys.stderr)
-            return 128 + signum
+            return _interrupted(prog, interrupt.signum if isinstance(interrupt, outputs.Interrupted)
+                                else received if received is not None else 2)
         with outputs.signals_ignored():
             outputs.discard_pending()
             if _expected(exc):

@@ -84,15 +84,26 @@ def where(camp: Any, e: np.ndarray, channel: str, regimes: dict[str, np.ndarray]
     return out
 
 
+def _spread(camp: Any, y: np.ndarray, channel: str, valid: np.ndarray, runs: set[str] | None = None
+            ) -> tuple[np.ndarray, int, float]:
+    """(mask, n, D) of a channel's evaluated samples: D = ||y - mean(y)|| (0 with under 2 samples)."""
+    m = camp.channel_mask(channel, runs) & valid
+    n = int(m.sum())
+    return m, n, (float(np.linalg.norm(y[m] - y[m].mean())) if n >= 2 else 0.0)
+
+
+def _valid(camp: Any) -> np.ndarray:
+    return camp.valid if camp.valid is not None else np.ones(camp.n, bool)
+
+
 def noise_floors(camp: Any, y: np.ndarray) -> dict[str, float]:
     """Per channel, the campaign NRMSE of a model that explains all but the noise, sqrt(n) / D."""
-    valid = camp.valid if camp.valid is not None else np.ones(camp.n, bool)
+    valid = _valid(camp)
     out: dict[str, float] = {}
     for c in camp.channels:
-        m = camp.channel_mask(c) & valid
-        den = float(np.linalg.norm(y[m] - y[m].mean())) if m.sum() >= 2 else 0.0
+        _m, n, den = _spread(camp, y, c, valid)
         if den > 0:
-            out[c] = math.sqrt(int(m.sum())) / den
+            out[c] = math.sqrt(n) / den
     return out
 
 
@@ -100,18 +111,13 @@ def unexplained(camp: Any, y: np.ndarray, yhat_final: np.ndarray, yhat_baseline:
                 runs: set[str] | None = None) -> list[dict[str, Any]]:
     """``verdict.unexplained``: one entry per channel whose final residual is above its floor."""
     out: list[dict[str, Any]] = []
-    valid = camp.valid if camp.valid is not None else np.ones(camp.n, bool)
+    valid = _valid(camp)
     regimes: dict[str, np.ndarray] | None = None  # computed once, when a channel needs them
+    e = np.where(valid, y - yhat_final, 0.0)
     for c in camp.channels:
-        m = camp.channel_mask(c, runs) & valid
-        n = int(m.sum())
-        if n < 2:
-            continue
-        yy = y[m]
-        den = float(np.linalg.norm(yy - yy.mean()))
+        m, n, den = _spread(camp, y, c, valid, runs)
         if den <= 0:
             continue
-        e = np.where(valid, y - yhat_final, 0.0)
         ssr = float(np.sum(e[m] ** 2))
         ratio = math.sqrt(ssr / n)
         if ratio <= UNEXPLAINED_RATIO:

@@ -73,6 +73,7 @@ from typing import Any
 import numpy as np
 
 from ..dataset import CHANNELS, TestRun
+from ..effects import names_of
 from ..io_csv import atomic_write_text
 from ..params import RIG_PARAMETERS, ParameterSet, load_parameter_set
 from . import metrics
@@ -87,10 +88,6 @@ from .pooled_fit import PooledFit, pooled_fit
 from .scoring import campaign_errors
 
 RIG_NAMES = {p.name for p in RIG_PARAMETERS}
-
-
-def _effects(text: str | None) -> list[str]:
-    return [e.strip() for e in (text or "").split(",") if e.strip()]
 
 
 def _clean(obj: Any) -> Any:
@@ -328,7 +325,7 @@ def format_report(out: Mapping[str, Any]) -> str:
 def main(args: argparse.Namespace) -> int:
     quiet = bool(getattr(args, "quiet", False))
     out = run_validate(list(args.paths), getattr(args, "params", "identified") or "identified",
-                       _effects(getattr(args, "effects", "")), fit=not getattr(args, "no_fit", False),
+                       names_of(getattr(args, "effects", "")), fit=not getattr(args, "no_fit", False),
                        progress=not quiet, raw_displacement=bool(getattr(args, "raw_displacement", False)))
     text = json.dumps(_clean(out), indent=1, allow_nan=False)
     if getattr(args, "json", None):
