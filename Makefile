@@ -33,11 +33,12 @@ run: build
 # diagnosis sweeps over many campaigns and layouts, run by `make test-full`.  Both run two pytest
 # workers (one test file each at a time), each simulating in one thread (MR_STRUT_WORKERS=1), so
 # the rig's timing tests in one worker keep a core while the other fits.  The hw node's 10 kHz
-# acquisition-rate checks run alone afterwards: beside a fit they see the machine, not the node.
-REALTIME_TESTS := tests/test_hw_lifecycle.py
+# acquisition-rate checks and the replay-through-observer test run alone afterwards: beside a fit
+# they measure the machine, not the nodes.
+REALTIME_TESTS := tests/test_hw_lifecycle.py tests/test_replay.py
 test: build chromium
 	MR_STRUT_WORKERS=1 $(PY) -m pytest -q -rR -p no:cacheprovider --durations=10 -n 2 --dist loadfile -m "not full" \
-		--ignore=$(REALTIME_TESTS) tests
+		$(addprefix --ignore=,$(REALTIME_TESTS)) tests
 	$(PY) -m pytest -q -rR -p no:cacheprovider -m "not full" $(REALTIME_TESTS)
 
 # headless Chromium (Debian's package) for the report's browser test, installed when missing
@@ -46,7 +47,7 @@ chromium:
 
 test-full: build
 	MR_STRUT_WORKERS=1 $(PY) -m pytest -q -rR -p no:cacheprovider --durations=20 -n 2 --dist loadfile \
-		--ignore=$(REALTIME_TESTS) tests
+		$(addprefix --ignore=,$(REALTIME_TESTS)) tests
 	$(PY) -m pytest -q -rR -p no:cacheprovider $(REALTIME_TESTS)
 
 lint: build
