@@ -92,6 +92,7 @@ def test_score_test_size_with_autocorrelated_residuals():
 
 
 # -- hidden effects -------------------------------------------------------------------------------------------
+@pytest.mark.full  # a whole diagnosis of the demo-sized campaign; make test keeps the small null below
 def test_null_campaign_via_cli_gives_empty_missing(tmp_path):
     """Nothing hidden, written as another lab's DAQ would: the documented columns only (no
     velocity), neutral file names, 5 um of LVDT noise on the displacement.  The verdict is 'none'
