@@ -115,6 +115,17 @@ def test_the_baseline_fits_an_unseen_layout_to_the_noise(tmp_path_factory, tmp_p
     for name in IDENTIFIABLE:
         got = res["parameters"][name]
         assert got == pytest.approx(truth[name], rel=0.03), (name, got, truth[name])
+    # the 5 um of LVDT noise biases mu and tau_y by many HAC standard errors (errors in variables);
+    # the input-noise correction (SIMEX) removes most of it and its interval holds the truth
+    noise = res["input_noise"]
+    assert noise["displacement_noise_m"] == pytest.approx(5e-6, rel=0.1)
+    for name in ("mu_pa_s", "tau_y_1a_pa"):
+        fit_err = abs(res["parameters"][name] - truth[name])
+        assert fit_err > 4 * res["stderr"][name], (name, fit_err, res["stderr"][name])
+        assert abs(noise["corrected"][name] - truth[name]) < 0.5 * fit_err, (name, noise["corrected"][name])
+    for name in ("tau_y_1a_pa", "i_sat_a", "beta_pa", "va0_m3", "m_poly", "tau_m_s"):
+        lo, hi = res["intervals"][name]
+        assert lo <= truth[name] <= hi, (name, lo, truth[name], hi)
     # each channel within 1.5 noise deviations over the campaign (the residual power pooled over
     # the tests' durations), no test far off, and the stationary holds at the noise
     for ch in ("p_fluid", "p_gas"):

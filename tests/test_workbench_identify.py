@@ -192,3 +192,18 @@ def test_quadratic_dp_growth_is_separated_from_mu_and_reported(k_minor):
     assert any("faster than linearly" in n for n in res.notes)
     assert set(res.stages["held"]) == {"mu_pa_s", "tau_y_1a_pa", "i_sat_a"}
     assert math.isfinite(qs["stderr"]["mu_pa_s"]) and qs["stderr"]["mu_pa_s"] > 0
+
+
+def test_the_linearisation_reproduces_the_fit_and_clean_inputs_need_no_correction(campaign, result):
+    """input_noise refits by one Gauss-Newton step from the optimum: on the fitted campaign itself
+    that step stays within a standard error (the fit stops after its evaluation budget, short of the
+    exact optimum: input_noise measures its shifts from that same step on the unperturbed campaign);
+    with inputs clean to round-off (this campaign's) there is nothing to correct."""
+    from mr_strut_model.workbench.input_noise import simex
+
+    lin = result.linearisation
+    assert lin is not None and lin.free == result.free
+    again = lin.shifted([campaign])[0]
+    for j, n in enumerate(lin.free):
+        assert abs(again[j] - result.params[n]) < result.stderr[n], n
+    assert simex(campaign, result) is None

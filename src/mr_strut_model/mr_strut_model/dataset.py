@@ -36,6 +36,9 @@ class TestRun:
     current_cmd_a: np.ndarray | None = None
     kind: str | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    # the displacement as measured [m] where ``displacement_m`` is a denoised estimate of it
+    # (loading.denoise_input); None where ``displacement_m`` is the measurement itself
+    displacement_raw_m: np.ndarray | None = None
 
     __test__ = False  # not a pytest class
 
@@ -64,7 +67,8 @@ class TestRun:
         return TestRun(name or f"{self.name}[{start}:{stop}]", self.time_s[start:stop].copy(),
                        self.displacement_m[start:stop].copy(), self.velocity_m_s[start:stop].copy(),
                        self.current_a[start:stop].copy(), cut(self.p_fluid_pa), cut(self.p_gas_pa),
-                       cut(self.force_n), cut(self.current_cmd_a), kind or self.kind, dict(self.meta))
+                       cut(self.force_n), cut(self.current_cmd_a), kind or self.kind, dict(self.meta),
+                       cut(self.displacement_raw_m))
 
 
 def estimate_velocity(time_s: np.ndarray, displacement_m: np.ndarray, window_s: float = 2e-3) -> np.ndarray:

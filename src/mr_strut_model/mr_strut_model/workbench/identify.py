@@ -82,6 +82,43 @@ class IdentResult:
     nfev: int = 0
     elapsed_s: float = 0.0
     timing: dict[str, float] = field(default_factory=dict)
+    # the refinement's linearisation at its optimum (None without a refinement): input_noise
+    # uses it to refit on campaigns whose inputs carry more noise, one Gauss-Newton step each
+    linearisation: "Linearisation | None" = None
+
+
+@dataclass
+class Linearisation:
+    """A refinement's cost linearised at its optimum z (the fit's internal coordinates).
+
+    ``shifted(campaigns)``: for each campaign (the fitted runs with their *inputs* changed, the
+    measured outputs the same), the parameter values one Gauss-Newton step from the optimum
+    reaches on it, ``z - (J'J)^+ J' r``, with the optimum's Jacobian J: the refit, to first order
+    in the change, at the cost of one campaign simulation instead of a fit."""
+
+    free: list[str]
+    z: np.ndarray
+    jac: np.ndarray
+    bread: np.ndarray  # (J'J)^+
+    pset: Any          # z -> ParameterSet (bounds applied)
+    to_p: Any          # z -> parameter values, in the order of ``free``
+    residuals: Any     # list of (3, n) outputs, one per run -> the weighted residual vector
+    idx: list[np.ndarray]
+    step_s: float
+    effects: tuple[str, ...]
+
+    def shifted(self, campaigns: Sequence[Sequence[TestRun]], workers: int | None = None) -> np.ndarray:
+        """(len(campaigns), len(free)) parameter values [their SI units]."""
+        ps = self.pset(self.z)
+        flat = [r for c in campaigns for r in c]
+        n = len(flat) // max(len(campaigns), 1)
+        with CampaignEvaluator(flat, self.idx * len(campaigns), self.effects, self.step_s, workers) as ev:
+            outs = ev.evaluate([(i, ps) for i in range(len(flat))])
+        rows = []
+        for k in range(len(campaigns)):
+            r = self.residuals(outs[k * n:(k + 1) * n])
+            rows.append(self.to_p(self.z - self.bread @ (self.jac.T @ r)))
+        return np.array(rows)
 
 
 # -- simulation ---------------------------------------------------------------------------------
@@ -892,6 +929,11 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
         notes.append(f"refine: {', '.join(active)} at a bound; its interval is not reliable")
     ps_hat = pset(sol.x)
     ps_hat.name = f"{params.name}+refined"
+    lin = None
+    if k and "bread" in locals():
+        lin = Linearisation(free, sol.x.copy(), jz, bread, pset, tr.to_p,
+                            lambda outs: np.concatenate([b.ravel() for b in resid_blocks(outs)]),
+                            list(idx), step, tuple(params.effects))
     corr = None
     if np.all(np.isfinite(se_z)) and np.all(se_z > 0):
         corr = (cov_z / np.outer(se_z, se_z)).tolist()
@@ -901,7 +943,7 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
              "max_step_s": step, "rate_hz": rate_hz, "correlation": corr, "sigma": sigma,
              "test_weights": {r.name: float(tw.get(r.name, 1.0)) for r in runs}}
     return IdentResult(ps_hat, stderr, {"refine": stage}, notes, float(sol.cost), free, intervals, n_f[0],
-                       time.perf_counter() - t_start, timing)
+                       time.perf_counter() - t_start, timing, lin)
 
 
 # -- the whole identification ---------------------------------------------------------------------

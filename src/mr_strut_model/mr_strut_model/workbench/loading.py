@@ -359,6 +359,7 @@ def denoise_input(run: TestRun) -> None:
     if not run.meta.get("velocity_estimated"):
         return
     d = denoise(run.time_s, run.displacement_m)
+    run.displacement_raw_m = run.displacement_m  # kept: input_noise re-runs the denoising on it
     run.displacement_m, run.velocity_m_s = d.displacement_m, d.velocity_m_s
     run.meta["displacement_noise_m"] = d.noise_std_m
     run.meta["displacement_window_s"] = d.mean_window_s

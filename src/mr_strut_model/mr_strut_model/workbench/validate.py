@@ -36,7 +36,10 @@ JSON (``--json FILE``, written atomically; nothing is written on error).  All va
 * ``parameters``: {name: value} of the final model (model and effect parameters; rig geometry
   is in ``rig`` and is never fitted); ``stderr``: {name: standard error} of the fitted ones
   (sandwich with Newey-West, i.e. robust to autocorrelated residuals); ``intervals``:
-  {name: [low, high]} 95 %; ``free``: the fitted names.
+  {name: [low, high]} 95 % (for the baseline fit, of the value without input noise);
+  ``free``: the fitted names.
+* ``input_noise``: the baseline fit's input-noise correction (``input_noise.simex``; None when
+  the inputs are clean): ``bias``, ``corrected``, ``stderr``, ``intervals`` per parameter.
 * ``stages``: the staged estimates: ``quasi_steady`` (``points`` of Fig 8: run, current_a,
   velocity_m_s, q_m3_s, dp_pa, dp_fit_pa (Bingham part), dp_fit_total_pa; ``tau_y_by_current``;
   ``mu_pa_s``; ``stderr``; with three or more speeds ``quadratic_pa_s2_m6``, ``k_minor_equivalent``
@@ -83,6 +86,7 @@ from .identify import (
     effect_fit_parameters,
     identify,
 )
+from .input_noise import simex
 from .loading import check_inputs, load_campaign
 from .pooled_fit import PooledFit, pooled_fit
 from .scoring import campaign_errors
@@ -181,6 +185,9 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
         params = start
     timing["identify_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
+    in_noise = simex(runs, res) if res is not None else None
+    timing["input_noise_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
     camp = S.Campaign.build(runs)
     preds, ev = evaluate(params, runs, camp)
     timing["simulate_s"] = time.perf_counter() - t0
@@ -233,6 +240,9 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
     bd = metrics.breakdown(runs, preds)
     timing["analysis_s"] = time.perf_counter() - t0
     stages = {k: v for k, v in (res.stages.items() if res else []) if k != "kinds"}
+    intervals = {k: list(v) for k, v in final_res.intervals.items()} if final_res else {}
+    if in_noise is not None and final_res is res:  # the baseline's: for the parameter without input noise
+        intervals.update(in_noise["intervals"])
     out = {
         "command": "validate", "paths": [str(p) for p in paths],
         "model": {"start": params_spec, "effects": list(params.effects), "fitted": bool(fit),
@@ -243,7 +253,8 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
         "rig": {k: v for k, v in params.values.items() if k in RIG_NAMES},
         "free": list(final_res.free) if final_res else [],
         "stderr": dict(final_res.stderr) if final_res else {},
-        "intervals": {k: list(v) for k, v in final_res.intervals.items()} if final_res else {},
+        "intervals": intervals,
+        "input_noise": in_noise,
         "stages": stages, "breakdown": bd,
         "worst": [list(c) for c in metrics.worst_classes(bd)],
         "residuals": residuals, "ladder": ladder, "notes": notes, "timing": timing,
@@ -281,7 +292,11 @@ def format_report(out: Mapping[str, Any]) -> str:
     for n, v in out["parameters"].items():
         se = out["stderr"].get(n)
         iv = out["intervals"].get(n)
-        extra = f"  +- {se:.3g}  95 % [{iv[0]:.4g}, {iv[1]:.4g}]" if se is not None and iv else "  (not fitted)"
+        # the baseline's correction, shown when the baseline is the model printed
+        corr = (out.get("input_noise") or {}).get("corrected", {}).get(n) if len(out["ladder"]) == 1 else None
+        extra = f"  +- {se:.3g}  95 % [{iv[0]:.5g}, {iv[1]:.5g}]" if se is not None and iv else "  (not fitted)"
+        if corr is not None and iv:
+            extra = f"  +- {se:.3g}  without input noise {corr:.5g}, 95 % [{iv[0]:.5g}, {iv[1]:.5g}]"
         lines.append(f"  {n:<18} {v:<12.5g}{extra}")
     lines += ["", "where it fails (RMS error / channel std, pooled over tests):"]
     def r3(v: Any) -> str:  # a relative RMS, or '-' where the channel had no spread (JSON null)

@@ -1,0 +1,129 @@
+"""What the noise on the model's *inputs* does to the fitted parameters: SIMEX.
+
+The model is driven by the measured displacement and current.  Their noise is not only more
+residual: through the model's nonlinearity (the valve's yield, the stiff fluid) it biases the
+output-error estimates, and the HAC standard errors, which see the output residual only, do not
+cover that bias (errors in variables).  On a twin campaign with 5 um of LVDT noise, denoised
+(loading.denoise_input), mu and tau_y came out 4-11 standard errors from the truth, 0.1-0.3 %.
+
+Simulation-extrapolation (SIMEX; Cook & Stefanski, "Simulation-extrapolation estimation in
+parametric measurement error models", JASA 89 (1994) 1314-1328) measures the bias on the data
+themselves: add more input noise, lambda times the variance already there, put the inputs
+through the same denoising, refit, and watch the estimates move with lambda; extrapolated back
+to lambda = -1 (no input noise) that is the corrected estimate.  The refits are one Gauss-Newton
+step each from the optimum with its Jacobian (identify.Linearisation): the shifts are a few
+standard errors, well inside the linear range, and each costs one campaign simulation.
+
+The noise levels are estimated from the data: the displacement's from its third difference
+(displacement.noise_std_m), the current's from its second (signals.noise_sigma).  A channel
+clean to round-off adds nothing.  The corrected value's standard error combines the fit's HAC
+error with the extrapolation's own (the scatter of the replicates about the quadratic in lambda).
+Two antithetic pairs at each of four lambdas: 17 campaign simulations, 16 campaigns re-denoised.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import numpy as np
+
+from ..dataset import TestRun
+from ..displacement import CLEAN_STD_M, denoise, noise_std_m
+from .identify import IdentResult, _workers
+from .signals import noise_sigma
+
+LAMBDAS = (0.5, 1.0, 1.5, 2.0)  # added input-noise variance, in units of the variance measured
+REPLICATES = 2                   # antithetic pairs of noise draws per lambda
+ORDER = 2                        # of the extrapolant in lambda (Cook & Stefanski's quadratic)
+CLEAN_CURRENT_A = 1e-6           # a current this clean carries no input noise worth the name [A]
+
+
+def _noise_levels(r: TestRun) -> tuple[float, float]:
+    """(displacement noise [m], current noise [A]) of one run's measured inputs."""
+    raw = r.displacement_raw_m if r.displacement_raw_m is not None else r.displacement_m
+    sx = float(r.meta.get("displacement_noise_m", noise_std_m(raw)))
+    si = noise_sigma(r.current_a)
+    return (sx if sx >= CLEAN_STD_M else 0.0), (si if si >= CLEAN_CURRENT_A else 0.0)
+
+
+def _perturbed(r: TestRun, scale: float, sx: float, si: float, ex: np.ndarray, ei: np.ndarray) -> TestRun:
+    """The run with ``scale`` x (sx ex, si ei) added to its measured displacement and current,
+    through the same input stage (re-denoised where the displacement was denoised)."""
+    cur = r.current_a + scale * si * ei if si > 0 else r.current_a
+    if r.displacement_raw_m is not None:  # denoised: perturb the measurement, denoise again
+        x_raw = r.displacement_raw_m + scale * sx * ex if sx > 0 else r.displacement_raw_m
+        d = denoise(r.time_s, x_raw)
+        return dataclasses.replace(r, displacement_m=d.displacement_m, velocity_m_s=d.velocity_m_s,
+                                   current_a=cur, displacement_raw_m=x_raw)
+    x = r.displacement_m + scale * sx * ex if sx > 0 else r.displacement_m
+    return dataclasses.replace(r, displacement_m=x, current_a=cur)
+
+
+def simex(runs: Sequence[TestRun], res: IdentResult, seed: int = 0, workers: int | None = None
+          ) -> dict[str, Any] | None:
+    """The input-noise correction of a refinement's estimates, or None when there is nothing to
+    correct (no refinement, or inputs clean to round-off).
+
+    ``runs``: the campaign the refinement fitted, in its order.  Returns a JSON-ready dict:
+    ``displacement_noise_m`` and ``current_noise_a`` (median over the runs), ``lambdas``,
+    ``bias`` ({name: fitted - corrected}), ``corrected`` ({name: value}), ``stderr`` (of the
+    corrected value: HAC and extrapolation combined), ``intervals`` ({name: [low, high]} 95 %)
+    and ``method``."""
+    lin = res.linearisation
+    if lin is None or not lin.free:
+        return None
+    runs = [r for r in runs if r.p_fluid_pa is not None]  # the refinement's own selection
+    levels = [_noise_levels(r) for r in runs]
+    if not any(sx > 0 or si > 0 for sx, si in levels):
+        return None
+    rng = np.random.default_rng(seed)
+    # antithetic draws: each noise draw e is added as +sqrt(lam) e and -sqrt(lam) e, so the
+    # estimates' part odd in the draw (most of the replicates' scatter) cancels in each pair and
+    # what is left is the bias, even in the noise (it grows with its variance, lam)
+    draws = [[(rng.standard_normal(r.n), rng.standard_normal(r.n)) for r in runs] for _ in range(REPLICATES)]
+    jobs = [(0.0, 0, 1.0)] + [(lam, b, sign) for lam in LAMBDAS for b in range(REPLICATES) for sign in (1.0, -1.0)]
+
+    def campaign(job: tuple[float, int, float]) -> list[TestRun]:
+        lam, b, sign = job
+        return [_perturbed(r, sign * math.sqrt(lam), sx, si, ex, ei)
+                for r, (sx, si), (ex, ei) in zip(runs, levels, draws[b])]
+
+    with ThreadPoolExecutor(max_workers=_workers() if workers is None else workers) as pool:
+        camps = list(pool.map(campaign, jobs))  # the denoising is most of the cost; numpy drops the GIL
+    vals = lin.shifted(camps, workers)  # (K, p)
+    # each antithetic pair averaged: one point per (lambda, draw), and the unperturbed fit
+    pts = [vals[0]] + [0.5 * (vals[1 + 2 * k] + vals[2 + 2 * k]) for k in range((len(jobs) - 1) // 2)]
+    lam = np.array([0.0] + [lam for lam in LAMBDAS for _ in range(REPLICATES)])
+    vals = np.array(pts)
+    x = np.column_stack([lam ** k for k in range(ORDER + 1)])
+    xtx_inv = np.linalg.inv(x.T @ x)
+    g = np.array([(-1.0) ** k for k in range(ORDER + 1)])  # the polynomial at lambda = -1
+    beta = xtx_inv @ x.T @ vals  # (ORDER + 1, p): the estimates' polynomial in lambda
+    # the fit moved by the extrapolant's change from lambda = 0 to -1: what the input stage does
+    # to the unperturbed data (re-denoised test by test) cancels
+    dg = g - np.eye(ORDER + 1)[0]
+    fitted = np.array([res.params[n] for n in lin.free])
+    corr = fitted + dg @ beta
+    dof = max(len(lam) - ORDER - 1, 1)
+    s2 = np.sum((vals - x @ beta) ** 2, axis=0) / dof
+    se_extra = np.sqrt(float(dg @ xtx_inv @ dg) * s2)
+    out: dict[str, Any] = {
+        "displacement_noise_m": float(np.median([sx for sx, _ in levels])),
+        "current_noise_a": float(np.median([si for _, si in levels])),
+        "lambdas": list(LAMBDAS), "replicates": REPLICATES,
+        "bias": {}, "corrected": {}, "stderr": {}, "intervals": {},
+        "method": "SIMEX (Cook & Stefanski 1994): input noise added at lambda x its measured variance, "
+                  "re-denoised, refitted by one Gauss-Newton step; quadratic extrapolation to lambda = -1",
+    }
+    for j, n in enumerate(lin.free):
+        se_fit = float(res.stderr.get(n, math.nan))
+        se = math.sqrt(se_fit ** 2 + float(se_extra[j]) ** 2) if math.isfinite(se_fit) else math.nan
+        out["bias"][n] = float(fitted[j] - corr[j])
+        out["corrected"][n] = float(corr[j])
+        out["stderr"][n] = se
+        out["intervals"][n] = [float(corr[j] - 1.96 * se), float(corr[j] + 1.96 * se)]
+    return out
