@@ -28,6 +28,7 @@ constant acceleration); a run whose displacement is clean to round-off is return
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy.signal import savgol_coeffs, savgol_filter
@@ -110,13 +111,22 @@ def denoise(time_s: np.ndarray, displacement_m: np.ndarray, velocity_m_s: np.nda
     return Denoised(xs, v, sigma, float(np.mean(win_s[k])))
 
 
+@lru_cache(maxsize=64)
+def _fit_norms(w: int) -> tuple[float, np.ndarray]:
+    """||h|| of the length-w local fit at its centre, and at its first w // 2 off-centre positions
+    (the same for every run: computed once per window length)."""
+    edge = np.array([np.linalg.norm(savgol_coeffs(w, POLYORDER, pos=j)) for j in range(w // 2)])
+    edge.setflags(write=False)
+    return float(np.linalg.norm(savgol_coeffs(w, POLYORDER))), edge
+
+
 def _fit_std(sigma: float, w: int, n: int) -> np.ndarray:
     """Standard deviation of the local fit of length w at every sample: at the run's first and
     last w // 2 samples the fit is evaluated off its centre (savgol 'interp'), which is noisier."""
     h = w // 2
-    sd = np.full(n, sigma * float(np.linalg.norm(savgol_coeffs(w, POLYORDER))))
-    edge = np.array([np.linalg.norm(savgol_coeffs(w, POLYORDER, pos=j)) for j in range(h)]) * sigma
-    sd[:h] = edge
-    sd[n - h:] = edge[::-1]
+    centre, edge = _fit_norms(w)
+    sd = np.full(n, sigma * centre)
+    sd[:h] = sigma * edge
+    sd[n - h:] = sigma * edge[::-1]
     return sd
 
