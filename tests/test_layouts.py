@@ -116,14 +116,14 @@ def test_the_baseline_fits_an_unseen_layout_to_the_noise(tmp_path_factory, tmp_p
         got = res["parameters"][name]
         assert got == pytest.approx(truth[name], rel=0.03), (name, got, truth[name])
     # the 5 um of LVDT noise biases mu and tau_y by many HAC standard errors (errors in variables);
-    # the input-noise correction (SIMEX) removes most of it and its interval holds the truth
+    # the input-noise correction (SIMEX) removes most of it, and the intervals hold the truth
     noise = res["input_noise"]
     assert noise["displacement_noise_m"] == pytest.approx(5e-6, rel=0.1)
     for name in ("mu_pa_s", "tau_y_1a_pa"):
         fit_err = abs(res["parameters"][name] - truth[name])
         assert fit_err > 4 * res["stderr"][name], (name, fit_err, res["stderr"][name])
         assert abs(noise["corrected"][name] - truth[name]) < 0.5 * fit_err, (name, noise["corrected"][name])
-    for name in ("tau_y_1a_pa", "i_sat_a", "beta_pa", "va0_m3", "m_poly", "tau_m_s"):
+    for name in IDENTIFIABLE:
         lo, hi = res["intervals"][name]
         assert lo <= truth[name] <= hi, (name, lo, truth[name], hi)
     # each channel within 1.5 noise deviations over the campaign (the residual power pooled over

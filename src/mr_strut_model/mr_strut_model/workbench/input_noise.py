@@ -12,13 +12,14 @@ themselves: add more input noise, lambda times the variance already there, put t
 through the same denoising, refit, and watch the estimates move with lambda; extrapolated back
 to lambda = -1 (no input noise) that is the corrected estimate.  The refits are one Gauss-Newton
 step each from the optimum with its Jacobian (identify.Linearisation): the shifts are a few
-standard errors, well inside the linear range, and each costs one campaign simulation.
+standard errors, well inside the linear range, and each costs one campaign simulation.  The
+extrapolant is a power of the total noise variance, a + c (1 + lambda)^q (:func:`extrapolate`).
 
 The noise levels are estimated from the data: the displacement's from its third difference
 (displacement.noise_std_m), the current's from its second (signals.noise_sigma).  A channel
 clean to round-off adds nothing.  The corrected value's standard error combines the fit's HAC
-error with the extrapolation's own (the scatter of the replicates about the quadratic in lambda).
-Two antithetic pairs at each of four lambdas: 17 campaign simulations, 16 campaigns re-denoised.
+error with the extrapolation's own.  Two antithetic pairs at each of four lambdas: 17 campaign
+simulations, 16 campaigns re-denoised.
 """
 
 from __future__ import annotations
@@ -36,9 +37,10 @@ from ..displacement import CLEAN_STD_M, denoise, noise_std_m
 from .identify import IdentResult, _workers
 from .signals import noise_sigma
 
-LAMBDAS = (0.5, 1.0, 1.5, 2.0)  # added input-noise variance, in units of the variance measured
+LAMBDAS = (0.5, 1.0, 2.0, 3.0)  # added input-noise variance, in units of the variance measured
 REPLICATES = 2                   # antithetic pairs of noise draws per lambda
-ORDER = 2                        # of the extrapolant in lambda (Cook & Stefanski's quadratic)
+Q_GRID = np.linspace(0.2, 2.5, 47)  # exponents of the extrapolant (1 + lambda)^q tried
+F_95 = 4.0                          # ~ F(1, dof) at 95 %: the q kept by the profile
 CLEAN_CURRENT_A = 1e-6           # a current this clean carries no input noise worth the name [A]
 
 
@@ -63,6 +65,36 @@ def _perturbed(r: TestRun, scale: float, sx: float, si: float, ex: np.ndarray, e
     return dataclasses.replace(r, displacement_m=x, current_a=cur)
 
 
+def extrapolate(lam: np.ndarray, theta: np.ndarray) -> tuple[float, float, float]:
+    """(bias, its standard error, exponent q) of estimates theta(lam) [their unit] fitted by
+    theta = a + c (1 + lam)^q: the bias at the data (lam = 0) over no input noise (lam = -1) is c.
+
+    The denoised input's error grows as a power of the raw noise's variance (the adaptive
+    smoother lengthens its windows as the noise grows), so the estimates' bias does too: on a
+    twin campaign mu's refits over lam = 0.25-4 follow (1 + lam)^0.74 to within their scatter,
+    where a quadratic in lam, extrapolated to lam = -1, finds two thirds of the bias.  q is
+    profiled over Q_GRID; the error of c covers every q whose residual sum of squares the F test
+    (95 %) keeps, and the scatter at the best q."""
+    best: tuple[float, float, float, float] | None = None
+    profile: list[tuple[float, float, float]] = []
+    dof = max(lam.size - 3, 1)
+    for q in Q_GRID:
+        x = np.column_stack([np.ones_like(lam), (1.0 + lam) ** q])
+        xtx_inv = np.linalg.inv(x.T @ x)
+        coef = xtx_inv @ x.T @ theta
+        rss = float(np.sum((theta - x @ coef) ** 2))
+        se_c = math.sqrt(rss / dof * float(xtx_inv[1, 1]))
+        profile.append((rss, float(coef[1]), se_c))
+        if best is None or rss < best[0]:
+            best = (rss, float(coef[1]), se_c, float(q))
+    assert best is not None
+    rss_min, c_best, se_best, q_best = best
+    keep = rss_min * (1.0 + F_95 / dof) + 1e-300
+    cs = [c for rss, c, _ in profile if rss <= keep]
+    half_range = 0.5 * (max(cs) - min(cs))
+    return c_best, math.sqrt(se_best ** 2 + (half_range / 1.96) ** 2), q_best
+
+
 def simex(runs: Sequence[TestRun], res: IdentResult, seed: int = 0, workers: int | None = None
           ) -> dict[str, Any] | None:
     """The input-noise correction of a refinement's estimates, or None when there is nothing to
@@ -70,7 +102,7 @@ def simex(runs: Sequence[TestRun], res: IdentResult, seed: int = 0, workers: int
 
     ``runs``: the campaign the refinement fitted, in its order.  Returns a JSON-ready dict:
     ``displacement_noise_m`` and ``current_noise_a`` (median over the runs), ``lambdas``,
-    ``bias`` ({name: fitted - corrected}), ``corrected`` ({name: value}), ``stderr`` (of the
+    ``bias`` ({name: fitted - corrected}), ``exponent`` ({name: q}), ``corrected`` ({name: value}), ``stderr`` (of the
     corrected value: HAC and extrapolation combined), ``intervals`` ({name: [low, high]} 95 %)
     and ``method``."""
     lin = res.linearisation
@@ -98,32 +130,23 @@ def simex(runs: Sequence[TestRun], res: IdentResult, seed: int = 0, workers: int
     # each antithetic pair averaged: one point per (lambda, draw), and the unperturbed fit
     pts = [vals[0]] + [0.5 * (vals[1 + 2 * k] + vals[2 + 2 * k]) for k in range((len(jobs) - 1) // 2)]
     lam = np.array([0.0] + [lam for lam in LAMBDAS for _ in range(REPLICATES)])
-    vals = np.array(pts)
-    x = np.column_stack([lam ** k for k in range(ORDER + 1)])
-    xtx_inv = np.linalg.inv(x.T @ x)
-    g = np.array([(-1.0) ** k for k in range(ORDER + 1)])  # the polynomial at lambda = -1
-    beta = xtx_inv @ x.T @ vals  # (ORDER + 1, p): the estimates' polynomial in lambda
-    # the fit moved by the extrapolant's change from lambda = 0 to -1: what the input stage does
-    # to the unperturbed data (re-denoised test by test) cancels
-    dg = g - np.eye(ORDER + 1)[0]
-    fitted = np.array([res.params[n] for n in lin.free])
-    corr = fitted + dg @ beta
-    dof = max(len(lam) - ORDER - 1, 1)
-    s2 = np.sum((vals - x @ beta) ** 2, axis=0) / dof
-    se_extra = np.sqrt(float(dg @ xtx_inv @ dg) * s2)
+    fits = [extrapolate(lam, np.array(pts)[:, j]) for j in range(len(lin.free))]
     out: dict[str, Any] = {
         "displacement_noise_m": float(np.median([sx for sx, _ in levels])),
         "current_noise_a": float(np.median([si for _, si in levels])),
         "lambdas": list(LAMBDAS), "replicates": REPLICATES,
-        "bias": {}, "corrected": {}, "stderr": {}, "intervals": {},
+        "bias": {}, "exponent": {}, "corrected": {}, "stderr": {}, "intervals": {},
         "method": "SIMEX (Cook & Stefanski 1994): input noise added at lambda x its measured variance, "
-                  "re-denoised, refitted by one Gauss-Newton step; quadratic extrapolation to lambda = -1",
+                  "re-denoised, refitted by one Gauss-Newton step; a + c (1 + lambda)^q extrapolated to lambda = -1",
     }
     for j, n in enumerate(lin.free):
         se_fit = float(res.stderr.get(n, math.nan))
-        se = math.sqrt(se_fit ** 2 + float(se_extra[j]) ** 2) if math.isfinite(se_fit) else math.nan
-        out["bias"][n] = float(fitted[j] - corr[j])
-        out["corrected"][n] = float(corr[j])
+        bias, se_bias, q = fits[j]
+        corr = float(res.params[n]) - bias
+        se = math.sqrt(se_fit ** 2 + se_bias ** 2) if math.isfinite(se_fit) else math.nan
+        out["bias"][n] = bias
+        out["exponent"][n] = q
+        out["corrected"][n] = corr
         out["stderr"][n] = se
-        out["intervals"][n] = [float(corr[j] - 1.96 * se), float(corr[j] + 1.96 * se)]
+        out["intervals"][n] = [corr - 1.96 * se, corr + 1.96 * se]
     return out
