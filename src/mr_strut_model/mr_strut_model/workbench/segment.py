@@ -155,7 +155,9 @@ def _is_small_move(run: TestRun, ev: Event, vs: np.ndarray) -> bool:
     dx = abs(run.displacement_m[min(ev.stop, run.n - 1)] - run.displacement_m[ev.start])
     sp = float(np.max(np.abs(vs[ev.start:ev.stop])))
     lobes = _lobes(vs[ev.start:ev.stop], _dt(run), move_threshold_m_s(run))
-    return dx < 15e-3 and sp < 0.1 and len(lobes) == 1
+    # a move too slow for any stretch of it to pass as a lobe (a 1 mm step at 5 mm/s, its speed
+    # barely over the noise threshold) is still one small slow move
+    return dx < 15e-3 and sp < 0.1 and len(lobes) <= 1
 
 
 def _lobe_intervals(vs: np.ndarray, dt: float, floor_m_s: float = MOVE_SPEED_M_S) -> list[tuple[int, int, int]]:
