@@ -13,12 +13,14 @@ and for the staged (paper-style) estimates before the refinement: 3 %, 3 %, 5 %,
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from mr_strut_model.excitation import paper_campaign
 from mr_strut_model.params import load_parameter_set
+from mr_strut_model.workbench import identify as identify_stages
 from mr_strut_model.workbench import metrics
 from mr_strut_model.workbench.identify import identify, plateau_window, simulate_runs
 
@@ -192,3 +194,38 @@ def test_quadratic_dp_growth_is_separated_from_mu_and_reported(k_minor):
     assert any("faster than linearly" in n for n in res.notes)
     assert set(res.stages["held"]) == {"mu_pa_s", "tau_y_1a_pa", "i_sat_a"}
     assert math.isfinite(qs["stderr"]["mu_pa_s"]) and qs["stderr"]["mu_pa_s"] > 0
+
+
+@pytest.fixture
+def lagged_transducer():
+    """The example plug-in transducer_lag (a first-order lag on the p_fluid reading), forgotten after."""
+    from mr_strut_model.effects import all_effects
+    from mr_strut_model.plugins import load_from, unload
+
+    before = set(all_effects())
+    load_from([Path(__file__).resolve().parents[1] / "examples" / "effects" / "transducer_lag.py"])
+    yield "transducer_lag"
+    unload([n for n in all_effects() if n not in before])
+
+
+@pytest.mark.parametrize("lag_s", [0.0, 1e-3])
+def test_beta_from_the_step_tests_is_read_through_a_transducer_lag(truth, lagged_transducer, lag_s):
+    """Rig-like step tests (5 um LVDT noise, a velocity channel, 2 kPa on the pressures) whose fluid
+    pressure is read through a first-order lag: the rise's slope still gives beta, and the lag is
+    found and noted; without a lag none is noted."""
+    runs = [r for r in paper_campaign() if r.kind == "step_velocity"]
+    sensed = truth.with_effects([lagged_transducer]).copy(tau_pt_s=lag_s)
+    preds = simulate_runs(sensed, runs)
+    rng = np.random.default_rng(5)
+    for r in runs:
+        r.displacement_m = r.displacement_m + rng.normal(0.0, 5e-6, r.n)
+        r.p_fluid_pa = preds[r.name].p_fluid_pa + rng.normal(0.0, 2e3, r.n)
+        r.p_gas_pa = preds[r.name].p_gas_pa + rng.normal(0.0, 1e3, r.n)
+    notes: list[str] = []
+    st = identify_stages.stage_step_velocity(runs, truth, notes)
+    assert rel(st["beta_pa"], truth["beta_pa"]) < 0.03, st
+    lagging = [n for n in notes if "trails the sealed chamber" in n]
+    if lag_s > 0:
+        assert st["lag_s"] == pytest.approx(lag_s, rel=0.10) and lagging, (st, notes)
+    else:
+        assert st["lag_s"] < 1e-4 and not lagging, (st, notes)

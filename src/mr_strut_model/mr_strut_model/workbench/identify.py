@@ -9,7 +9,10 @@ Stages (docs/model.md section 3), each cheap and each from the tests the paper u
    scaled through 1 A gives ``tau_y_1a_pa`` and ``i_sat_a``.
 2. ``step_velocity`` (Fig 10): while the plug holds (no valve flow) chamber 2 is sealed, so
    mass conservation with rho = rho0 exp((P - Patm) / beta) gives P2 - P2(0) = beta ln(v2(0) / v2):
-   the slope of the pressure rise against the volume strain is beta.
+   the slope of the pressure rise against the volume strain is beta.  The strain comes from the
+   displacement the model is driven by, and the rise is regressed on it through a first-order lag
+   (one time constant for all step tests, 0 when the reading follows the chamber), so that a
+   transducer that trails the chamber does not read as a softer fluid.
 3. ``stationary`` (Fig 11a, isothermal m = 1): at rest P1 = P2 = P and the gas and fluid fill
    the strut, va0 (Pa0 / P - 1) = V_f (1 - exp(-(P - Pa0) / beta)) - a1o x, linear in va0.
 4. ``sinusoid`` (Fig 11b): P1 va^m = Pa0 va0^m with va = va0 - a1o x + (fluid compression),
@@ -42,6 +45,8 @@ from typing import Any
 
 import numpy as np
 from scipy.optimize import least_squares, minimize_scalar
+from scipy.signal import lfilter
+from scipy.stats import f as f_dist
 
 from ..dataset import CHANNELS, TestRun
 from ..effects import get_effect
@@ -66,6 +71,7 @@ JAC_DECIMATION = 2
 ROBUST_FACTOR = 2.0
 QUAD_HOLD_SHARE = 0.05
 QUAD_SCALE = 1e12  # Pa / (m^3/s)^2 per unit of the nuisance coefficient
+RISE_LAG_P = 1e-3  # level at which the step tests' pressure rise is said to lag (a note)
 
 
 @dataclass
@@ -374,8 +380,25 @@ def stage_quasi_steady(runs: Sequence[TestRun], ps: ParameterSet, notes: list[st
 
 
 # -- stage 2: step velocity -> beta ---------------------------------------------------------------
-def _beta_from_rise(r: TestRun, ps: ParameterSet) -> dict[str, Any] | None:
-    """beta from the sealed-chamber rise P2 - P2(0) = beta ln(v2(0)/v2) while the plug holds."""
+def first_order_lag(u: np.ndarray, dt_s: float, tau_s: float) -> np.ndarray:
+    """u [any unit] sampled every dt_s [s] through d y/dt = (u - y) / tau_s, y(0) = u(0); exact for
+    u linear between samples.  tau_s <= 0 returns u."""
+    if tau_s <= 0.0:
+        return u.astype(float, copy=True)
+    a = math.exp(-dt_s / tau_s)
+    du = np.diff(u) * (tau_s / dt_s)  # slope x tau over each interval
+    # y[k+1] = a y[k] + (1 - a) (u[k] - du) + (u[k+1] - u[k])
+    drive = (1.0 - a) * (u[:-1] - du) + np.diff(u)
+    y = np.empty(len(u))
+    y[0] = u[0]
+    y[1:] = lfilter([1.0], [1.0, -a], drive, zi=[a * u[0]])[0]
+    return y
+
+
+def _locked_rise(r: TestRun, ps: ParameterSet) -> dict[str, Any] | None:
+    """The sealed-chamber rise of one run while the plug holds: the volume strain ln(v2(0)/v2)
+    [-], the measured rise p_fluid - p_fluid(0) [Pa] and the sample interval [s], from 2 ms before
+    the motion starts (the rest pins the level) until dP reaches 60 % of the yield pressure."""
     v = ps.values
     cur = float(np.median(r.current_a[: max(10, r.n // 5)]))
     tau = ps.tau_ss_pa(cur)
@@ -387,10 +410,13 @@ def _beta_from_rise(r: TestRun, ps: ParameterSet) -> dict[str, Any] | None:
     if w is None:
         return None
     dt = float(np.median(np.diff(r.time_s)))
+    # the displacement the model is driven by (fused with the velocity channel where there is one):
+    # LVDT noise in the strain would bias the slope low (errors in variables)
+    x, _ = model_inputs(r)
     # motion onset: back from the plateau to where the speed falls below 10 % of it
     below = np.nonzero(np.abs(vs[:w[0]]) < 0.1 * abs(w[2]))[0]
     i0 = int(below[-1]) if below.size else 0
-    x0 = float(np.median(r.displacement_m[max(0, i0 - int(0.01 / dt)):max(1, i0 - int(0.002 / dt))]))
+    x0 = float(np.median(x[max(0, i0 - int(0.01 / dt)):max(1, i0 - int(0.002 / dt))]))
     dp = r.p_fluid_pa - r.p_gas_pa
     dp0 = float(np.median(dp[max(0, i0 - int(0.01 / dt)):max(1, i0 - int(0.002 / dt))]))
     p20 = float(np.median(r.p_fluid_pa[max(0, i0 - int(0.01 / dt)):max(1, i0 - int(0.002 / dt))]))
@@ -402,36 +428,80 @@ def _beta_from_rise(r: TestRun, ps: ParameterSet) -> dict[str, Any] | None:
     if stop - start < 6:
         return None
     sl = slice(start, stop)
-    v2 = v["v20_m3"] - v["a2i_m2"] * r.displacement_m[sl]
+    v2 = v["v20_m3"] - v["a2i_m2"] * x[sl]
     v20 = v["v20_m3"] - v["a2i_m2"] * x0
     strain = np.log(v20 / v2)
     if np.ptp(strain) <= 0:
         return None
-    A = np.column_stack([strain, np.ones_like(strain)])
-    coef, *_ = np.linalg.lstsq(A, r.p_fluid_pa[sl] - p20, rcond=None)
-    return {"run": r.name, "beta_pa": float(coef[0]), "n": int(stop - start), "current_a": cur,
+    return {"run": r.name, "strain": strain, "rise_pa": r.p_fluid_pa[sl] - p20, "dt_s": dt, "current_a": cur,
             "window_s": [float(r.time_s[start]), float(r.time_s[stop - 1])]}
+
+
+def _rise_slope(rise: Mapping[str, Any], lag_s: float) -> tuple[float, float]:
+    """(slope [Pa], sum of squared residuals [Pa^2]) of the rise against the strain seen through a
+    first-order lag of lag_s [s], through the origin."""
+    a = first_order_lag(rise["strain"], rise["dt_s"], lag_s)
+    slope = float(a @ rise["rise_pa"] / (a @ a))
+    e = rise["rise_pa"] - slope * a
+    return slope, float(e @ e)
+
+
+def rise_lag_s(rises: Sequence[Mapping[str, Any]]) -> tuple[float, float]:
+    """(lag [s], p-value) of the pressure reading behind the sealed chamber, one lag for all rises
+    (one transducer): the lag that, with a slope per rise, leaves the least squared residual, and
+    the F test of that one extra parameter against none.  Where the reading follows the chamber
+    the lag is near 0 and the slopes are the plain regressions'."""
+    if not rises:
+        return 0.0, 1.0
+    span = min(len(r["strain"]) * r["dt_s"] for r in rises)
+
+    def ssr(lag_s: float) -> float:
+        return sum(_rise_slope(r, lag_s)[1] for r in rises)
+
+    sol = minimize_scalar(lambda z: ssr(span * z * z), bounds=(0.0, 1.0), method="bounded",
+                          options={"xatol": 1e-4})
+    lag = span * float(sol.x) ** 2
+    s0, s1 = ssr(0.0), ssr(lag)
+    if not s1 < s0:
+        return 0.0, 1.0
+    dof = sum(len(r["strain"]) for r in rises) - len(rises) - 1
+    if dof < 1 or s1 <= 0.0:
+        return lag, 0.0 if s1 <= 0.0 else 1.0
+    return lag, float(f_dist.sf((s0 - s1) / (s1 / dof), 1, dof))
+
+
+def _beta_per_run(rises: Sequence[Mapping[str, Any]], lag_s: float) -> list[dict[str, Any]]:
+    """beta = the slope of each rise P2 - P2(0) = beta ln(v2(0)/v2), read through the lag."""
+    return [{"run": r["run"], "beta_pa": _rise_slope(r, lag_s)[0], "n": len(r["strain"]),
+             "current_a": r["current_a"], "window_s": r["window_s"]} for r in rises]
 
 
 def stage_step_velocity(runs: Sequence[TestRun], ps: ParameterSet, notes: list[str]) -> dict[str, Any]:
     steps = [r for r in runs if r.kind == "step_velocity"]
-    per = [e for e in (_beta_from_rise(r, ps) for r in steps) if e is not None]
-    out: dict[str, Any] = {"per_run": per, "source": "step_velocity"}
-    if not per:
+    rises = [e for e in (_locked_rise(r, ps) for r in steps) if e is not None]
+    out: dict[str, Any] = {"per_run": [], "source": "step_velocity"}
+    if not rises:
         why = ("the campaign has no step_velocity test (Fig 10)" if not steps else
                "no step test with the plug locked (current on) and enough samples in the rise")
-        fallback = [e for e in (_beta_from_rise(r, ps) for r in runs
+        fallback = [e for e in (_locked_rise(r, ps) for r in runs
                                 if r.kind in ("quasi_steady", "current_step")) if e is not None]
         if fallback:
             notes.append(f"beta_pa: cannot be identified from step tests: {why}; estimated instead from the "
                          "locked-plug pressure rise at the start of the constant-velocity strokes")
-            per = fallback
-            out.update({"per_run": per, "source": "quasi_steady"})
+            rises = fallback
+            out["source"] = "quasi_steady"
         else:
             notes.append(f"beta_pa: cannot be identified from step tests: {why}, and no stroke starts with the "
                          "plug locked; start value kept")
             out["identified"] = []
             return out
+    lag, p_lag = rise_lag_s(rises)
+    per = _beta_per_run(rises, lag)
+    out.update({"per_run": per, "lag_s": lag, "lag_p_value": p_lag})
+    if p_lag < RISE_LAG_P:
+        notes.append(f"beta_pa: the measured fluid pressure trails the sealed chamber's rise by {lag * 1e3:.2g} ms "
+                     f"(F test p {p_lag:.2g}): beta is read through that lag, a transducer's, its line's or its "
+                     "amplifier's filter's, which only a model with a lag on the p_fluid sensor follows")
     betas = np.array([e["beta_pa"] for e in per])
     w = np.array([e["n"] for e in per], float)
     good = betas > 0

@@ -41,7 +41,7 @@ JSON (``--json FILE``, written atomically; nothing is written on error).  All va
   velocity_m_s, q_m3_s, dp_pa, dp_fit_pa (Bingham part), dp_fit_total_pa; ``tau_y_by_current``;
   ``mu_pa_s``; ``stderr``; with three or more speeds ``quadratic_pa_s2_m6``, ``k_minor_equivalent``
   and ``quadratic_share_max`` of the velocity-squared term), ``step_velocity`` (``per_run``
-  beta_pa and window_s, ``source``), ``stationary`` (``points``: x_m, p_gas_pa, p_fluid_pa;
+  beta_pa and window_s, ``source``, ``lag_s`` and ``lag_p_value`` of the rise's lag), ``stationary`` (``points``: x_m, p_gas_pa, p_fluid_pa;
   ``va0_m3``; ``isothermal``; ``n_stationary`` +- ``n_stationary_stderr``), ``sinusoid``
   (``m_poly``, ``per_run``), ``current_step`` (``tau_m_s``), ``staged`` (all base values before
   the refinement), ``held`` (parameters kept at their quasi-steady values), ``refine`` (free,
