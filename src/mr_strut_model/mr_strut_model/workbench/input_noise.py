@@ -18,8 +18,10 @@ extrapolant is a power of the total noise variance, a + c (1 + lambda)^q (:func:
 The noise levels are estimated from the data: the displacement's from its third difference
 (displacement.noise_std_m), the current's from its second (signals.noise_sigma).  A channel
 clean to round-off adds nothing.  The corrected value's standard error combines the fit's HAC
-error with the extrapolation's own.  Two antithetic pairs at each of four lambdas: 17 campaign
-simulations, 16 campaigns re-denoised.
+error with the extrapolation's own.  The fit stops after its evaluation budget, up to a few
+standard errors short of its optimum; the corrected value starts from the optimum, one
+Gauss-Newton step from the fit on the campaign as measured.  Two antithetic pairs at each of
+four lambdas: 18 campaign simulations, 16 campaigns re-denoised.
 """
 
 from __future__ import annotations
@@ -102,7 +104,9 @@ def simex(runs: Sequence[TestRun], res: IdentResult, seed: int = 0, workers: int
 
     ``runs``: the campaign the refinement fitted, in its order.  Returns a JSON-ready dict:
     ``displacement_noise_m`` and ``current_noise_a`` (median over the runs), ``lambdas``,
-    ``bias`` ({name: fitted - corrected}), ``exponent`` ({name: q}), ``corrected`` ({name: value}), ``stderr`` (of the
+    ``corrected`` ({name: value}: the fit completed by one Gauss-Newton step on the campaign as
+    measured, less the extrapolated input-noise bias ``input_noise_bias``), ``bias`` ({name:
+    fitted - corrected}), ``exponent`` ({name: q}), ``stderr`` (of the
     corrected value: HAC and extrapolation combined), ``intervals`` ({name: [low, high]} 95 %)
     and ``method``."""
     lin = res.linearisation
@@ -127,6 +131,9 @@ def simex(runs: Sequence[TestRun], res: IdentResult, seed: int = 0, workers: int
     with ThreadPoolExecutor(max_workers=_workers() if workers is None else workers) as pool:
         camps = list(pool.map(campaign, jobs))  # the denoising is most of the cost; numpy drops the GIL
     vals = lin.shifted(camps, workers)  # (K, p)
+    # the optimum: one step from the fit on the campaign as measured (the fit stops after its
+    # evaluation budget, up to a few standard errors short of it: tau_m, va0)
+    completed = lin.shifted([runs], workers)[0]
     # each antithetic pair averaged: one point per (lambda, draw), and the unperturbed fit
     pts = [vals[0]] + [0.5 * (vals[1 + 2 * k] + vals[2 + 2 * k]) for k in range((len(jobs) - 1) // 2)]
     lam = np.array([0.0] + [lam for lam in LAMBDAS for _ in range(REPLICATES)])
@@ -135,16 +142,17 @@ def simex(runs: Sequence[TestRun], res: IdentResult, seed: int = 0, workers: int
         "displacement_noise_m": float(np.median([sx for sx, _ in levels])),
         "current_noise_a": float(np.median([si for _, si in levels])),
         "lambdas": list(LAMBDAS), "replicates": REPLICATES,
-        "bias": {}, "exponent": {}, "corrected": {}, "stderr": {}, "intervals": {},
+        "bias": {}, "input_noise_bias": {}, "exponent": {}, "corrected": {}, "stderr": {}, "intervals": {},
         "method": "SIMEX (Cook & Stefanski 1994): input noise added at lambda x its measured variance, "
                   "re-denoised, refitted by one Gauss-Newton step; a + c (1 + lambda)^q extrapolated to lambda = -1",
     }
     for j, n in enumerate(lin.free):
         se_fit = float(res.stderr.get(n, math.nan))
         bias, se_bias, q = fits[j]
-        corr = float(res.params[n]) - bias
+        corr = float(completed[j]) - bias
         se = math.sqrt(se_fit ** 2 + se_bias ** 2) if math.isfinite(se_fit) else math.nan
-        out["bias"][n] = bias
+        out["bias"][n] = float(res.params[n]) - corr
+        out["input_noise_bias"][n] = bias
         out["exponent"][n] = q
         out["corrected"][n] = corr
         out["stderr"][n] = se
