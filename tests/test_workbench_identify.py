@@ -244,3 +244,20 @@ def test_beta_from_the_step_tests_is_read_through_a_transducer_lag(truth, lagged
         assert st["lag_s"] == pytest.approx(lag_s, rel=0.10) and lagging, (st, notes)
     else:
         assert st["lag_s"] < 1e-4 and not lagging, (st, notes)
+
+
+@pytest.mark.parametrize("q", [0.5, 0.74, 1.0, 2.0])
+def test_the_input_noise_extrapolant_finds_a_power_law_bias(q):
+    """SIMEX's extrapolant a + c (1 + lambda)^q: from refits at the lambdas input_noise uses, with
+    their scatter, the bias c at the data is found within its stated error, whatever q, and told
+    from none; with no trend in lambda the bias is nil within its error."""
+    from mr_strut_model.workbench.input_noise import LAMBDAS, REPLICATES, extrapolate
+
+    rng = np.random.default_rng(int(q * 100))
+    lam = np.array([0.0] + [v for v in LAMBDAS for _ in range(REPLICATES)])
+    a, c, scatter = 1.0, -0.2, 0.004
+    theta = a + c * (1.0 + lam) ** q + rng.normal(0.0, scatter, lam.size)
+    bias, se, q_hat = extrapolate(lam, theta)
+    assert abs(bias - c) < 3.0 * se and se < 0.75 * abs(c), (bias, se, q_hat)  # found, and resolved
+    flat, se0, _ = extrapolate(lam, a + rng.normal(0.0, scatter, lam.size))
+    assert abs(flat) < 3.0 * se0 and se0 < 0.1, (flat, se0)

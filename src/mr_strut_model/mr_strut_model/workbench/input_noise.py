@@ -33,6 +33,7 @@ from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 import numpy as np
+from scipy.stats import f as f_dist
 
 from ..dataset import TestRun
 from ..displacement import CLEAN_STD_M, denoise, noise_std_m
@@ -42,7 +43,6 @@ from .signals import noise_sigma
 LAMBDAS = (0.5, 1.0, 2.0, 3.0)  # added input-noise variance, in units of the variance measured
 REPLICATES = 2                   # antithetic pairs of noise draws per lambda
 Q_GRID = np.linspace(0.2, 2.5, 47)  # exponents of the extrapolant (1 + lambda)^q tried
-F_95 = 4.0                          # ~ F(1, dof) at 95 %: the q kept by the profile
 CLEAN_CURRENT_A = 1e-6           # a current this clean carries no input noise worth the name [A]
 
 
@@ -75,8 +75,8 @@ def extrapolate(lam: np.ndarray, theta: np.ndarray) -> tuple[float, float, float
     smoother lengthens its windows as the noise grows), so the estimates' bias does too: on a
     twin campaign mu's refits over lam = 0.25-4 follow (1 + lam)^0.74 to within their scatter,
     where a quadratic in lam, extrapolated to lam = -1, finds two thirds of the bias.  q is
-    profiled over Q_GRID; the error of c covers every q whose residual sum of squares the F test
-    (95 %) keeps, and the scatter at the best q."""
+    profiled over Q_GRID; the error of c covers c's 95 % interval at every q whose residual sum
+    of squares the profile's F test (95 %) keeps."""
     best: tuple[float, float, float, float] | None = None
     profile: list[tuple[float, float, float]] = []
     dof = max(lam.size - 3, 1)
@@ -91,10 +91,11 @@ def extrapolate(lam: np.ndarray, theta: np.ndarray) -> tuple[float, float, float
             best = (rss, float(coef[1]), se_c, float(q))
     assert best is not None
     rss_min, c_best, se_best, q_best = best
-    keep = rss_min * (1.0 + F_95 / dof) + 1e-300
-    cs = [c for rss, c, _ in profile if rss <= keep]
-    half_range = 0.5 * (max(cs) - min(cs))
-    return c_best, math.sqrt(se_best ** 2 + (half_range / 1.96) ** 2), q_best
+    keep = rss_min * (1.0 + float(f_dist.ppf(0.95, 1, dof)) / dof) + 1e-300
+    # the union of c's 95 % intervals over the q the profile keeps, as one standard error
+    lo = min(c - 1.96 * se for rss, c, se in profile if rss <= keep)
+    hi = max(c + 1.96 * se for rss, c, se in profile if rss <= keep)
+    return c_best, max(se_best, max(hi - c_best, c_best - lo) / 1.96), q_best
 
 
 def simex(runs: Sequence[TestRun], res: IdentResult, seed: int = 0, workers: int | None = None
