@@ -36,7 +36,6 @@ test keeps its start value, a note says why, and it stays out of the refinement.
 from __future__ import annotations
 
 import math
-import os
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -58,6 +57,7 @@ from .metrics import noise_referenced, run_metrics
 from .progress import Progress
 from .run_inputs import model_inputs, run_params
 from .segment import rest_intervals, smoothed_velocity, velocity_noise_m_s
+from .threads import worker_threads
 
 BASE_FREE: tuple[str, ...] = tuple(p.name for p in MODEL_PARAMETERS)
 # the rate the refinement compares simulated and measured outputs at [Hz] (step tests: full rate);
@@ -71,6 +71,7 @@ JAC_DECIMATION = 2
 ROBUST_FACTOR = 2.0
 QUAD_HOLD_SHARE = 0.05
 QUAD_SCALE = 1e12  # Pa / (m^3/s)^2 per unit of the nuisance coefficient
+THREADS_CAP = 4  # simulation threads of a campaign fit, unless MR_STRUT_WORKERS says otherwise
 RISE_LAG_P = 1e-3  # level at which the step tests' pressure rise is said to lag (a note)
 
 
@@ -95,10 +96,10 @@ class IdentResult:
 
 @dataclass
 class Linearisation:
-    """A refinement's cost linearised at its optimum z (the fit's internal coordinates).
+    """A refinement's cost linearised at its solution z (the fit's internal coordinates).
 
     ``shifted(campaigns)``: for each campaign (the fitted runs with their *inputs* changed, the
-    measured outputs the same), the parameter values one Gauss-Newton step from the optimum
+    measured outputs the same), the parameter values one Gauss-Newton step from the solution
     reaches on it, ``z - (J'J)^+ J' r``, with the optimum's Jacobian J: the refit, to first order
     in the change, at the cost of one campaign simulation instead of a fit."""
 
@@ -117,7 +118,7 @@ class Linearisation:
         """(len(campaigns), len(free)) parameter values [their SI units]."""
         ps = self.pset(self.z)
         flat = [r for c in campaigns for r in c]
-        n = len(flat) // max(len(campaigns), 1)
+        n = len(self.idx)  # runs per campaign
         with CampaignEvaluator(flat, self.idx * len(campaigns), self.effects, self.step_s, workers) as ev:
             outs = ev.evaluate([(i, ps) for i in range(len(flat))])
         rows = []
@@ -169,7 +170,7 @@ def simulate_runs(params: ParameterSet, runs: Sequence[TestRun], max_step_s: flo
     Runs are simulated in parallel threads (the kernel releases the GIL), longest first.
     """
     runs = list(runs)
-    n = _workers() if workers is None else workers
+    n = worker_threads(THREADS_CAP) if workers is None else workers
     if n <= 1 or len(runs) <= 1:
         return {r.name: simulate_run(params, r, max_step_s) for r in runs}
     simulate_run(params, runs[0].slice(0, 2), max_step_s)  # compile / load before the threads start
@@ -178,13 +179,6 @@ def simulate_runs(params: ParameterSet, runs: Sequence[TestRun], max_step_s: flo
         futs = {r.name: pool.submit(simulate_run, params, r, max_step_s) for r in order}
         done = {name: f.result() for name, f in futs.items()}
     return {r.name: done[r.name] for r in runs}
-
-
-def _workers() -> int:
-    env = os.environ.get("MR_STRUT_WORKERS")
-    if env:
-        return max(1, int(env))
-    return max(1, min(4, os.cpu_count() or 1))
 
 
 class CampaignEvaluator:
@@ -199,7 +193,7 @@ class CampaignEvaluator:
         self.runs = list(runs)
         self.idx = list(idx)
         self.step_s = step_s
-        self.workers = _workers() if workers is None else workers
+        self.workers = worker_threads(THREADS_CAP) if workers is None else workers
         self.pool: ThreadPoolExecutor | None = None
         self.n_sims = 0
         self.sim_seconds = 0.0  # simulated time, for the throughput figure
@@ -977,6 +971,7 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
     jtj = jz.T @ jz
     stderr: dict[str, float] = {}
     intervals: dict[str, tuple[float, float]] = {}
+    bread: np.ndarray | None = None
     try:
         bread = np.linalg.pinv(jtj, rcond=1e-12)
         cov_z = bread @ meat @ bread
@@ -1000,7 +995,7 @@ def refine(runs: Sequence[TestRun], params: ParameterSet, free: Sequence[str], p
     ps_hat = pset(sol.x)
     ps_hat.name = f"{params.name}+refined"
     lin = None
-    if k and "bread" in locals():
+    if k and bread is not None:
         lin = Linearisation(free, sol.x.copy(), jz, bread, pset, tr.to_p,
                             lambda outs: np.concatenate([b.ravel() for b in resid_blocks(outs)]),
                             list(idx), step, tuple(params.effects))

@@ -37,8 +37,9 @@ from scipy.stats import f as f_dist
 
 from ..dataset import TestRun
 from ..displacement import CLEAN_STD_M, denoise, noise_std_m
-from .identify import IdentResult, _workers
+from .identify import THREADS_CAP, IdentResult
 from .signals import noise_sigma
+from .threads import worker_threads
 
 LAMBDAS = (0.5, 1.0, 2.0, 3.0)  # added input-noise variance, in units of the variance measured
 REPLICATES = 2                   # antithetic pairs of noise draws per lambda
@@ -49,7 +50,7 @@ CLEAN_CURRENT_A = 1e-6           # a current this clean carries no input noise w
 def _noise_levels(r: TestRun) -> tuple[float, float]:
     """(displacement noise [m], current noise [A]) of one run's measured inputs."""
     raw = r.displacement_raw_m if r.displacement_raw_m is not None else r.displacement_m
-    sx = float(r.meta.get("displacement_noise_m", noise_std_m(raw)))
+    sx = float(r.meta["displacement_noise_m"]) if "displacement_noise_m" in r.meta else noise_std_m(raw)
     si = noise_sigma(r.current_a)
     return (sx if sx >= CLEAN_STD_M else 0.0), (si if si >= CLEAN_CURRENT_A else 0.0)
 
@@ -129,12 +130,12 @@ def simex(runs: Sequence[TestRun], res: IdentResult, seed: int = 0, workers: int
         return [_perturbed(r, sign * math.sqrt(lam), sx, si, ex, ei)
                 for r, (sx, si), (ex, ei) in zip(runs, levels, draws[b])]
 
-    with ThreadPoolExecutor(max_workers=_workers() if workers is None else workers) as pool:
+    with ThreadPoolExecutor(max_workers=worker_threads(THREADS_CAP) if workers is None else workers) as pool:
         camps = list(pool.map(campaign, jobs))  # the denoising is most of the cost; numpy drops the GIL
-    vals = lin.shifted(camps, workers)  # (K, p)
-    # the optimum: one step from the fit on the campaign as measured (the fit stops after its
+    # first the campaign as measured: its step reaches the optimum (the fit stops after its
     # evaluation budget, up to a few standard errors short of it: tau_m, va0)
-    completed = lin.shifted([runs], workers)[0]
+    vals = lin.shifted([runs, *camps], workers)  # (1 + K, p)
+    completed, vals = vals[0], vals[1:]
     # each antithetic pair averaged: one point per (lambda, draw), and the unperturbed fit
     pts = [vals[0]] + [0.5 * (vals[1 + 2 * k] + vals[2 + 2 * k]) for k in range((len(jobs) - 1) // 2)]
     lam = np.array([0.0] + [lam for lam in LAMBDAS for _ in range(REPLICATES)])

@@ -23,7 +23,6 @@ simulations instead of a full finite-difference Jacobian per iteration.
 from __future__ import annotations
 
 import math
-import os
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -36,6 +35,7 @@ from ..params import ParameterSet, all_declarations
 from ..strut import StrutModel, half_pole_step_s
 from .run_inputs import model_inputs, run_params
 from .signals import clipped, noise_sigma
+from .threads import worker_threads
 
 BASE_FREE = ("mu_pa_s", "tau_y_1a_pa", "i_sat_a", "beta_pa", "va0_m3", "m_poly", "tau_m_s")
 # the rate a Campaign compares outputs at [Hz]: the diagnosis' fits and tests, the campaign NRMSE
@@ -172,10 +172,7 @@ class Evaluator:
         self.campaign = campaign
         self.nsim = 0
         self.sim_seconds = 0.0
-        n_cpu = os.cpu_count() or 1
-        env = os.environ.get("MR_STRUT_WORKERS")  # as identify's: the thread count of one process
-        default = int(env) if env and env.isdigit() else min(n_cpu, 2)
-        self.workers = max(1, default if workers is None else workers)
+        self.workers = max(1, worker_threads(2) if workers is None else workers)
         self._pool: ThreadPoolExecutor | None = None
 
     def __enter__(self) -> "Evaluator":

@@ -295,9 +295,11 @@ def format_report(out: Mapping[str, Any]) -> str:
         iv = out["intervals"].get(n)
         # the baseline's correction, shown when the baseline is the model printed
         corr = (out.get("input_noise") or {}).get("corrected", {}).get(n) if len(out["ladder"]) == 1 else None
-        extra = f"  +- {se:.3g}  95 % [{iv[0]:.5g}, {iv[1]:.5g}]" if se is not None and iv else "  (not fitted)"
-        if corr is not None and iv:
-            extra = f"  +- {se:.3g}  without input noise {corr:.5g}, 95 % [{iv[0]:.5g}, {iv[1]:.5g}]"
+        if se is None or not iv:
+            extra = "  (not fitted)"
+        else:
+            noise_free = f"without input noise {corr:.5g}, " if corr is not None else ""
+            extra = f"  +- {se:.3g}  {noise_free}95 % [{iv[0]:.5g}, {iv[1]:.5g}]"
         lines.append(f"  {n:<18} {v:<12.5g}{extra}")
     lines += ["", "where it fails (RMS error / channel std, pooled over tests):"]
     def r3(v: Any) -> str:  # a relative RMS, or '-' where the channel had no spread (JSON null)

@@ -1,0 +1,14 @@
+"""How many simulation threads one process runs (the compiled kernel releases the GIL)."""
+
+from __future__ import annotations
+
+import os
+
+
+def worker_threads(cap: int) -> int:
+    """``MR_STRUT_WORKERS`` when it is set to a number (at least 1), else the CPU count up to
+    ``cap``: each caller's own default, one rule for reading the override."""
+    env = os.environ.get("MR_STRUT_WORKERS", "")
+    if env.strip().isdigit():
+        return max(1, int(env))
+    return max(1, min(cap, os.cpu_count() or 1))
