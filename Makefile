@@ -21,6 +21,8 @@ $(VENV)/.installed: requirements.txt
 install/.built: $(VENV)/.installed $(SOURCES)
 	colcon --log-base log build --base-paths src --build-base build --install-base install >/dev/null
 	$(PY) -m pip install -q --no-deps --no-build-isolation -e src/mr_strut_model -e src/mr_strut_hw -e src/mr_strut_controller
+	@# byte-compiled now, so that `python -m` does not compile its module while Ctrl-C has no handler yet
+	$(PY) -m compileall -q src/mr_strut_model/mr_strut_model src/mr_strut_hw/mr_strut_hw src/mr_strut_controller/mr_strut_controller >/dev/null
 	touch $@
 
 setup: $(VENV)/.installed

@@ -35,12 +35,14 @@ CHANNELS = ("time_s", "displacement_m", "current_a", "p_fluid_pa", "p_gas_pa", "
 # what each unit change makes of a column, and the word the refusal must use
 UNIT_CHANGES = {"time_s": (1e3, "ms"), "current_a": (1e3, "mA"), "p_fluid_pa": (1e-6, "MPa"),
                 "p_gas_pa": (1e-5, "bar"), "displacement_m": (1e3, "mm"), "force_n": (1e-3, "kN")}
-# bounded so that the test takes seconds; MR_STRUT_PROPERTY_EXAMPLES=500 for a longer hunt
+# bounded so that the test takes seconds; MR_STRUT_PROPERTY_EXAMPLES=500 for a longer hunt.  The
+# bounded run draws the same examples every time (derandomised: a failure is reproduced by running
+# it again); the longer hunt draws new ones, and Hypothesis prints the failing example it found.
 EXAMPLES = int(os.environ.get("MR_STRUT_PROPERTY_EXAMPLES", "0"))
 
 
 def _settings(examples: int) -> settings:
-    return settings(max_examples=EXAMPLES or examples, deadline=None, database=None,
+    return settings(max_examples=EXAMPLES or examples, deadline=None, database=None, derandomize=not EXAMPLES,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
 
 

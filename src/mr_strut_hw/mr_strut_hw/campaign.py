@@ -23,6 +23,11 @@ take ``mr_strut_model.cli.guarded``'s path (one line; exit 2, or 130 / 143 on SI
 
 from __future__ import annotations
 
+from mr_strut_model import interrupts  # the standard library's os, signal and threading only
+
+if __name__ == "__main__":  # a command: Ctrl-C while the modules below load ends in one line, not a traceback
+    interrupts.exit_on_signals("campaign")
+
 import argparse
 import json
 import multiprocessing
@@ -35,11 +40,6 @@ from collections.abc import Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any
-
-from mr_strut_model import outputs as _outputs
-
-if __name__ == "__main__":  # a command: Ctrl-C while the modules below load ends in one line, not a traceback
-    _outputs.exit_on_signals("campaign")
 
 import numpy as np
 
@@ -178,9 +178,13 @@ def run_fast(tests: list[str], truth_spec: str, out_dir: Path, jobs: int, fs_hz:
     length = {p.name: p.n for p in campaign_protocols(fs_hz, list(tests))}
     order = sorted(range(len(todo)), key=lambda k: -length[todo[k][0]])
     done: dict[int, dict[str, Any]] = {}
-    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx, initializer=_worker_signals)
+    pool = ProcessPoolExecutor(max_workers=jobs, mp_context=ctx,
+                               initializer=interrupts.worker_leaves_interrupts_to_parent)
     try:
-        futures = {pool.submit(_worker, todo[k]): k for k in order}
+        # the workers are forked at the first submit: with SIGINT and SIGTERM held back, so that
+        # none runs this process's handlers before its initializer has set its own
+        with interrupts.workers_start_blocked():
+            futures = {pool.submit(_worker, todo[k]): k for k in order}
         for fut in as_completed(futures):
             done[futures[fut]] = fut.result()
             if not quiet:
@@ -197,13 +201,6 @@ def run_fast(tests: list[str], truth_spec: str, out_dir: Path, jobs: int, fs_hz:
         raise
     pool.shutdown(wait=True)
     return [done[k] for k in range(len(todo))]
-
-
-def _worker_signals() -> None:
-    """A worker leaves SIGINT (a terminal's Ctrl-C reaches the whole process group) to the parent,
-    which stops it; SIGTERM ends it at once."""
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
 def _progress(res: dict[str, Any]) -> None:

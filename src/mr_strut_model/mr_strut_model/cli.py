@@ -11,33 +11,26 @@ renamed into place when complete, never over an input of the run, an existing fi
 non-empty directory; ``--force`` replaces only the command's own earlier output.
 """
 
+# ruff: noqa: E402  (the signal handlers go in before the other imports)
 from __future__ import annotations
 
-import argparse
-import contextlib
 import os
-import signal
 import sys
-from collections.abc import Callable, Sequence
-from pathlib import Path
 
-_finished = False  # the command has ended: a signal now changes nothing
-
-
-def _leave(signum: int, frame: object) -> None:
-    if _finished:
-        return
-    os.write(2, f"mr-strut: interrupted ({signal.Signals(signum).name}); nothing written\n".encode())
-    os._exit(128 + signum)
-
+from . import interrupts  # the standard library's os, signal and threading only
 
 if __name__ == "__main__" or os.path.basename(sys.argv[0]) == "mr-strut":
     # run as the command: Ctrl-C while the modules load ends in one line (main() takes over)
-    signal.signal(signal.SIGINT, _leave)
-    signal.signal(signal.SIGTERM, _leave)
+    interrupts.exit_on_signals("mr-strut")
+
+import argparse
+import contextlib
+import signal
+from collections.abc import Callable, Sequence
+from pathlib import Path
 
 # only light imports here: SIGINT and SIGTERM are taken over before numpy, numba and the model load
-from . import outputs  # noqa: E402
+from . import outputs
 
 #: the columns ``simulate`` writes, in this order (also how --force recognises its own CSV)
 SIMULATE_COLUMNS = ("time_s", "displacement_m", "current_a", "velocity_m_s", "p_fluid_pa", "p_gas_pa", "force_n")
@@ -412,7 +405,7 @@ def guarded(prog: str, run: Callable[[], int]) -> int:
             outputs.forget_plans()
             with suppress_broken_pipe():
                 sys.stdout.flush()
-            outputs.command_finished()
+            interrupts.command_finished()
             restore()
 
 
@@ -436,8 +429,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"mr-strut: interrupted ({'SIGTERM' if signum == 15 else 'SIGINT'})", file=sys.stderr)
         return 128 + signum
     finally:
-        global _finished
-        _finished = True
+        interrupts.command_finished()
         restore()
 
 

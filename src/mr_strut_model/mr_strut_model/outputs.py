@@ -160,30 +160,6 @@ def signals_ignored() -> Iterator[None]:
             _swallowed_signal = None
 
 
-_finished = False
-
-
-def command_finished() -> None:
-    """The command has ended (its outputs are in place or gone): :func:`exit_on_signals`'s
-    handlers ignore a signal from now on."""
-    global _finished
-    _finished = True
-
-
-def exit_on_signals(prog: str) -> None:
-    """Until :func:`install_signal_handlers` replaces them: SIGINT and SIGTERM end the process at
-    once with one line (nothing can be written yet; a command's modules are still loading)."""
-    def leave(signum: int, frame: FrameType | None) -> None:
-        if _finished:
-            return
-        os.write(2, f"{prog}: interrupted ({signal.Signals(signum).name}); nothing written\n".encode())
-        os._exit(128 + signum)
-
-    if threading.current_thread() is threading.main_thread():
-        for s in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(s, leave)
-
-
 @contextmanager
 def hold_signals() -> Iterator[None]:
     """A signal arriving inside the block is raised when the block ends (renames into place are
