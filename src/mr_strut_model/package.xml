@@ -19,6 +19,7 @@
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-lz4</exec_depend>
   <exec_depend>python3-numba</exec_depend>
+  <exec_depend>python3-tqdm</exec_depend>
   <!-- no rosdep key: rosbags, mcap, plotly, backports.zstd (Python < 3.14) come from pip (setup.py install_requires) -->
   <test_depend>python3-pytest</test_depend>
   <export>

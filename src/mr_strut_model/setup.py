@@ -29,6 +29,7 @@ setup(
         "backports.zstd>=1.0; python_version < '3.14'",
         "matplotlib>=3.8",
         "plotly>=5.0",
+        "tqdm>=4.60",
     ],
     extras_require={"ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces", "ros-jazzy-lifecycle-msgs"]},
     zip_safe=False,

@@ -1,19 +1,22 @@
-"""The workbench's progress output: a one-line bar for long fits and line messages, on stderr by default,
-nothing at all under ``--quiet``."""
+"""The workbench's progress output: a bar with the time left for long fits, and line messages, on
+stderr by default, nothing at all under ``--quiet``.  The bar is tqdm's (drawn only on a
+terminal); the messages are plain lines on a terminal or not, so that a log or CI keeps the steps."""
 
 from __future__ import annotations
 
 import sys
-import time
 from typing import TextIO
+
+from tqdm import tqdm
 
 
 class Progress:
     """Progress of a long job, in two forms that can share one stream:
 
     * a bar: ``with Progress("refine", total=40) as bar: bar.update(); bar.note("cost 1.2")`` draws
-      ``label [#####.....] 12/40 3.1 s  note`` on one line, redrawn at most 10 times a second, and only
-      when the stream is a terminal (a bar's carriage returns would clutter a log file);
+      ``label  30%|###       | 12/40 [00:03<00:07, 3.9/s, cost 1.2]`` (done, elapsed, time left,
+      rate, note), redrawn at most 10 times a second, and only when the stream is a terminal (a
+      bar's carriage returns would clutter a log file);
     * messages: ``progress("fitting the baseline")`` writes the text as a line of its own, on a terminal
       or not (a log keeps the steps of a diagnosis); a bar being drawn is cleared first and redrawn after.
       An instance is therefore the ``progress(text)`` callable that ``diagnose`` and ``lm_fit`` take.
@@ -22,8 +25,7 @@ class Progress:
     ``stream`` defaults to ``sys.stderr`` as it is when something is written.
     """
 
-    def __init__(self, label: str = "", total: int | None = None, quiet: bool = False, stream: TextIO | None = None,
-                 width: int = 28):
+    def __init__(self, label: str = "", total: int | None = None, quiet: bool = False, stream: TextIO | None = None):
         self._stream = stream
         self.quiet = bool(quiet)
         isatty = getattr(self.stream, "isatty", None)
@@ -31,18 +33,25 @@ class Progress:
         self.label = label
         self.total = total
         self.count = 0
-        self.width = width
         self.text = ""
-        self.t0 = time.perf_counter()
-        self._last_draw = 0.0
-        self._drawn = False  # a bar is on the current line
+        self._bar: tqdm | None = None
 
     @property
     def stream(self) -> TextIO:
         return self._stream if self._stream is not None else sys.stderr
 
+    def _get_bar(self) -> tqdm | None:
+        if self.enabled and self._bar is None:
+            self._bar = tqdm(total=self.total, desc=self.label, file=self.stream, mininterval=0.1, leave=True,
+                             initial=self.count, unit="sim")
+            if self.text:
+                self._bar.set_postfix_str(self.text, refresh=False)
+        return self._bar
+
     def __enter__(self) -> "Progress":
-        self._draw(force=True)
+        bar = self._get_bar()
+        if bar is not None:
+            bar.refresh()
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -52,50 +61,41 @@ class Progress:
         """Write ``text`` as a line of its own (nothing when quiet)."""
         if self.quiet:
             return
-        if self._drawn:
-            self.stream.write("\r\x1b[K")
-        print(text, file=self.stream, flush=True)
-        if self._drawn:
-            self._draw(force=True)
+        if self._bar is not None:
+            self._bar.write(text, file=self.stream)  # clears the bar, writes the line, redraws the bar
+            self.stream.flush()
+        else:
+            print(text, file=self.stream, flush=True)
 
     def update(self, n: int = 1, note: str | None = None) -> None:
         self.count += n
         if note is not None:
             self.text = note
-        self._draw()
+        bar = self._get_bar()
+        if bar is not None:
+            if note is not None:
+                bar.set_postfix_str(note, refresh=False)
+            bar.update(n)
 
     def note(self, text: str) -> None:
         self.text = text
-        self._draw()
+        bar = self._get_bar()
+        if bar is not None:
+            bar.set_postfix_str(text)
 
     def set_total(self, total: int) -> None:
         self.total = total
-        self._draw()
-
-    def _draw(self, force: bool = False) -> None:
-        if not self.enabled:
-            return
-        now = time.perf_counter()
-        if not force and now - self._last_draw < 0.1:
-            return
-        self._last_draw = now
-        el = now - self.t0
-        if self.total:
-            frac = min(1.0, self.count / self.total)
-            fill = int(round(frac * self.width))
-            bar = f"[{'#' * fill}{'.' * (self.width - fill)}] {self.count}/{self.total}"
-        else:
-            bar = f"{self.count}"
-        line = f"\r{self.label} {bar} {el:5.1f} s  {self.text}"[:160]
-        self.stream.write(line + "\x1b[K")
-        self.stream.flush()
-        self._drawn = True
+        bar = self._get_bar()
+        if bar is not None:
+            bar.total = total
+            bar.refresh()
 
     def close(self) -> None:
         """End the bar's line (messages can still be written afterwards)."""
-        if self.enabled:
-            self._draw(force=True)
-            self.stream.write("\n")
-            self.stream.flush()
-            self.enabled = False
-            self._drawn = False
+        if self._bar is not None:
+            self._bar.close()
+            self._bar = None
+        self.enabled = False
+
+
+__all__ = ["Progress"]
