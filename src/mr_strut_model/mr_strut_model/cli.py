@@ -36,7 +36,8 @@ from . import outputs
 SIMULATE_COLUMNS = ("time_s", "displacement_m", "current_a", "velocity_m_s", "p_fluid_pa", "p_gas_pa", "force_n")
 SIMULATE_GENERATOR = "mr-strut simulate"
 # the top-level keys of the JSON that validate and diagnose write (how --force recognises it)
-JSON_KEYS = {"validate": ("tests", "overall", "parameters"), "diagnose": ("candidates", "verdict")}
+JSON_KEYS = {"validate": ("tests", "overall", "parameters"), "diagnose": ("candidates", "verdict"),
+             "validate --fleet": ("fleet", "campaigns", "summary")}
 # what `mr-strut demo` leaves in its working directory
 DEMO_ENTRIES = frozenset({"campaign", "diagnose.json", "report", "truth.yaml"})
 DEMO_DEFAULT_OUT = "out/demo"
@@ -44,6 +45,16 @@ DEMO_DEFAULT_OUT = "out/demo"
 
 class UsageError(ValueError):
     """Bad command-line input."""
+
+
+def _positive_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1, got {n}")
+    return n
 
 
 def _set_args(items: Sequence[str] | None) -> dict[str, float]:
@@ -215,8 +226,9 @@ def _plan_outputs(a: argparse.Namespace) -> None:
     """The outputs of validate, diagnose and report, checked before any loading or fitting."""
     inputs = [*a.paths, *_params_input(getattr(a, "params", None))]
     if getattr(a, "json", None):
+        kind = "validate --fleet" if getattr(a, "fleet", False) else a.command
         outputs.plan(a.json, "file", inputs=inputs, force=a.force, deferred=True, command=a.command,
-                     owner=outputs.owned_json(a.command, JSON_KEYS[a.command]))
+                     owner=outputs.owned_json(a.command, JSON_KEYS[kind]))
     if a.command == "report":
         outputs.plan(a.out, "dir", inputs=inputs, force=a.force, owner=outputs.owned_by_marker("report"),
                      command="report")
@@ -232,7 +244,9 @@ def _run(a: argparse.Namespace) -> int:
     """The command, after its plug-ins are loaded and checked (a broken one is one line and exit 2)."""
     if a.command in ("simulate", "validate", "diagnose", "report", "demo"):
         from .plugins import check_installed
+        from .workbench.threads import one_blas_thread
 
+        one_blas_thread()  # the same numbers here as on a Dask worker (workbench/cluster.py)
         check_installed()
     if getattr(a, "effects_from", None):
         from .plugins import load_from
@@ -283,6 +297,17 @@ def build_parser() -> argparse.ArgumentParser:
         if name == "diagnose":
             s.add_argument("--candidates", default="",
                            help="effects to consider (comma-separated; default: every effect not in --effects)")
+        if name == "validate":
+            s.add_argument("--fleet", action="store_true",
+                           help="each PATH is its own campaign (a fleet of struts): one result per campaign "
+                                "and a summary table")
+            s.add_argument("--jobs", type=_positive_int, default=None,
+                           help="--fleet: local worker processes (default: one per core)")
+        if name != "report":
+            s.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                           help="run the independent jobs (validate --fleet's campaigns, diagnose's candidate "
+                                "refits) on the Dask scheduler at ADDRESS (default: $DASK_SCHEDULER_ADDRESS; "
+                                "else on this machine)")
         s.add_argument("--no-fit", action="store_true", help="compare with the given parameters, no fitting")
         s.add_argument("--quiet", action="store_true", help="no progress bars")
         s.add_argument("--raw-displacement", action="store_true",

@@ -58,6 +58,7 @@ from ..effects import all_effects, exclusive_conflict, get_effect, names_of
 from ..params import ParameterSet, all_declarations, load_parameter_set
 from . import remainder
 from . import sensitivity as S
+from .cluster import Runner, scheduler_address
 from .hac import hac_cov as hac_cov  # re-exported: tests check hac_cov_fast against it
 from .hac import hac_cov_fast, residual_lag
 from .progress import Progress
@@ -260,8 +261,12 @@ class Diagnoser:
                  alpha: float = ALPHA, max_effects: int = 3, max_refits: int = 9, refit_nfev: int = 16,
                  base_nfev: int = 40, polish_nfev: int = 24, workers: int | None = None,
                  effects: Sequence[str] | None = None, heldout: bool = True, staged_start: bool = False,
-                 clues: bool = True):
+                 clues: bool = True, scheduler: str | None = None):
         self.camp = S.Campaign.build(runs)
+        # the candidate refits on a Dask cluster when one is named (workbench/cluster.py); else in
+        # this process's simulation threads, which share the campaign without copying it (the
+        # kernel releases the GIL, so threads use the cores as worker processes would)
+        self.scheduler = scheduler_address(scheduler)
         if not self.camp.channels:
             raise ValueError("no measured channel common to all runs")
         if staged_start:
@@ -563,7 +568,11 @@ class Diagnoser:
             fr = tuple(free) + tuple(p for p in sig.names if p not in free)
             add(e, sig.probe, fr, sig.y_probe, jac0)
         pool = self.ev._get_pool() if len(jobs) > 1 else None
-        if pool is not None:
+        if self.scheduler is not None:
+            with Runner("dask", address=self.scheduler) as runner:
+                res = runner.map(_refit_worker, jobs, shared=self.camp)
+            self.ev.nsim += sum(f.nfev for f in res)
+        elif pool is not None:
             res = list(pool.map(lambda j: _refit_worker(self.camp, j), jobs))
             self.ev.nsim += sum(f.nfev for f in res)
         else:
@@ -760,7 +769,7 @@ def main(args: argparse.Namespace) -> int:
     if unknown:
         raise ValueError(f"--candidates: unknown effect {', '.join(unknown)} (known: {', '.join(all_effects())})")
     res = diagnose(runs, start, progress=None if quiet else Progress(quiet=False), effects=cands,
-                   staged_start=True)
+                   staged_start=True, scheduler=getattr(args, "scheduler", None))
     res["settings"]["elapsed_s"] = round(time.perf_counter() - t0, 2)
     print(format_result(res))
     if getattr(args, "json", None):

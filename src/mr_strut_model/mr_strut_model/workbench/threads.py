@@ -12,3 +12,13 @@ def worker_threads(cap: int) -> int:
     if env.strip().isdigit():
         return max(1, int(env))
     return max(1, min(cap, os.cpu_count() or 1))
+
+
+def one_blas_thread() -> None:
+    """Linear algebra (OpenBLAS under NumPy and SciPy) in one thread from here on: the same sums
+    in the same order wherever a job runs (a Dask worker runs BLAS in one thread), so a fit gives
+    the same numbers to the last digits there and here.  The fits' matrices are small beside their
+    simulations, which have the cores (``worker_threads``)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1, user_api="blas")

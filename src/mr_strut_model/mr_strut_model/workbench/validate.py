@@ -88,7 +88,7 @@ from .identify import (
     identify,
 )
 from .input_noise import simex
-from .loading import check_inputs, load_campaign
+from .loading import WorkbenchError, check_inputs, load_campaign
 from .pooled_fit import PooledFit, pooled_fit
 from .scoring import campaign_errors
 
@@ -340,8 +340,76 @@ def format_report(out: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _validate_campaign(job: tuple[str, str, tuple[str, ...], bool, bool]) -> dict[str, Any]:
+    """One campaign of a fleet, as a worker runs it (no progress output)."""
+    path, params_spec, effects, fit, raw = job
+    return run_validate([path], params_spec, effects, fit=fit, progress=False, raw_displacement=raw)
+
+
+def fleet_summary(results: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """One row per campaign: its path, test count, effects, campaign NRMSE per channel and the
+    number of notes (``validate --fleet``'s table and JSON ``summary``)."""
+    rows = []
+    for res in results:
+        rows.append({"path": res["paths"][0], "tests": len(res["tests"]), "effects": list(res["model"]["effects"]),
+                     "nrmse": dict(res["overall"]["nrmse"]), "fit_percent": dict(res["overall"]["fit_percent"]),
+                     "notes": len(res["notes"])})
+    return rows
+
+
+def run_fleet(paths: Sequence[str], params_spec: str = "identified", effects: Sequence[str] = (), fit: bool = True,
+              raw_displacement: bool = False, scheduler: str | None = None, jobs: int | None = None
+              ) -> dict[str, Any]:
+    """``validate --fleet``: each path is its own campaign (one strut of a fleet), validated on its
+    own, in local worker processes or on a Dask cluster (:mod:`.cluster`); the results are the
+    ones ``validate PATH`` gives for each path alone, in the order of ``paths``."""
+    from ..effects import get_effect
+    from .cluster import make_runner
+
+    for e in effects:
+        get_effect(e)
+    if len(set(paths)) != len(paths):
+        raise WorkbenchError("--fleet: a campaign directory is named twice")
+    t0 = time.perf_counter()
+    jobs_ = [(str(p), params_spec, tuple(effects), fit, raw_displacement) for p in paths]
+    with make_runner(scheduler, jobs, n_items=len(jobs_)) as runner:
+        where = runner.describe()
+        results = runner.map(_validate_campaign, jobs_)
+    return {"command": "validate", "fleet": True, "paths": [str(p) for p in paths], "campaigns": results,
+            "summary": fleet_summary(results), "ran": where, "timing": {"total_s": time.perf_counter() - t0}}
+
+
+def format_fleet(out: Mapping[str, Any]) -> str:
+    """The table ``validate --fleet`` prints after each campaign's own report."""
+    chans = [c for c in CHANNELS if any(c in row["nrmse"] for row in out["summary"])]
+    head = f"{'campaign':<40} {'tests':>5}" + "".join(f" {c + ' NRMSE':>14}" for c in chans) + "  notes"
+    lines = [f"fleet: {len(out['summary'])} campaigns, validated {out['ran']}", "", head, "-" * len(head)]
+    for row in out["summary"]:
+        cells = "".join(f" {row['nrmse'][c]:14.4f}" if row["nrmse"].get(c) is not None else f" {'-':>14}"
+                        for c in chans)
+        lines.append(f"{row['path'][-40:]:<40} {row['tests']:>5}{cells}  {row['notes']}")
+    return "\n".join(lines)
+
+
 def main(args: argparse.Namespace) -> int:
     quiet = bool(getattr(args, "quiet", False))
+    if getattr(args, "fleet", False):
+        out = run_fleet(list(args.paths), getattr(args, "params", "identified") or "identified",
+                        names_of(getattr(args, "effects", "")), fit=not getattr(args, "no_fit", False),
+                        raw_displacement=bool(getattr(args, "raw_displacement", False)),
+                        scheduler=getattr(args, "scheduler", None), jobs=getattr(args, "jobs", None))
+        text = json.dumps(_clean(out), indent=1, allow_nan=False)
+        if getattr(args, "json", None):
+            atomic_write_text(args.json, text + "\n")
+        for res in out["campaigns"]:
+            print(f"== {res['paths'][0]}")
+            print(format_report(_clean(res)))
+            print()
+        print(format_fleet(_clean(out)))
+        if getattr(args, "json", None):
+            print(f"\nwrote {args.json}")
+        sys.stdout.flush()
+        return 0
     out = run_validate(list(args.paths), getattr(args, "params", "identified") or "identified",
                        names_of(getattr(args, "effects", "")), fit=not getattr(args, "no_fit", False),
                        progress=not quiet, raw_displacement=bool(getattr(args, "raw_displacement", False)))
