@@ -32,5 +32,10 @@ setup(
         "console_scripts": [
             'controller_node = mr_strut_controller.controller_node:main',
         ],
+        # `mr-strut drop` of mr_strut_model runs this package's sweep (mr_strut_model does not
+        # import mr_strut_controller: this package depends on it)
+        "mr_strut_model.drop_sweeps": [
+            'absorber = mr_strut_controller.drop_sweep:main',
+        ],
     },
 )

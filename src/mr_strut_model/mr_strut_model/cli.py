@@ -1,6 +1,6 @@
 """``mr-strut``: the workbench command line (docs/workbench.md).
 
-Subcommands: simulate, inspect, validate, diagnose, report, campaign, demo.
+Subcommands: simulate, inspect, validate, diagnose, report, campaign, demo, drop.
 
 One error path (:func:`guarded`): bad input, an unreadable file (every ``OSError``), a file that
 is not text, a parameter file out of bounds or an output that may not be written gives one line
@@ -204,6 +204,18 @@ def cmd_demo(a: argparse.Namespace) -> int:
         raise
 
 
+def cmd_drop(a: argparse.Namespace) -> int:
+    """The landing-impact sweep: its laws live in mr_strut_controller (which depends on this
+    package), found through the entry-point group ``mr_strut_model.drop_sweeps``."""
+    from importlib.metadata import entry_points
+
+    eps = sorted(entry_points(group="mr_strut_model.drop_sweeps"), key=lambda e: e.name)
+    if not eps:
+        raise UsageError("the drop sweep needs mr_strut_controller installed (it holds the current laws)")
+    a.param_inputs = _params_input(a.params)
+    return int(eps[0].load()(a))
+
+
 def _workbench(name: str) -> Callable[[argparse.Namespace], int]:
     def run(a: argparse.Namespace) -> int:
         import importlib
@@ -237,7 +249,7 @@ def _effects_from_arg(s: argparse.ArgumentParser) -> None:
 
 def _run(a: argparse.Namespace) -> int:
     """The command, after its plug-ins are loaded and checked (a broken one is one line and exit 2)."""
-    if a.command in ("simulate", "validate", "diagnose", "report", "demo"):
+    if a.command in ("simulate", "validate", "diagnose", "report", "demo", "drop"):
         from .plugins import check_installed
 
         check_installed()
@@ -299,6 +311,18 @@ def build_parser() -> argparse.ArgumentParser:
             s.add_argument("--out", required=True, help="a new directory for index.html and figures")
         s.add_argument("--force", action="store_true", help=FORCE_HELP)
         s.set_defaults(func=_workbench(name))
+
+    s = sub.add_parser("drop", help="landing-impact sweep: passive currents against the semi-active absorber")
+    s.add_argument("--out", required=True, help="a new directory for drop.json, table.txt and the figures")
+    s.add_argument("--force", action="store_true", help=FORCE_HELP)
+    s.add_argument("--params", default="identified", help="the strut's parameters: initial | identified | FILE")
+    s.add_argument("--effects", default="", help="effects in the strut's model (comma-separated)")
+    _effects_from_arg(s)
+    s.add_argument("--masses", default="100,200", help="upper masses [kg] (comma-separated)")
+    s.add_argument("--sink-speeds", default="0.4,0.6,0.8,1.0,1.2,1.4", help="sink speeds [m/s] (comma-separated)")
+    s.add_argument("--currents", default="0,0.5,1,1.5,2,2.39", help="passive currents [A] (comma-separated)")
+    s.add_argument("--quiet", action="store_true", help="no progress lines")
+    s.set_defaults(func=cmd_drop)
 
     s = sub.add_parser("demo", help="the main job: campaign on the sim twin with a hidden effect, then the loop")
     s.add_argument("--hidden", default="minor_loss", help="effect hidden in the twin's truth")
