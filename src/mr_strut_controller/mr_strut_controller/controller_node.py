@@ -60,7 +60,7 @@ from .control_law import (
     CurrentController,
     Measurement,
 )
-from .valve_inverse import ValveInverse
+from .model_inverse import valve_inverse_for
 
 STATUS_CHANNELS = ("time_s", "sample_index", "dp_ref_pa", "dp_meas_pa", "tau_target_pa", "tau_cmd_pa",
                    "current_cmd_a", "saturation", "cavitation_guard", "safe", "q_m3_s")
@@ -157,8 +157,8 @@ class ControllerNode(Node):
             raise ControllerConfigError(f"parameter mode: unknown mode '{p['mode']}'; known: {', '.join(MODES)}")
         self.cfg = config_from_parameters(p)
         self.status_rows = int(p["status_rows"])
-        ps = load_parameter_set(self.cfg.model_params)
-        self.ctl = CurrentController(self.cfg, ValveInverse.from_params(ps, self.cfg.i_max_a))
+        ps = load_parameter_set(self.cfg.model_params)  # a FILE may list its effects: the inverse takes them
+        self.ctl = CurrentController(self.cfg, valve_inverse_for(ps, self.cfg.i_max_a))
         self.patm = ps["p_atm_pa"]
         # load / compile the numba valve map now, not on the first update with flow
         self.ctl.valve.dp_sensitivity(1e-4, 1e4)

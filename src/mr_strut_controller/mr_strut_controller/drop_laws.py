@@ -35,6 +35,7 @@ from mr_strut_model.drop.struts import ModelStrut
 from mr_strut_model.strut import StrutModel
 
 from .control_law import ControllerConfig, ControlOutput, CurrentController, Measurement
+from .model_inverse import valve_inverse_for
 from .valve_inverse import ValveInverse
 
 
@@ -127,10 +128,10 @@ def drop_config(upper_mass_kg: float, *, lag_s: float = 1.8e-3, compensate: bool
 
 def drop_law(model: StrutModel, cfg: ControllerConfig, net_weight_n: float,
              gas: StaticForce | None = None) -> tuple[CurrentLaw, DropAbsorber]:
-    """(law, controller): the drop absorber on the model's valve and static force (``gas``: the
-    model's :class:`StaticForce`, when already tabulated)."""
-    ctl = DropAbsorber(cfg, ValveInverse.from_params(model.params, cfg.i_max_a), gas or StaticForce(model),
-                       net_weight_n)
+    """(law, controller): the drop absorber on the controller's model of the strut, its valve
+    inverse (effects included: model_inverse.valve_inverse_for) and its static force (``gas``:
+    the model's :class:`StaticForce`, when already tabulated)."""
+    ctl = DropAbsorber(cfg, valve_inverse_for(model.params, cfg.i_max_a), gas or StaticForce(model), net_weight_n)
 
     def law(s: DropSample) -> float:
         out = ctl.update(DropMeasurement(s.time_s, s.displacement_m, s.velocity_m_s, s.p_fluid_pa - s.p_gas_pa,

@@ -67,14 +67,16 @@ class Strategy:
         return f"absorber, lag {self.lag_s * 1e3:g} ms, " + ("compensated" if self.compensate else "uncompensated")
 
 
-def run_drop(model: StrutModel, gear: GearConfig, strategy: Strategy, gas: StaticForce | None = None) -> DropRun:
-    """One drop of ``gear`` on the strut ``model`` under ``strategy`` (``gas``: the model's static
-    force, tabulated once for many drops)."""
+def run_drop(model: StrutModel, gear: GearConfig, strategy: Strategy, gas: StaticForce | None = None,
+             controller_model: StrutModel | None = None) -> DropRun:
+    """One drop of ``gear`` on the strut ``model`` (the truth) under ``strategy``; the absorber
+    inverts ``controller_model`` (default: the truth itself), whose static force ``gas`` is when
+    tabulated once for many drops."""
     if strategy.kind == "passive":
         return simulate_drop(ModelStrut(model), gear, constant_current(strategy.current_a), RIG)
     lag = 0.0 if strategy.ideal else strategy.lag_s
     cfg = drop_config(gear.upper_mass_kg, lag_s=lag, compensate=strategy.compensate and not strategy.ideal)
-    law, _ = drop_law(model, cfg, gear.net_weight_n, gas)
+    law, _ = drop_law(controller_model or model, cfg, gear.net_weight_n, gas)
     return simulate_drop(ModelStrut(model, lag_s=lag), gear, law, IDEAL if strategy.ideal else RIG)
 
 

@@ -20,6 +20,7 @@ from mr_strut_model.params import ParameterSet
 from mr_strut_model.strut import Simulator, StrutModel
 
 from .control_law import ControllerConfig, CurrentController, Measurement
+from .model_inverse import valve_inverse_for
 from .valve_inverse import ValveInverse
 
 
@@ -52,13 +53,17 @@ def constant_velocity_profile(speed_m_s: float = 0.1, x0_m: float = 0.005, strok
 
 def run_loop(ps: ParameterSet, cfg: ControllerConfig, t: np.ndarray, x: np.ndarray, xd: np.ndarray,
              control_period_s: float = 1e-3, delay_s: float = 1e-3, noise_pa: float = 0.0,
-             seed: int = 0, lag_compensation: bool | None = None) -> LoopResult:
-    """Simulate the closed loop over the excitation (t, x, xd) at its sample rate."""
+             seed: int = 0, lag_compensation: bool | None = None,
+             controller_params: ParameterSet | None = None) -> LoopResult:
+    """Simulate the closed loop over the excitation (t, x, xd) at its sample rate.  ``ps`` is the
+    plant's truth; ``controller_params`` (default: the plant's baseline valve) is the model the
+    controller inverts, effects included (model_inverse.valve_inverse_for)."""
     if lag_compensation is not None:
         cfg = replace(cfg, lag_compensation=lag_compensation)
     rng = np.random.default_rng(seed)
     model = StrutModel(ps)
-    valve = ValveInverse.from_params(ps, cfg.i_max_a)
+    valve = (ValveInverse.from_params(ps, cfg.i_max_a) if controller_params is None
+             else valve_inverse_for(controller_params, cfg.i_max_a))
     ctl = CurrentController(cfg, valve)
     fs = 1.0 / (t[1] - t[0])
     per = max(1, round(control_period_s * fs))

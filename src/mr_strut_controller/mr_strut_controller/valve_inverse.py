@@ -72,6 +72,11 @@ class ValveInverse:
         """Forward map: total valve pressure drop [Pa] at flow q and yield stress tau."""
         return valve.dp_of_q(q_m3_s, tau_pa, self.mu_pa_s, self.la_m, self.li_m, self.b_m, self.h_m)
 
+    def series_dp_pa(self, q_m3_s: float) -> float:
+        """Pressure drop [Pa] in series with the active section at flow q_m3_s >= 0: the inactive
+        length's Newtonian R_i Q (a model with series effects adds theirs: model_inverse)."""
+        return 12.0 * self.mu_pa_s * self.li_m / (self.b_m * self.h_m ** 3) * q_m3_s
+
     def dp_range_pa(self, q_m3_s: float) -> tuple[float, float]:
         """(smallest, largest) |dP| [Pa] the valve can produce at flow q (0 A .. i_max)."""
         lo = abs(self.dp_of_q_pa(q_m3_s, 0.0))
@@ -91,7 +96,6 @@ class ValveInverse:
         if not math.isfinite(dp_pa) or not math.isfinite(q_m3_s):
             return 0.0, -1
         h, la = self.h_m, self.la_m
-        ri = 12.0 * self.mu_pa_s * self.li_m / (self.b_m * h ** 3)
         ca = self.b_m * h ** 3 / (12.0 * self.mu_pa_s * la)
         q = abs(q_m3_s)
         if q_m3_s != 0.0 and dp_pa * q_m3_s < 0.0:
@@ -100,7 +104,7 @@ class ValveInverse:
         if q < 1e-12:
             tau = dp * h / (2.0 * la)  # no flow: the plug must hold dp (yield condition)
         else:
-            dpa = dp - ri * q
+            dpa = dp - self.series_dp_pa(q)
             if dpa <= 0.0:
                 return 0.0, -1
             r = q / (ca * dpa)
