@@ -68,8 +68,8 @@ def test_the_general_root_finder_agrees_with_the_closed_form(truth):
 
 
 def test_the_diagnosed_model_tracks_better_on_the_twin(base, truth):
-    """dp tracking (20 Hz sine about 1.3 MPa) at 0.3 m/s, where the hidden loss is ~15 % of the
-    drop: the feed-forward on the diagnosed model leaves the PI less to do."""
+    """dp tracking (20 Hz sine about 1.3 MPa) at 0.3 m/s, where the hidden loss is about a sixth
+    of the drop: the feed-forward on the diagnosed model leaves the PI less to do."""
     t, x, xd = constant_velocity_profile(0.3, 0.005, 0.045)
     cfg = ControllerConfig(mode="dp_tracking", dp_reference=Reference("sine", 1.3e6, 0.3e6, 20.0, 0.0))
     end = 0.06 + 0.045 / 0.3 - 0.01  # the constant-velocity part, after the ramp's transient

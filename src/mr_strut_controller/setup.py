@@ -19,6 +19,7 @@ setup(
     install_requires=[
         "mr_strut_model",
         "numpy>=1.26",
+        "scipy>=1.11",  # model_inverse: bracketed inverses of the identified valve
         "ros-jazzy-rclpy[fastrtps]",
         "ros-jazzy-common-interfaces",
         "ros-jazzy-ament-index-python",
