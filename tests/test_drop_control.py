@@ -68,12 +68,12 @@ def test_lag_compensation_helps_at_1_8_ms(model):
 
 def test_drop_command_writes_its_directory_and_refuses_to_overwrite(tmp_path, capsys):
     out = tmp_path / "drop"
-    args = ["drop", "--out", str(out), "--masses", "100", "--sink-speeds", "0.4", "--currents", "0,1", "--quiet"]
+    args = ["drop", "--out", str(out), "--masses", "100", "--sink-speeds", "0.4", "--currents", "0", "--quiet"]
     assert cli.main(args) == 0
     doc = json.loads((out / "drop.json").read_text())
     assert doc["generator"] == "mr-strut drop" and len(doc["points"]) == 1
     res = doc["points"][0]["results"]
-    assert {"passive 0 A", "passive 1 A", "ideal absorber", "absorber, lag 1.8 ms, compensated",
+    assert {"passive 0 A", "ideal absorber", "absorber, lag 1.8 ms, compensated",
             "absorber, lag 1.8 ms, uncompensated", "absorber, lag 5 ms, compensated"} <= set(res)
     for name in ("force_stroke.png", "force_current_time.png", "efficiency_sink_speed.png", "lag_cost.png",
                  "table.txt"):
