@@ -19,6 +19,7 @@ setup(
     install_requires=[
         "mr_strut_model",
         "numpy>=1.26",
+        "scipy>=1.11",  # model_inverse: bracketed inverses of the identified valve
         "ros-jazzy-rclpy[fastrtps]",
         "ros-jazzy-common-interfaces",
         "ros-jazzy-ament-index-python",
@@ -31,6 +32,11 @@ setup(
     entry_points={
         "console_scripts": [
             'controller_node = mr_strut_controller.controller_node:main',
+        ],
+        # `mr-strut drop` of mr_strut_model runs this package's sweep (mr_strut_model does not
+        # import mr_strut_controller: this package depends on it)
+        "mr_strut_model.drop_sweeps": [
+            'absorber = mr_strut_controller.drop_sweep:main',
         ],
     },
 )
