@@ -24,7 +24,7 @@ MAY_IMPORT = {"mr_strut_model": set(), "mr_strut_controller": {"mr_strut_model"}
 DISTRIBUTION = {
     "numpy": "numpy", "scipy": "scipy", "numba": "numba", "yaml": "PyYAML", "rosbags": "rosbags", "mcap": "mcap",
     "lz4": "lz4", "backports": "backports.zstd", "matplotlib": "matplotlib", "plotly": "plotly",
-    "nidaqmx": "nidaqmx",
+    "nidaqmx": "nidaqmx", "tqdm": "tqdm", "threadpoolctl": "threadpoolctl", "distributed": "distributed",
     "rclpy": "ros-jazzy-rclpy", "rcl_interfaces": "ros-jazzy-rclpy", "rosgraph_msgs": "ros-jazzy-rclpy",
     "lifecycle_msgs": "ros-jazzy-lifecycle-msgs", "ament_index_python": "ros-jazzy-ament-index-python",
     "std_msgs": "ros-jazzy-common-interfaces", "std_srvs": "ros-jazzy-common-interfaces",
