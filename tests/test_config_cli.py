@@ -25,6 +25,10 @@ def _identified_text() -> str:
     (lambda s: s.replace("value: 0.14,", "value: .nan,"), "'mu_pa_s' = nan is not finite"),
     (lambda s: s.replace("value: 1.33,", "value: 7.0,"), "'m_poly' = 7 is out of bounds; allowed [1, 1.67]"),
     (lambda s: s.replace("effects: []", "effects: [warp_drive]"), "unknown effect 'warp_drive'"),
+    # a typo for effects: refused with the known keys named, not run as "effects none"
+    (lambda s: s.replace("effects: []", "effect: [minor_loss]"),
+     "unknown top-level key 'effect'; a parameter file has only parameters and effects"),
+    (lambda s: s + "notes: mine\nfit: true\n", "unknown top-level keys 'notes', 'fit'"),
     (lambda s: s, None),
 ])
 def test_bad_config_refused_with_key_and_range(tmp_path, edit, needle):

@@ -7,15 +7,20 @@ survive byte for byte; each output is created new (no temporary left, the user's
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
+import socket
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from mr_strut_model import outputs
 from mr_strut_model.cli import main
 from mr_strut_model.io_csv import read_columns, write_columns
 
@@ -148,7 +153,8 @@ def test_simulate_over_an_existing_csv_is_refused_and_force_replaces_only_its_ow
     assert (work / "pred.csv").read_bytes() == first
     ok(capsys, ["simulate", "run.csv", "--out", "pred.csv", "--params", "initial", "--force"])
     assert (work / "pred.csv").read_bytes() != first  # its own earlier output, replaced
-    assert sorted(p.name for p in work.iterdir()) == ["bag", "existing.csv", "pred.csv", "run.csv"]
+    assert sorted(p.name for p in work.iterdir()) == [".pred.csv.mr-strut-output.json", "bag", "existing.csv",
+                                                     "pred.csv", "run.csv"]
 
 
 def test_simulated_bag_force_replaces_only_a_simulated_bag(work, capsys):
@@ -177,15 +183,27 @@ def test_report_force_replaces_its_own_earlier_report_only(work, capsys):
     for f in (work / "rep").rglob("*"):
         assert f.stat().st_mode & 0o777 == (0o750 if f.is_dir() else 0o640), f
     marker = json.loads((work / "rep" / ".mr-strut-output.json").read_text())
-    assert marker["written_by"] == "report" and "index.html" in marker["files"]
+    assert marker["written_by"] == "report"
+    assert marker["files"]["index.html"] == hashlib.sha256((work / "rep" / "index.html").read_bytes()).hexdigest()
     refused(capsys, ["report", "run.csv", "--out", "rep", "--no-fit", "--quiet"], "refusing to overwrite")
-    (work / "rep" / "index.html").write_text("an earlier report")
-    ok(capsys, ["report", "run.csv", "--out", "rep", "--no-fit", "--quiet", "--force"])
-    assert (work / "rep" / "index.html").read_text() != "an earlier report"
+    first = (work / "rep" / "index.html").read_bytes()
+    ok(capsys, ["report", "run.csv", "--out", "rep", "--no-fit", "--quiet", "--force"])  # unchanged: replaced
+    assert (work / "rep" / "index.html").read_bytes() == first
     (work / "rep" / "my_notes.txt").write_text("mine\n")
     before = snapshot(work)
     refused(capsys, ["report", "run.csv", "--out", "rep", "--no-fit", "--quiet", "--force"], "my_notes.txt")
     assert snapshot(work) == before
+    (work / "rep" / "my_notes.txt").unlink()
+    # a user's edit of index.html: the report is no longer only the command's
+    (work / "rep" / "index.html").write_bytes(first.replace(b"</body>", b"<p>my comment</p></body>"))
+    before = snapshot(work)
+    refused(capsys, ["report", "run.csv", "--out", "rep", "--no-fit", "--quiet", "--force"],
+            "holds index.html, changed since report wrote it")
+    assert snapshot(work) == before
+    (work / "rep" / "index.html").unlink()
+    (work / "rep" / "index.html").symlink_to(work / "run.csv")  # a link put in its place
+    refused(capsys, ["report", "run.csv", "--out", "rep", "--no-fit", "--quiet", "--force"], "now a symlink")
+    (work / "rep" / "index.html").unlink()
     assert sorted(p.name for p in work.iterdir()) == ["bag", "rep", "run.csv"]  # no temporary left
 
 
@@ -196,8 +214,60 @@ def test_validate_json_force_replaces_its_own_json_only(work, capsys):
     ok(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "v.json", "--force"])
     (work / "other.json").write_text('{"mine": 1}\n')
     refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "other.json", "--force"],
-            "not validate's JSON output")
+            "not validate's output")
     assert (work / "other.json").read_text() == '{"mine": 1}\n'
+
+
+def test_force_takes_no_file_that_only_looks_like_the_commands_own(work, capsys):
+    """A measured run with simulate's header, a user's JSON with validate's keys and one more, and
+    the command's own file edited since: each is left in place, with --force (one line, exit 2)."""
+    shutil.copy(work / "run.csv", work / "my_measured_run.csv")  # the very header simulate writes
+    assert (work / "my_measured_run.csv").read_text().splitlines()[0] == ",".join(MEASURED)
+    ok(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "v.json"])
+    notes = json.loads((work / "v.json").read_text())
+    notes["my_comment"] = "the seal was replaced before this run"
+    (work / "notes.json").write_text(json.dumps(notes))
+    before = snapshot(work)
+    refused(capsys, ["simulate", "run.csv", "--out", "my_measured_run.csv", "--force"],
+            "my_measured_run.csv: exists and is not simulate's output")
+    refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "notes.json", "--force"],
+            "notes.json: exists and is not validate's output")
+    refused(capsys, ["diagnose", "run.csv", "--quiet", "--json", "v.json", "--force"],
+            "v.json: exists and is not diagnose's output")  # validate's, not diagnose's
+    assert snapshot(work) == before
+    # the command's own output, edited by the user since: kept
+    ok(capsys, ["simulate", "run.csv", "--out", "pred.csv"])
+    with (work / "pred.csv").open("a") as fh:
+        fh.write("# checked against the rig log\n")
+    (work / "v.json").write_text((work / "v.json").read_text().replace('"tests"', '"tests" ', 1))
+    before = snapshot(work)
+    refused(capsys, ["simulate", "run.csv", "--out", "pred.csv", "--force"],
+            "pred.csv: changed since simulate wrote it")
+    refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "v.json", "--force"],
+            "v.json: changed since validate wrote it")
+    assert snapshot(work) == before
+    # the manifest is beside the file, hidden; the file itself is the documented CSV / JSON
+    side = json.loads((work / ".pred.csv.mr-strut-output.json").read_text())
+    assert side["written_by"] == "simulate" and side["file"] == "pred.csv" and len(side["sha256"]) == 64
+    assert (work / "pred.csv").read_text().splitlines()[0] == ",".join(MEASURED)
+
+
+def test_campaign_force_after_a_user_appended_a_line_leaves_it(work, capsys, monkeypatch):
+    from mr_strut_model import excitation
+
+    monkeypatch.setattr(excitation, "paper_campaign", lambda: [excitation.constant_velocity(0.1, 1.0, stroke_m=0.01)])
+    ok(capsys, ["campaign", "--out", "camp"])
+    ok(capsys, ["campaign", "--out", "camp", "--force"])  # its own, unchanged: replaced
+    f = next((work / "camp").glob("*.csv"))
+    with f.open("a") as fh:
+        fh.write("9.9,0.001,0.1,0.5\n")
+    before = snapshot(work)
+    refused(capsys, ["campaign", "--out", "camp", "--force"], f"holds {f.name}, changed since")
+    assert snapshot(work) == before
+    # a directory of an older version's marker (no checksums) is not taken either
+    marker = work / "camp" / ".mr-strut-output.json"
+    marker.write_text(json.dumps({"written_by": "mr-strut campaign", "files": [f.name]}))
+    refused(capsys, ["campaign", "--out", "camp", "--force"], "has no checksums")
 
 
 # -- "Tracebacks instead of a one-line error" ----------------------------------------------------
@@ -291,15 +361,25 @@ def test_demo_replaces_only_its_own_working_directory(work, capsys, monkeypatch)
     (work / "mine").mkdir()
     (work / "mine" / "notes.txt").write_text("mine\n")
     refused(capsys, ["demo", "--out", "mine"], "refusing to overwrite")
-    refused(capsys, ["demo", "--out", "mine", "--force"], "notes.txt, which demo did not write")
+    refused(capsys, ["demo", "--out", "mine", "--force"], "mine: exists and is not demo's output")
     earlier = work / "out" / "demo"
     (earlier / "campaign").mkdir(parents=True)
+    (earlier / "campaign" / "quasi_steady.csv").write_text("time_s\n0\n")
     (earlier / "diagnose.json").write_text("{}\n")
+    refused(capsys, ["demo"], "not demo's output")  # what the demo writes, but no manifest of it
+    outputs.write_marker(earlier, "demo")  # as the demo leaves it
     ok(capsys, ["demo"])
     refused(capsys, ["demo", "--out", "out/demo"], "refusing to overwrite")
     ok(capsys, ["demo", "--out", "out/demo", "--force"])
     (earlier / "notes.txt").write_text("mine\n")
     refused(capsys, ["demo"], "notes.txt, which demo did not write")
+    (earlier / "notes.txt").unlink()
+    # a user's own recording put among the demo's campaign: never deleted
+    (earlier / "campaign" / "my_rig_run.csv").write_text("time_s,p_fluid_pa\n0,1\n")
+    before = snapshot(work)
+    refused(capsys, ["demo"], "holds campaign/my_rig_run.csv, which demo did not write")
+    refused(capsys, ["demo", "--out", "out/demo", "--force"], "my_rig_run.csv")
+    assert snapshot(work) == before
     assert ran == ["out/demo", "out/demo"] and (work / "mine" / "notes.txt").exists()
 
     def interrupted(a):  # Ctrl-C while the demo works in NAME.tmp
@@ -429,7 +509,11 @@ def test_outputs_take_the_users_umask(work, capsys):
     for p in ("pred.csv", "v.json", "nb/metadata.yaml", "nb/nb.mcap"):
         assert (work / p).stat().st_mode & 0o777 == 0o640, p
     assert (work / "nb").stat().st_mode & 0o777 == 0o750
-    assert not [p for p in work.rglob(".*") if p.name != ".mr-strut-output.json"]
+    # hidden: only the manifests (beside each file, inside the directories), with the same mode
+    assert sorted(p.name for p in work.rglob(".*")) == [".pred.csv.mr-strut-output.json",
+                                                        ".v.json.mr-strut-output.json"]
+    for p in work.glob(".*"):
+        assert p.stat().st_mode & 0o777 == 0o640, p
 
 
 def test_campaign_csv_directory_force_only_over_its_own(work, capsys, monkeypatch):
@@ -477,3 +561,54 @@ def test_the_twin_campaign_replaces_only_a_directory_of_its_own_bags(work, capsy
         err = capsys.readouterr().err
         assert len(err.strip().splitlines()) == 1 and needle in err and "Traceback" not in err, err
     assert snapshot(work) == before
+
+
+# -- outputs and inputs that are not files ------------------------------------------------------
+def test_devices_fifos_and_sockets_are_refused_as_outputs(work, capsys):
+    """/dev/full (which grew the process to the memory limit with --force), a link to /dev/zero,
+    a FIFO (which hung) and a socket: refused before anything is opened, --force or not."""
+    (work / "zero.json").symlink_to("/dev/zero")
+    os.mkfifo(work / "fifo.json")
+    sock = socket.socket(socket.AF_UNIX)
+    sock.bind(str(work / "sock.csv"))
+    try:
+        for extra in ([], ["--force"]):
+            refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "/dev/full", *extra],
+                    "/dev/full: is a character device; an output is a regular file or a directory")
+            refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "zero.json", *extra],
+                    "zero.json: is a character device")
+            refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "fifo.json", *extra],
+                    "fifo.json: is a FIFO")
+            refused(capsys, ["simulate", "run.csv", "--out", "sock.csv", *extra], "sock.csv: is a socket")
+            refused(capsys, ["report", "run.csv", "--out", "fifo.json", "--no-fit", "--quiet", *extra], "is a FIFO")
+    finally:
+        sock.close()
+    assert sorted(p.name for p in work.iterdir()) == ["bag", "fifo.json", "run.csv", "sock.csv", "zero.json"]
+
+
+def test_a_fifo_as_json_never_hangs(work):
+    """As a separate process with a deadline: a writer that opened the FIFO would block for ever."""
+    os.mkfifo(work / "v.json")
+    proc = subprocess.run([sys.executable, "-m", "mr_strut_model.cli", "validate", "run.csv", "--no-fit", "--quiet",
+                           "--json", "v.json", "--force"], cwd=work, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stderr.strip() == "mr-strut validate: error: v.json: is a FIFO; an output " \
+        "is a regular file or a directory, even with --force", proc.stderr
+
+
+def test_devices_and_fifos_are_refused_as_inputs(work, capsys):
+    """An input linking to /dev/zero gave MemoryError; a FIFO would be waited on."""
+    (work / "zero.csv").symlink_to("/dev/zero")
+    (work / "zero.yaml").symlink_to("/dev/zero")
+    os.mkfifo(work / "pipe.csv")
+    refused(capsys, ["simulate", "zero.csv", "--out", "o.csv"], "zero.csv: is a character device; an input is")
+    refused(capsys, ["validate", "zero.csv", "--no-fit", "--quiet"], "zero.csv: is a character device")
+    refused(capsys, ["validate", "/dev/zero", "--no-fit", "--quiet"], "/dev/zero: is a character device")
+    refused(capsys, ["inspect", "pipe.csv"], "pipe.csv: is a FIFO")
+    refused(capsys, ["simulate", "run.csv", "--out", "o.csv", "--params", "zero.yaml"], "zero.yaml: is a character")
+    # inside a directory of runs too
+    camp = work / "camp"
+    camp.mkdir()
+    shutil.copy(work / "run.csv", camp / "a.csv")
+    (camp / "b.csv").symlink_to("/dev/zero")
+    refused(capsys, ["validate", "camp", "--no-fit", "--quiet"], "b.csv: is a character device; a run is")
+    assert not (work / "o.csv").exists()

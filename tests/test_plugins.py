@@ -38,6 +38,8 @@ BROKEN = {
     "syntax": ("def broken(:\n    pass\n", "line 1: syntax error"),
     "no_effect": ("X = 1\n", "defines no EFFECT"),
     "not_an_effect": ("EFFECT = {'name': 'x'}\n", "EFFECT is a dict"),
+    # sys.exit() at import would end the command with status 0 and no word: an error naming the file
+    "exits_at_import": ("import sys\nsys.exit(0)\n", "calls sys.exit(0) at import"),
     "import_fails": ("import mr_strut_model.no_such_module\n", "import failed: ModuleNotFoundError"),
     "unknown_hook": (GOOD.format(name="uh").replace('hooks={"force": force}', 'hooks={"torque": force}'),
                      "unknown hook"),

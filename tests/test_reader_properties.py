@@ -124,7 +124,7 @@ def test_corrupted_csv_gives_the_right_run_or_one_line(real_csv, capsys, data):
                 assert UNIT_CHANGES[column][1] in line, (column, line)
             return
         assert kind not in ("shuffle_rows", "units"), kind  # time going back, wrong units: refused
-        assert sorted(p.name for p in d.iterdir()) == ["run.csv", "v.json"]
+        assert sorted(p.name for p in d.iterdir()) == [".v.json.mr-strut-output.json", "run.csv", "v.json"]
         got, want = read_run(path), read_run(real_csv)
         for c in CHANNELS:
             g, w = getattr(got, c), getattr(want, c)
@@ -171,7 +171,7 @@ def test_corrupted_bag_gives_the_right_run_or_one_line(capsys, reference_run, da
             assert sorted(p.name for p in d.iterdir()) == ["bag"], line  # nothing written
             assert "bag" in line
             return
-        assert sorted(p.name for p in d.iterdir()) == ["bag", "o.csv"]
+        assert sorted(p.name for p in d.iterdir()) == [".o.csv.mr-strut-output.json", "bag", "o.csv"]
         got = read_columns(d / "o.csv", ("time_s", "displacement_m", "current_a"))
         n = got["time_s"].size
         assert n <= reference_run.n

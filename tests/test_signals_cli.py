@@ -109,7 +109,11 @@ def test_signals_at_random_moments_leave_the_whole_output_or_nothing(tmp_path, r
             assert not lines, where
         else:
             assert p.returncode == 0, where
-        left = sorted(x.name for x in d.iterdir())
+        # a file output's manifest beside it (hidden) is part of the output, never left alone
+        left = sorted(x.name for x in d.iterdir() if not x.name.endswith(".mr-strut-output.json"))
+        manifests = [x.name for x in d.iterdir() if x.name.endswith(".mr-strut-output.json")]
+        assert manifests == ([f".{out_name}.mr-strut-output.json"] if out_name in left and (d / out_name).is_file()
+                             else []), (where, manifests)
         if left == ["run.csv"]:
             assert p.returncode != 0, where
             outcomes.append(f"nothing ({p.returncode})")

@@ -39,13 +39,9 @@ if __name__ == "__main__" or os.path.basename(sys.argv[0]) == "mr-strut":
 # only light imports here: SIGINT and SIGTERM are taken over before numpy, numba and the model load
 from . import outputs  # noqa: E402
 
-#: the columns ``simulate`` writes, in this order (also how --force recognises its own CSV)
+#: the columns ``simulate`` writes, in this order
 SIMULATE_COLUMNS = ("time_s", "displacement_m", "current_a", "velocity_m_s", "p_fluid_pa", "p_gas_pa", "force_n")
 SIMULATE_GENERATOR = "mr-strut simulate"
-# the top-level keys of the JSON that validate and diagnose write (how --force recognises it)
-JSON_KEYS = {"validate": ("tests", "overall", "parameters"), "diagnose": ("candidates", "verdict")}
-# what `mr-strut demo` leaves in its working directory
-DEMO_ENTRIES = frozenset({"campaign", "diagnose.json", "report", "truth.yaml"})
 DEMO_DEFAULT_OUT = "out/demo"
 
 
@@ -112,8 +108,8 @@ def cmd_simulate(a: argparse.Namespace) -> int:
         outputs.plan(a.out, "dir", inputs=inputs, force=a.force, owner=outputs.owned_bag(SIMULATE_GENERATOR),
                      command="simulate")
     else:
-        outputs.plan(a.out, "file", inputs=inputs, force=a.force,
-                     owner=outputs.owned_csv("simulate", SIMULATE_COLUMNS), command="simulate")
+        outputs.plan(a.out, "file", inputs=inputs, force=a.force, owner=outputs.owned_file("simulate"),
+                     command="simulate")
     run, row = _excitation(a.input)
     x = run.displacement_m
     i = outside_stroke(x, params)  # beyond it the prediction is NaN: refuse, do not write NaN
@@ -140,6 +136,10 @@ def cmd_simulate(a: argparse.Namespace) -> int:
         write_columns(a.out, columns)
     print(f"wrote {a.out}: {run.n} samples, {run.duration_s:.3f} s, params {a.params}, "
           f"effects {','.join(params.effects) or 'none'}")
+    from .workbench.loading import absolute_pressure_notes
+
+    for note in absolute_pressure_notes([run], params):  # the input's own pressures, when it has them
+        print(f"note: {a.input}: {note}")
     return 0
 
 
@@ -170,15 +170,6 @@ def cmd_campaign(a: argparse.Namespace) -> int:
     return 0
 
 
-def _demo_owner(path: Path) -> str | None:
-    """The demo's own earlier working directory: nothing but what the demo writes there."""
-    names = {p.name for p in path.iterdir()}
-    if "diagnose.json" not in names or not names <= DEMO_ENTRIES:
-        extra = sorted(names - DEMO_ENTRIES)
-        return f"holds {extra[0]}, which demo did not write" if extra else "not demo's output (no diagnose.json)"
-    return None
-
-
 def cmd_demo(a: argparse.Namespace) -> int:
     """The main job, its working directory under the output discipline: the default one is the
     demo's own and is replaced when it holds nothing but the demo's earlier output; another
@@ -188,7 +179,8 @@ def cmd_demo(a: argparse.Namespace) -> int:
     from .workbench import demo
 
     out = a.out if a.out is not None else DEMO_DEFAULT_OUT
-    outputs.plan(out, "dir", force=a.force or a.out is None, owner=_demo_owner, command="demo")
+    # the demo's own earlier working directory, unchanged since (its manifest): nothing else
+    outputs.plan(out, "dir", force=a.force or a.out is None, owner=outputs.owned_by_marker("demo"), command="demo")
     work = Path(out).with_name(Path(out).name + ".tmp")  # where the demo builds it
     if work.exists():
         raise outputs.OutputError(f"{work}: exists (another demo running, or one interrupted?); remove it first")
@@ -223,7 +215,7 @@ def _plan_outputs(a: argparse.Namespace) -> None:
     inputs = [*a.paths, *_params_input(getattr(a, "params", None))]
     if getattr(a, "json", None):
         outputs.plan(a.json, "file", inputs=inputs, force=a.force, deferred=True, command=a.command,
-                     owner=outputs.owned_json(a.command, JSON_KEYS[a.command]))
+                     owner=outputs.owned_file(a.command))
     if a.command == "report":
         outputs.plan(a.out, "dir", inputs=inputs, force=a.force, owner=outputs.owned_by_marker("report"),
                      command="report")
@@ -235,8 +227,20 @@ def _effects_from_arg(s: argparse.ArgumentParser) -> None:
                         "docs/effects.md); they join the effects by name like the shipped ones")
 
 
+def _check_input_kinds(a: argparse.Namespace) -> None:
+    """The inputs named on the command line are regular files or directories: a device (or a
+    link to /dev/zero) would be read for ever, a FIFO waited on."""
+    named = [*(getattr(a, "paths", None) or []), getattr(a, "input", None), *_params_input(getattr(a, "params", None)),
+             *(getattr(a, "effects_from", None) or []), *(getattr(a, "hide_from", None) or [])]
+    for p in named:
+        odd = outputs.not_regular(p) if p else None
+        if odd is not None:
+            raise UsageError(f"{p}: is {odd}; an input is a regular file or a directory")
+
+
 def _run(a: argparse.Namespace) -> int:
     """The command, after its plug-ins are loaded and checked (a broken one is one line and exit 2)."""
+    _check_input_kinds(a)
     if a.command in ("simulate", "validate", "diagnose", "report", "demo"):
         from .plugins import check_installed
 
@@ -369,6 +373,7 @@ def guarded(prog: str, run: Callable[[], int]) -> int:
     failure one line on stderr and exit 2; SIGINT or SIGTERM one line and exit 128 + signal.
     An unforeseen exception is one line and exit 1 (MR_STRUT_TRACEBACK=1 shows its traceback)."""
     restore = outputs.install_signal_handlers()
+    outputs.forget_signal()
     try:
         rc = int(run())
         outputs.raise_if_swallowed()
@@ -392,8 +397,11 @@ def guarded(prog: str, run: Callable[[], int]) -> int:
     except Exception as exc:
         interrupt = _interrupt_behind(exc)
         received = outputs.signal_received()
-        if interrupt is not None or (isinstance(exc, ImportError) and received is not None):
-            # a signal inside a C extension's initialisation surfaces as ImportError
+        if interrupt is not None or received is not None:
+            # the exception followed a SIGINT/SIGTERM: a C extension initialising turns one into
+            # ImportError, and a library whose state the interrupt cut in half raises its own
+            # error later, with the interrupt no longer in its chain (matplotlib: "Invalid
+            # bounding box"); the command was interrupted, and says so
             return _interrupted(prog, interrupt.signum if isinstance(interrupt, outputs.Interrupted)
                                 else received if received is not None else 2)
         with outputs.signals_ignored():

@@ -212,7 +212,9 @@ def read_excitation(path: str | Path) -> TestRun:
     vel = cols.get("velocity_m_s")
     if vel is None:
         vel = estimate_velocity(t, cols["displacement_m"])
-    return TestRun(path.stem, t, cols["displacement_m"], vel, cols["current_a"], meta={"source": str(path)})
+    # measured pressures, when the file has them, only for notes (absolute logged as gauge)
+    return TestRun(path.stem, t, cols["displacement_m"], vel, cols["current_a"], cols.get("p_fluid_pa"),
+                   cols.get("p_gas_pa"), meta={"source": str(path)})
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:

@@ -9,9 +9,15 @@ written atomically, never half, never over an input, an existing file or a non-e
 * Never over an input of the same run: the target is compared with every input by resolved path
   and by inode (hard links), and may not lie inside an input bag directory nor hold an input.
 * Never over an existing file or a non-empty directory, unless ``force``; and then only over the
-  command's own earlier output, recognised by what it wrote (a marker file in the directories it
-  makes, a bag's ``custom_data``, a JSON object's keys, a CSV header): anything else is refused
-  with the reason, ``--force`` or not.  A directory the command makes holds nothing but its output.
+  command's own earlier output, unchanged since it was written: a directory the command makes
+  holds a manifest (``.mr-strut-output.json``: the command and the SHA-256 of every file it
+  wrote), a single file it writes has one beside it (``.NAME.mr-strut-output.json``: the
+  command and the file's SHA-256), and a bag it writes is recognised by its ``custom_data``.
+  Anything else (a file with no manifest, a file changed, added or replaced by a link since) is
+  refused with the reason, ``--force`` or not.  A directory the command makes holds nothing but
+  its output.
+* Outputs are regular files and directories: a device, a FIFO or a socket at the target is
+  refused before anything is opened (``/dev/full`` is not written to, a FIFO is not waited on).
 
 The command line plans its outputs before any long work (:func:`plan`: refused at once, not after
 a fit); the writers (:func:`write_text`, :func:`stage_directory`) follow the plan registered for
@@ -28,10 +34,12 @@ while an output is being renamed into place is held until the rename is done.
 from __future__ import annotations
 
 import atexit
+import hashlib
 import json
 import os
 import shutil
 import signal
+import stat
 import tempfile
 import threading
 from collections.abc import Callable, Iterable, Iterator
@@ -42,6 +50,7 @@ from types import FrameType
 from typing import Any
 
 MARKER_FILE = ".mr-strut-output.json"
+MANIFEST_MAX_BYTES = 1 << 24  # a manifest larger than this is not one the commands wrote
 BAG_SUFFIXES = (".mcap", ".db3")
 RUN_SUFFIXES = (".csv",) + BAG_SUFFIXES
 
@@ -94,6 +103,12 @@ def signal_received() -> int | None:
     """The last SIGINT or SIGTERM the handlers received (None: none).  An extension module that
     is initialising when one lands turns its exception into ImportError; this says what it was."""
     return _last_signal
+
+
+def forget_signal() -> None:
+    """A command begins: no signal received yet (:func:`signal_received` answers for it alone)."""
+    global _last_signal
+    _last_signal = None
 
 
 def _on_signal(signum: int, frame: FrameType | None) -> None:
@@ -284,28 +299,133 @@ def _input_conflict(target: Path, named: str, inputs: list[_Input]) -> str | Non
 
 
 # -- recognising a command's own earlier output --------------------------------------------------
-def read_marker(directory: Path) -> dict[str, Any] | None:
+def _kind_of(mode: int) -> str:
+    for test, name in ((stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                       (stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"), (stat.S_ISLNK, "a symlink"),
+                       (stat.S_ISDIR, "a directory")):
+        if test(mode):
+            return name
+    return "not a regular file"
+
+
+def not_regular(path: str | os.PathLike[str], *, follow: bool = True) -> str | None:
+    """What ``path`` is when it exists and is neither a regular file nor a directory (``a FIFO``,
+    ``a character device``, ...), else None.  Nothing is opened: a FIFO is not waited on."""
     try:
-        data = json.loads((directory / MARKER_FILE).read_text(encoding="utf-8"))
+        mode = (os.stat if follow else os.lstat)(path).st_mode
+    except OSError:
+        return None
+    return None if stat.S_ISREG(mode) or stat.S_ISDIR(mode) else _kind_of(mode)
+
+
+def sha256_of(path: Path) -> str | None:
+    """The SHA-256 (hex) of a regular file, not following a symlink; None for anything else."""
+    try:
+        fd = os.open(path, os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0))
+    except OSError:
+        return None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return None
+        h = hashlib.sha256()
+        while chunk := os.read(fd, 1 << 20):
+            h.update(chunk)
+        return h.hexdigest()
+    except OSError:
+        return None
+    finally:
+        os.close(fd)
+
+
+def _read_small_json(path: Path) -> Any:
+    """A JSON manifest as written by this module: a small regular file (never a device or FIFO)."""
+    try:
+        st = os.lstat(path)
+        if not stat.S_ISREG(st.st_mode) or st.st_size > MANIFEST_MAX_BYTES:
+            return None
+        return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
+
+
+def read_marker(directory: Path) -> dict[str, Any] | None:
+    data = _read_small_json(directory / MARKER_FILE)
     return data if isinstance(data, dict) else None
 
 
+def _entries(directory: Path) -> Iterator[tuple[str, os.stat_result]]:
+    """(relative path, lstat) of everything under ``directory``, symlinks not followed."""
+    for root, dirs, files in os.walk(directory, followlinks=False):
+        for name in sorted(dirs + files):
+            p = Path(root) / name
+            try:
+                st = os.lstat(p)
+            except OSError:
+                continue
+            yield str(p.relative_to(directory)), st
+
+
 def _all_files(directory: Path) -> list[str]:
-    return sorted(str(p.relative_to(directory)) for p in directory.rglob("*") if not p.is_dir())
+    return sorted(rel for rel, st in _entries(directory) if not stat.S_ISDIR(st.st_mode))
+
+
+def manifest_of(directory: Path) -> dict[str, str]:
+    """{relative path: SHA-256} of every file under ``directory`` but its manifest."""
+    return {rel: sha256_of(directory / rel) or "" for rel in _all_files(directory) if rel != MARKER_FILE}
+
+
+def write_marker(directory: Path, command: str) -> None:
+    """Write the manifest of a complete output directory: the command and every file's SHA-256
+    (what ``--force`` checks before it replaces the directory)."""
+    path = directory / MARKER_FILE
+    path.write_text(json.dumps({"written_by": command, "files": manifest_of(directory)}, indent=1) + "\n",
+                    encoding="utf-8")
+    os.chmod(path, file_mode())
 
 
 def owned_by_marker(command: str) -> Owner:
-    """A directory this command made: its marker file names the command and lists every file."""
+    """A directory this command made, unchanged since: its manifest names the command, and every
+    file under it is one the manifest lists, a regular file with the SHA-256 it had when written
+    (a file the command wrote may since have been removed: nothing of the user's is lost)."""
     def owner(path: Path) -> str | None:
         marker = read_marker(path)
         if marker is None or marker.get("written_by") != command:
             return f"not {command}'s output (no {MARKER_FILE} of it)"
-        listed = set(marker.get("files") or ()) | {MARKER_FILE}
-        extra = [f for f in _all_files(path) if f not in listed]
-        if extra:
-            return f"holds {extra[0]}, which {command} did not write"
+        listed = marker.get("files")
+        if not isinstance(listed, dict):
+            return f"not {command}'s output as this version writes it (its {MARKER_FILE} has no checksums)"
+        for rel, st in _entries(path):
+            if rel == MARKER_FILE or stat.S_ISDIR(st.st_mode):  # (its files are checked)
+                continue
+            if rel not in listed:
+                return f"holds {rel}, which {command} did not write"
+            if not stat.S_ISREG(st.st_mode):
+                return f"holds {rel}, now {_kind_of(st.st_mode)}, not the file {command} wrote"
+            if sha256_of(path / rel) != listed[rel]:
+                return f"holds {rel}, changed since {command} wrote it"
+        return None
+
+    return owner
+
+
+def sidecar_of(path: Path) -> Path:
+    """The manifest of a single-file output: a hidden ``.NAME.mr-strut-output.json`` beside it."""
+    return path.parent / f".{path.name}{MARKER_FILE}"
+
+
+def owned_file(command: str) -> Owner:
+    """A file this command wrote, unchanged since: the manifest beside it names the command, the
+    file and its SHA-256 (the file's own bytes are read only to hash them: a CSV or JSON a user
+    wrote with the same header or keys is not taken for the command's)."""
+    def owner(path: Path) -> str | None:
+        side = _read_small_json(sidecar_of(path))
+        if not isinstance(side, dict) or side.get("written_by") != command or side.get("file") != path.name:
+            return f"not {command}'s output (no {sidecar_of(path).name} of it beside it)"
+        digest = sha256_of(path)
+        if digest is None:
+            return f"not {command}'s output (not a regular file)"
+        if digest != side.get("sha256"):
+            return f"changed since {command} wrote it (its SHA-256 differs from {sidecar_of(path).name})"
         return None
 
     return owner
@@ -358,37 +478,6 @@ def owned_bag_directory(generator_prefix: str) -> Owner:
     return owner
 
 
-def owned_json(command: str, keys: Iterable[str]) -> Owner:
-    """A JSON object with the top-level keys this command writes."""
-    keys = tuple(keys)
-
-    def owner(path: Path) -> str | None:
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError):
-            return f"not {command}'s JSON output"
-        if not isinstance(data, dict) or not all(k in data for k in keys):
-            return f"not {command}'s JSON output (keys {', '.join(keys)})"
-        return None
-
-    return owner
-
-
-def owned_csv(command: str, header: Iterable[str]) -> Owner:
-    """A CSV file whose first line is the header this command writes."""
-    want = ",".join(header)
-
-    def owner(path: Path) -> str | None:
-        try:
-            with path.open(encoding="utf-8") as fh:
-                first = fh.readline().rstrip("\r\n")
-        except (OSError, ValueError):
-            return f"not {command}'s CSV output"
-        return None if first == want else f"not {command}'s CSV output (header {want})"
-
-    return owner
-
-
 # -- plans --------------------------------------------------------------------------------------
 @dataclass
 class Plan:
@@ -402,6 +491,7 @@ class Plan:
     deferred: bool = False
     command: str = "mr-strut"
     named: str = ""  # as the user named it (for messages)
+    manifest: bool = False  # a command's file output: its manifest is written beside it
 
     @property
     def key(self) -> Path:
@@ -440,6 +530,9 @@ def check(p: Plan) -> None:
         raise OutputError(f"{named}: {_fault(exc)}") from None
     if not st_exists:
         return
+    odd = not_regular(p.path)
+    if odd is not None:  # /dev/full, a link to /dev/zero, a FIFO, a socket: never opened
+        raise OutputError(f"{named}: is {odd}; an output is a regular file or a directory, even with --force")
     try:
         is_dir = p.path.is_dir()
     except OSError as exc:
@@ -472,7 +565,7 @@ def plan(path: str | os.PathLike[str], kind: str, *, inputs: Iterable[str | os.P
     if kind not in ("file", "dir"):
         raise ValueError(kind)
     p = Plan(Path(os.path.abspath(Path(path).expanduser())), kind, force, owner, input_sources(inputs), deferred,
-             command, str(path))
+             command, str(path), manifest=True)
     check(p)
     _plans[p.key] = p
     return p
@@ -516,17 +609,43 @@ def _remove_empty(dirs: list[Path]) -> None:
 
 
 # -- files --------------------------------------------------------------------------------------
+def _write_sidecar(p: Plan, digest: str) -> None:
+    """The manifest beside a command's file output (after the file: a manifest that is missing or
+    stale refuses a later --force, it never lets one replace a file the command did not write)."""
+    side = sidecar_of(p.path)
+    text = json.dumps({"written_by": p.command, "file": p.path.name, "sha256": digest}, indent=1) + "\n"
+    if not_regular(side, follow=False) is not None:
+        return  # not ours to replace (a link, a FIFO): the output is simply not --force-replaceable
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f"{side.name}.tmp-", dir=p.path.parent)
+        try:
+            with os.fdopen(fd, "w", encoding="utf-8") as fh:
+                os.fchmod(fh.fileno(), file_mode())
+                fh.write(text)
+            os.replace(tmp, side)
+        except BaseException:
+            with suppress(OSError):
+                os.unlink(tmp)
+            raise
+    except OSError:
+        pass  # the output stands; without its manifest, --force will not replace it
+
+
 @dataclass
 class _StagedFile:
     plan: Plan
     tmp: Path
     done: bool = False
     parents: list[Path] = field(default_factory=list)  # created for it
+    digest: str = ""
 
     def commit(self) -> None:
         p = self.plan
         with hold_signals():
             check(p)  # again: the target may have appeared while the command ran
+            if p.manifest and os.path.lexists(p.path):
+                with suppress(OSError):  # the old manifest goes first: never one that vouches for
+                    os.unlink(sidecar_of(p.path))  # a file half replaced
             try:
                 if os.path.lexists(p.path):
                     os.replace(self.tmp, p.path)  # only with --force, over its own output (checked)
@@ -541,6 +660,8 @@ class _StagedFile:
             except OSError as exc:
                 raise OutputError(f"{p.named}: cannot write: {_fault(exc)}") from None
             self.done = True
+            if p.manifest:
+                _write_sidecar(p, self.digest)
 
     def discard(self) -> None:
         if not self.done:
@@ -564,7 +685,7 @@ def write_text(path: str | os.PathLike[str], text: str, *, owner: Owner | None =
     except OSError as exc:
         _remove_empty(parents)
         raise OutputError(f"{p.named}: cannot write in {p.path.parent}: {_fault(exc)}") from None
-    staged = _StagedFile(p, Path(tmp_name), parents=parents)
+    staged = _StagedFile(p, Path(tmp_name), parents=parents, digest=hashlib.sha256(text.encode("utf-8")).hexdigest())
     with _lock:
         _pending.append(staged)
     try:
@@ -619,10 +740,7 @@ class StagedDirectory:
             if not self.path.is_dir():
                 raise OutputError(f"{p.named}: nothing was written")
             if self.marker is not None:
-                files = _all_files(self.path)
-                (self.path / MARKER_FILE).write_text(json.dumps(
-                    {"written_by": self.marker, "files": files}, indent=1) + "\n", encoding="utf-8")
-                os.chmod(self.path / MARKER_FILE, file_mode())
+                write_marker(self.path, self.marker)
             with hold_signals():
                 check(p)
                 old = self.holder / ".replaced"

@@ -26,6 +26,9 @@ import yaml
 from .parameter import PROVENANCES, ConfigError, Parameter
 
 CONFIG_DIR = Path(__file__).resolve().parent / "config"
+#: the top-level keys of a parameter file; any other is refused (``effect:`` for ``effects:``
+#: would otherwise run the model without the effects the file means to switch on)
+PARAMETER_FILE_KEYS = ("parameters", "effects")
 
 
 # Base model parameters: the ones the paper identifies (docs/model.md sections 2-3).
@@ -191,6 +194,13 @@ def load_parameter_set(spec: str | Path = "identified", effects: tuple[str, ...]
     path = CONFIG_DIR / f"{spec}.yaml" if str(spec) in ("initial", "identified") else Path(spec)
     rig = _entries(read_yaml_mapping(rig_path), rig_path)
     data = read_yaml_mapping(path)
+    unknown = [str(k) for k in data if k not in PARAMETER_FILE_KEYS]
+    if unknown:
+        raise ConfigError(f"{path}: unknown top-level key{'s' if len(unknown) > 1 else ''} "
+                          f"{', '.join(repr(k) for k in unknown)}; a parameter file has only "
+                          f"{' and '.join(PARAMETER_FILE_KEYS)}")
+    if not isinstance(data.get("parameters") or {}, Mapping):
+        raise ConfigError(f"{path}: 'parameters' must be a mapping of name: value")
     model = _entries(data, path)
     file_effects = data.get("effects") or []
     if not isinstance(file_effects, list):

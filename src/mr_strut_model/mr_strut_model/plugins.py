@@ -52,7 +52,7 @@ def check_neutral(eff: Effect, where: str) -> None:
         b = StrutModel(with_ps).simulate(t, x, v, cur)
     except ConfigError:
         raise
-    except Exception as exc:  # noqa: BLE001  (the plug-in's hooks fail inside the model)
+    except (Exception, SystemExit) as exc:  # noqa: BLE001  (the plug-in's hooks fail inside the model)
         text = " ".join(str(exc).split())[:200] or type(exc).__name__
         raise PluginError(f"{where}: effect {eff.name}: the model fails with it: {type(exc).__name__}: {text}"
                           ) from None

@@ -99,6 +99,15 @@ def _module_name(path: Path) -> str:
     return f"mr_strut_plugin_{stem}_{digest}"
 
 
+def _fault(exc: BaseException) -> str:
+    """A plug-in's exception as one line.  ``sys.exit()`` at import is a fault too: it would end
+    the command with the plug-in's status and no word of why."""
+    if isinstance(exc, SystemExit):
+        return f"it calls sys.exit({exc.code!r}) at import; a plug-in may not end the program"
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return f"{type(exc).__name__}: {text}"
+
+
 def load_file(path: Path) -> Effect:
     """Import one plug-in file and check it."""
     where = str(path)
@@ -121,10 +130,9 @@ def load_file(path: Path) -> Effect:
         sys.modules[name] = mod
         try:
             spec.loader.exec_module(mod)
-        except Exception as exc:  # noqa: BLE001  (any fault of the user's code is reported, not raised)
+        except (Exception, SystemExit) as exc:  # noqa: BLE001  (any fault of the user's code is reported, not raised)
             del sys.modules[name]
-            text = " ".join(str(exc).split()) or type(exc).__name__
-            raise PluginError(f"{where}: import failed: {type(exc).__name__}: {text}") from None
+            raise PluginError(f"{where}: import failed: {_fault(exc)}") from None
     return effect_of_module(mod, where)
 
 
@@ -152,9 +160,8 @@ def entry_point_effects() -> Iterator[tuple[Effect, str]]:
             obj = ep.load()
         except SyntaxError as exc:
             raise PluginError(f"{where}: {exc.filename}: line {exc.lineno}: syntax error: {exc.msg}") from None
-        except Exception as exc:  # noqa: BLE001
-            text = " ".join(str(exc).split()) or type(exc).__name__
-            raise PluginError(f"{where}: import failed: {type(exc).__name__}: {text}") from None
+        except (Exception, SystemExit) as exc:  # noqa: BLE001
+            raise PluginError(f"{where}: import failed: {_fault(exc)}") from None
         yield effect_of_module(obj, where), where
 
 

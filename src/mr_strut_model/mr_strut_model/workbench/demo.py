@@ -248,9 +248,16 @@ def main(args: argparse.Namespace) -> int:
         say(f"report ({time.perf_counter() - t0:.1f} s)")
     except ImportError:
         pass
-    if out.exists():
-        shutil.rmtree(out)
-    work.rename(out)
+    from .. import outputs
+
+    outputs.write_marker(work, "demo")  # what a later run checks before it replaces the directory
+    with outputs.hold_signals():
+        if out.exists():
+            why = outputs.owned_by_marker("demo")(out) if any(out.iterdir()) else None
+            if why is not None:  # (checked when the command began; again now, before it is removed)
+                raise outputs.OutputError(f"{out}: {why}; not replaced")
+            shutil.rmtree(out)
+        work.rename(out)
     print("\nerror ladder:")
     print("\n".join(ladder_lines(rows)))
     found = res["verdict"]["missing"]

@@ -55,6 +55,7 @@ from scipy import stats
 
 from ..dataset import COLUMNS, TestRun
 from ..effects import all_effects, exclusive_conflict, get_effect, names_of
+from ..parameter import ConfigError
 from ..params import ParameterSet, all_declarations, load_parameter_set
 from . import remainder
 from . import sensitivity as S
@@ -750,15 +751,16 @@ def main(args: argparse.Namespace) -> int:
     from ..io_csv import atomic_write_text
     from .loading import check_inputs
 
+    # a bad argument is refused before any loading (one line, exit 2: a ConfigError)
+    cands = names_of(getattr(args, "candidates", "") or "") or None
+    unknown = [e for e in cands or () if e not in all_effects()]
+    if unknown:
+        raise ConfigError(f"--candidates: unknown effect {', '.join(unknown)} (known: {', '.join(all_effects())})")
     runs = load_runs(args.paths, bool(getattr(args, "raw_displacement", False)))
     start = load_parameter_set(args.params, names_of(getattr(args, "effects", "")))
     check_inputs(runs, start)
     quiet = bool(getattr(args, "quiet", False))
     t0 = time.perf_counter()
-    cands = names_of(getattr(args, "candidates", "") or "") or None
-    unknown = [e for e in cands or () if e not in all_effects()]
-    if unknown:
-        raise ValueError(f"--candidates: unknown effect {', '.join(unknown)} (known: {', '.join(all_effects())})")
     res = diagnose(runs, start, progress=None if quiet else Progress(quiet=False), effects=cands,
                    staged_start=True)
     res["settings"]["elapsed_s"] = round(time.perf_counter() - t0, 2)

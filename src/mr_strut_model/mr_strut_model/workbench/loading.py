@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from .. import outputs
 from ..dataset import TEST_KINDS, TestRun, estimate_velocity
 from ..displacement import denoise
 from ..io_csv import MIN_PLAUSIBLE_PEAK_PA, DataError, check_current_units, check_time_units, read_run
@@ -47,6 +48,16 @@ MIN_PLAUSIBLE_FORCE_N = 50.0
 MIN_RUN_S = 0.01
 # No transducer of a strut reads 1 GPa (the rig's: 21 MPa): a channel beyond it is not pressure in Pa.
 MAX_PLAUSIBLE_PRESSURE_PA = 1.0e9
+# Eq 6: the valve drop P2 - P1 (p_fluid - p_gas) drives the flow from chamber 2 to chamber 1 as
+# the strut compresses, and chamber 2's compressibility raises P2 while the plug holds: the drop
+# rises and falls with the velocity (the valve dissipates, it never returns power).  Every
+# recorded test shows a correlation of +0.35 (a current step at 2 A) to +1; noise alone gives
+# about 0 +- 1/sqrt(n).  Below -SWAPPED_CORRELATION the two pressure columns are swapped.
+SWAPPED_CORRELATION = 0.2
+# the strut at rest at full extension: both chambers hold the gas charge pa0 (physics: initial
+# state x = 0, both chambers at Pa0); |v| and x below these count as that rest
+REST_SPEED_M_S = 1e-3
+REST_EXTENSION_M = 1e-3
 
 
 class WorkbenchError(ValueError):
@@ -62,6 +73,9 @@ def _find(path: Path) -> list[Path]:
     if not path.exists():
         os.stat(path)  # a symlink loop or no permission: the OSError says which
         raise WorkbenchError(f"{path}: no such file or directory")
+    odd = outputs.not_regular(path)
+    if odd is not None:  # a device is read for ever, a FIFO waited on
+        raise WorkbenchError(f"{path}: is {odd}; a run is a regular file or a bag directory")
     if path.is_file():
         return [path]
     if _is_bag_dir(path):
@@ -74,6 +88,9 @@ def _find(path: Path) -> list[Path]:
             found.extend(_find(child))
         elif child.suffix.lower() == ".csv" or child.suffix.lower() in BAG_SUFFIXES:
             # files of a bag directory are found through the directory, not one by one
+            odd = outputs.not_regular(child)
+            if odd is not None:
+                raise WorkbenchError(f"{child}: is {odd}; a run is a regular file or a bag directory")
             found.append(child)
     return found
 
@@ -148,6 +165,49 @@ def check_run(run: TestRun, where: str) -> None:
                              "expected compression-positive from full extension (flip its sign)")
     if run.kind is not None and run.kind not in TEST_KINDS:
         raise WorkbenchError(f"{where}: test kind '{run.kind}' is not one of {', '.join(TEST_KINDS)}")
+    r = swapped_correlation(run)
+    if r is not None and r < -SWAPPED_CORRELATION:
+        raise WorkbenchError(f"{where}: p_fluid_pa and p_gas_pa look swapped: the valve drop p_fluid - p_gas falls "
+                             f"as the strut compresses (correlation {r:+.2f} with velocity_m_s; chamber 2, the fluid "
+                             "side, is the one the valve drop raises in compression): swap the two columns")
+
+
+def swapped_correlation(run: TestRun) -> float | None:
+    """The correlation of the valve drop p_fluid - p_gas with the velocity (Eq 6: positive; the
+    columns swapped: negative), None when either does not vary."""
+    if run.p_fluid_pa is None or run.p_gas_pa is None or run.velocity_m_s is None or run.n < 3:
+        return None
+    dp = run.p_fluid_pa - run.p_gas_pa
+    v = run.velocity_m_s
+    dp_c, v_c = dp - dp.mean(), v - v.mean()
+    den = float(np.sqrt((dp_c @ dp_c) * (v_c @ v_c)))
+    return float(dp_c @ v_c) / den if den > 0.0 and np.isfinite(den) else None
+
+
+def absolute_pressure_notes(runs: Sequence[TestRun], ps: ParameterSet) -> list[str]:
+    """A note when runs that begin at rest at full extension, where both chambers hold the gas
+    charge ``pa0_gauge_pa``, read about one atmosphere more on both channels: absolute pressures
+    logged as gauge.  (A note, not a refusal: the model's charge may be another strut's.)"""
+    pa0, atm = float(ps["pa0_gauge_pa"]), float(ps["p_atm_pa"])
+    hits: list[tuple[str, float, float]] = []
+    for r in runs:
+        if r.p_fluid_pa is None or r.p_gas_pa is None or r.velocity_m_s is None or r.n < 10:
+            continue
+        moving = (np.abs(r.velocity_m_s) > REST_SPEED_M_S) | (np.abs(r.displacement_m) > REST_EXTENSION_M)
+        k = int(np.argmax(moving)) if moving.any() else r.n
+        if k < 10:
+            continue
+        pf, pg = float(np.median(r.p_fluid_pa[:k])), float(np.median(r.p_gas_pa[:k]))
+        # within 30 % of an atmosphere of pa0 + p_atm on both, and not of pa0
+        if all(abs(p - (pa0 + atm)) < 0.3 * atm for p in (pf, pg)):
+            hits.append((r.name, pf, pg))
+    if not hits:
+        return []
+    name, pf, pg = hits[0]
+    more = f" and {len(hits) - 1} more" if len(hits) > 1 else ""
+    return [f"{name}{more}: at rest at full extension p_fluid reads {pf / 1e3:.0f} kPa and p_gas {pg / 1e3:.0f} kPa, "
+            f"about one atmosphere above the gas charge pa0_gauge_pa = {pa0 / 1e3:.0f} kPa: the pressures look "
+            f"absolute, logged as gauge (subtract p_atm_pa = {atm:g} Pa)"]
 
 
 def check_stroke(runs: Iterable[TestRun], ps: ParameterSet) -> None:
@@ -217,6 +277,13 @@ def _custom_value(text: str) -> object:
 def bagio_runs(bagio: Any, path: Path) -> list[TestRun]:
     """The run a bag holds: its ``daq/frames`` blocks as one run, custom_data as metadata."""
     with bagio.read_bag(path) as bag:
+        promised = sum(t.meta_count for t in bag.topics.values() if t.meta_count is not None)
+        stored = sum(t.count for t in bag.topics.values() if t.meta_count is not None)
+        if stored < promised:  # a copy cut short, a storage file truncated: not the recording
+            short = next(t for t in bag.topics.values() if t.meta_count is not None and t.count < t.meta_count)
+            raise WorkbenchError(f"{path}: holds {stored} of the {promised} messages its metadata.yaml lists "
+                                 f"({short.name}: {short.count} of {short.meta_count}): the bag is truncated or "
+                                 "damaged (copy it again, or recover_bag what is left into a bag of its own)")
         topics = standard_topics.frames_topics(bag.topics)
         custom = dict(bag.custom_data or {})
         if not topics:
@@ -383,6 +450,7 @@ def load_campaign(paths: Iterable[str | Path], denoise_displacement: bool = True
         except (OSError, UnicodeDecodeError) as exc:
             raise WorkbenchError(f"{src}: unreadable ({exc.__class__.__name__}: {exc})") from None
     refuse_duplicates(raw)
+    refuse_overlaps(raw)
     runs: list[TestRun] = []
     for r in join_continued(raw):
         prepare_run(r, str(r.meta.get("source", r.name)), denoise_displacement)
@@ -408,6 +476,36 @@ def run_digest(run: TestRun) -> str:
         if a is not None:
             h.update(np.ascontiguousarray(a, dtype="<f8").tobytes())
     return h.hexdigest()
+
+
+def _clock_s(r: TestRun) -> np.ndarray:
+    """A run's sample times on its recorder's clock (a bag's start time added back) [s]."""
+    return r.time_s + float(r.meta.get("start_time_s", 0.0) or 0.0)
+
+
+def refuse_overlaps(runs: Sequence[TestRun]) -> None:
+    """Refuse two recordings of which one starts while the other is still going, on the same
+    clock at the same rate: one strut records one run at a time, so the overlap is the same
+    samples twice (a split recording cut with overlap) or a clock error; taken as they are, the
+    overlap would count twice.  Recordings that start together (each file from t = 0, a
+    campaign's bags stamped from one epoch) are not on a shared clock and are not compared."""
+    spans = []
+    for r in runs:
+        if r.n < 3:
+            continue
+        t = _clock_s(r)
+        dt = float(np.median(np.diff(t)))
+        if dt > 0:
+            spans.append((float(t[0]), float(t[-1]), dt, r, t))
+    spans.sort(key=lambda s: s[0])
+    for k, (t0, _t1, dt, r, _t) in enumerate(spans):
+        for a0, a1, adt, a, at in spans[:k]:
+            if abs(adt - dt) > 1e-3 * dt or t0 - a0 < 0.5 * dt or t0 > a1 - 0.25 * dt:
+                continue  # another rate, started together, or starting after a ended
+            n = int(np.count_nonzero(at >= t0 - 0.25 * dt))
+            raise WorkbenchError(f"{r.meta.get('source', r.name)}: starts at {t0:.6f} s, {n} samples before "
+                                 f"{a.meta.get('source', a.name)} ends ({a1:.6f} s): the two recordings overlap in "
+                                 "time; cut the overlap from one of them")
 
 
 def refuse_duplicates(runs: Sequence[TestRun]) -> None:

@@ -530,7 +530,48 @@ def read_diagnosis(path: str | Path) -> dict:
             isinstance(st, dict) and {"model", "effects", "nrmse", "parameters"} <= set(st) for st in steps):
         raise DataError(f"{path}: not a diagnosis result (no 'ladder' of models with 'effects', 'nrmse' and "
                         "'parameters'; mr-strut diagnose --json writes one)")
+    why = _diagnosis_fault(res)
+    if why is None:
+        from .diagnose import format_result
+
+        try:  # what the report prints of it: any other fault of its form shows here, named
+            format_result(res)
+        except (KeyError, TypeError, ValueError, AttributeError, IndexError) as exc:
+            why = f"{type(exc).__name__}: {exc}"
+    if why is not None:
+        raise DataError(f"{path}: not a diagnosis result as mr-strut diagnose --json writes it ({why})")
     return res
+
+
+def _diagnosis_fault(res: dict) -> str | None:
+    """What is wrong with the form of a diagnosis result's keys the report reads (docs/formats.md),
+    or None."""
+    for k, st in enumerate(res["ladder"]):
+        if not isinstance(st["effects"], list) or not all(isinstance(e, str) for e in st["effects"]):
+            return f"ladder[{k}].effects is not a list of effect names"
+        if not isinstance(st["parameters"], dict) or not all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) for v in st["parameters"].values()):
+            return f"ladder[{k}].parameters is not an object of name: number"
+        if not isinstance(st["nrmse"], dict):
+            return f"ladder[{k}].nrmse is not an object keyed by channel"
+    verdict = res.get("verdict")
+    if not isinstance(verdict, dict):
+        return f"'verdict' is {type(verdict).__name__}, not an object with 'missing' and 'ambiguous'"
+    missing = verdict.get("missing")
+    if not isinstance(missing, list) or not all(isinstance(e, str) for e in missing):
+        return "verdict.missing is not a list of effect names"
+    for key in ("ambiguous", "unexplained", "likely_proxies", "clues"):
+        if key in verdict and not isinstance(verdict[key], list):
+            return f"verdict.{key} is not a list"
+    for key in ("candidates", "untestable", "skipped"):
+        if key in res and not (isinstance(res[key], list) and all(isinstance(c, dict) for c in res[key])):
+            return f"'{key}' is not a list of objects"
+    if not isinstance(res.get("candidates"), list):
+        return "no 'candidates' list"
+    settings = res.get("settings", {})
+    if not isinstance(settings, dict) or not isinstance(settings.get("stationary", {}), dict):
+        return "'settings' is not an object (with 'stationary' an object)"
+    return None
 
 
 def main(args: argparse.Namespace) -> int:

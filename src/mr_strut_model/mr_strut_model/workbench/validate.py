@@ -88,7 +88,7 @@ from .identify import (
     identify,
 )
 from .input_noise import simex
-from .loading import check_inputs, load_campaign
+from .loading import absolute_pressure_notes, check_inputs, load_campaign
 from .pooled_fit import PooledFit, pooled_fit
 from .scoring import campaign_errors
 
@@ -171,7 +171,7 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
     timing["load_s"] = time.perf_counter() - t0
     start = load_parameter_set(params_spec)
     check_inputs(runs, start)
-    notes: list[str] = rig_notes(runs, start)
+    notes: list[str] = rig_notes(runs, start) + absolute_pressure_notes(runs, start)
     unknown = [r.name for r in runs if r.kind is None]
     if unknown:
         notes.append(f"no test kind for {', '.join(unknown)}")
