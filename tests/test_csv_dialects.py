@@ -14,7 +14,10 @@ HEADER = ["time_s", "displacement_m", "current_a", "p_fluid_pa", "p_gas_pa", "fo
 def _rows() -> list[list[str]]:
     t = np.arange(200) * 1e-4
     x = 0.01 + 0.02 * np.sin(2 * np.pi * 3.0 * t)
-    cols = [t, x, np.full_like(t, 1.0), 2.0e6 + 1e5 * x, 1.5e6 + 5e4 * x, 1e4 * x]
+    v = 0.02 * 2 * np.pi * 3.0 * np.cos(2 * np.pi * 3.0 * t)
+    p_gas = 1.5e6 + 5e4 * x
+    # the fluid side above the gas side by a valve drop that grows with the velocity (Eq 6)
+    cols = [t, x, np.full_like(t, 1.0), p_gas + 5e5 + 1e6 * v, p_gas, 1e4 * x]
     return [[repr(float(c[i])) for c in cols] for i in range(t.size)]
 
 

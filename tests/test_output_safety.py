@@ -612,3 +612,86 @@ def test_devices_and_fifos_are_refused_as_inputs(work, capsys):
     (camp / "b.csv").symlink_to("/dev/zero")
     refused(capsys, ["validate", "camp", "--no-fit", "--quiet"], "b.csv: is a character device; a run is")
     assert not (work / "o.csv").exists()
+
+
+# -- exit 2 or 130, not "internal error" --------------------------------------------------------
+def test_bad_candidates_and_a_malformed_diagnosis_are_exit_2(work, capsys):
+    refused(capsys, ["diagnose", "run.csv", "--quiet", "--candidates", "bogus"],
+            "--candidates: unknown effect bogus (known: ")
+    ok(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "v.json"])
+    v = json.loads((work / "v.json").read_text())
+    # a diagnosis result of these runs (its ladder is theirs), but its verdict is a string
+    diag = {"ladder": [{"model": "baseline", "effects": [], "nrmse": v["overall"]["nrmse"],
+                        "parameters": v["parameters"]}], "candidates": [], "verdict": "minor_loss"}
+    (work / "d.json").write_text(json.dumps(diag))
+    refused(capsys, ["report", "run.csv", "d.json", "--out", "rep", "--quiet"],
+            "d.json: not a diagnosis result as mr-strut diagnose --json writes it ('verdict' is str")
+    diag["verdict"] = {"missing": "minor_loss", "ambiguous": []}
+    (work / "d.json").write_text(json.dumps(diag))
+    refused(capsys, ["report", "run.csv", "d.json", "--out", "rep", "--quiet"], "verdict.missing is not a list")
+    diag["verdict"] = {"missing": [], "ambiguous": [{"effects": ["a"]}]}  # no separating_test
+    (work / "d.json").write_text(json.dumps(diag))
+    refused(capsys, ["report", "run.csv", "d.json", "--out", "rep", "--quiet"], "KeyError: 'separating_test'")
+    assert not (work / "rep").exists()
+
+
+def test_an_error_behind_an_interrupt_is_exit_130(capsys):
+    """matplotlib, cut by SIGINT mid-draw, swallowed the KeyboardInterrupt and raised "Invalid
+    bounding box" later, outside any except block: the command was interrupted, and says so."""
+    import signal
+    import time
+
+    from mr_strut_model.cli import guarded
+
+    def drawing() -> int:
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            deadline = time.monotonic() + 10.0
+            while time.monotonic() < deadline:  # the handler runs at the next bytecode
+                time.sleep(0.001)
+        except KeyboardInterrupt:
+            pass  # a library's own cleanup swallowed it
+        raise ValueError("Invalid bounding box")
+
+    capsys.readouterr()
+    assert guarded("mr-strut report", drawing) == 130
+    err = capsys.readouterr().err
+    assert err == "mr-strut report: interrupted (SIGINT); no partial output left\n", err
+    # the next command starts afresh: its own error is its own (exit 1 for a defect, not 130)
+    assert guarded("mr-strut report", lambda: 1 // 0) == 1
+    assert "internal error: ZeroDivisionError" in capsys.readouterr().err
+
+
+# -- taken silently before: refused or noted -----------------------------------------------------
+def test_swapped_pressure_columns_are_refused(work, capsys):
+    cols = read_columns(work / "run.csv", MEASURED)
+    cols["p_fluid_pa"], cols["p_gas_pa"] = cols["p_gas_pa"], cols["p_fluid_pa"]
+    write_columns(work / "swapped.csv", cols)
+    for argv in (["validate", "swapped.csv", "--no-fit", "--quiet"], ["diagnose", "swapped.csv", "--quiet"]):
+        refused(capsys, argv, "swapped.csv: p_fluid_pa and p_gas_pa look swapped")
+    ok(capsys, ["validate", "run.csv", "--no-fit", "--quiet"])  # as measured: taken
+
+
+def test_absolute_pressures_are_noted_by_validate_and_simulate(work, capsys):
+    cols = read_columns(work / "run.csv", MEASURED)
+    for c in ("p_fluid_pa", "p_gas_pa"):
+        cols[c] = cols[c] + 101325.0
+    write_columns(work / "absolute.csv", cols)
+    needle = "the pressures look absolute, logged as gauge (subtract p_atm_pa = 101325 Pa)"
+    out = ok(capsys, ["validate", "absolute.csv", "--no-fit", "--quiet", "--json", "v.json"])
+    assert needle in out
+    assert any(needle in n for n in json.loads((work / "v.json").read_text())["notes"])
+    out = ok(capsys, ["simulate", "absolute.csv", "--out", "pred.csv"])
+    assert "note: absolute.csv: absolute: at rest at full extension p_fluid reads" in out and needle in out
+    for argv in (["validate", "run.csv", "--no-fit", "--quiet"], ["simulate", "run.csv", "--out", "p2.csv"]):
+        assert "look absolute" not in ok(capsys, argv)  # gauge, as documented: no note
+
+
+def test_overlapping_recordings_are_refused(work, capsys):
+    cols = read_columns(work / "run.csv", MEASURED)
+    write_columns(work / "a.csv", {c: v[:1500] for c, v in cols.items()})
+    write_columns(work / "b.csv", {c: v[1400:] for c, v in cols.items()})  # 100 samples again
+    refused(capsys, ["validate", "a.csv", "b.csv", "--no-fit", "--quiet"],
+            "b.csv: starts at 0.140000 s, 100 samples before a.csv ends (0.149900 s): the two recordings overlap")
+    write_columns(work / "b.csv", {c: v[1500:] for c, v in cols.items()})  # split, no overlap: one run
+    ok(capsys, ["validate", "a.csv", "b.csv", "--no-fit", "--quiet"])

@@ -10,6 +10,7 @@ one line on stderr and nothing written; never a traceback, never a NumPy warning
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import tempfile
 import warnings
@@ -178,3 +179,19 @@ def test_corrupted_bag_gives_the_right_run_or_one_line(capsys, reference_run, da
         if kind == "truncate":  # what was flushed before the cut, sample for sample
             np.testing.assert_array_equal(got["displacement_m"], reference_run.displacement_m[:n])
             np.testing.assert_array_equal(got["current_a"], reference_run.current_a[:n])
+
+
+def test_a_multi_chunk_bag_cut_to_half_its_length_is_refused_with_the_counts(capsys, tmp_path):
+    """It was used with 1045 of its 2511 messages, without a word."""
+    src = ROOT / "bags" / "stationary"  # about 40 zstd chunks
+    bag = tmp_path / "cut"
+    shutil.copytree(src, bag)
+    mcap = next(bag.glob("*.mcap"))
+    mcap.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    for argv in (["simulate", str(bag), "--out", str(tmp_path / "o.csv")], ["validate", str(bag), "--no-fit"]):
+        rc, line = run_cli(capsys, argv)
+        assert rc == 2, line
+        assert re.search(r"cut: holds (\d+) of the (\d+) messages its metadata.yaml lists", line), line
+        stored, promised = map(int, re.search(r"holds (\d+) of the (\d+)", line).groups())
+        assert 0 < stored < promised
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cut"]

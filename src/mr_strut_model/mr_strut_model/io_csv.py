@@ -205,7 +205,7 @@ def read_run(path: str | Path, kind: str | None = None) -> TestRun:
 def read_excitation(path: str | Path) -> TestRun:
     """An excitation (time, displacement, current, optional velocity) for ``simulate``."""
     path = Path(path)
-    cols = read_columns(path, EXCITATION_REQUIRED)
+    cols = read_columns(path, EXCITATION_REQUIRED, OPTIONAL + ("p_fluid_pa", "p_gas_pa"))
     check_time_units(path, cols["time_s"])
     check_current_units(path, cols["current_a"])
     t = cols["time_s"]

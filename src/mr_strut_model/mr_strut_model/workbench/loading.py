@@ -277,13 +277,14 @@ def _custom_value(text: str) -> object:
 def bagio_runs(bagio: Any, path: Path) -> list[TestRun]:
     """The run a bag holds: its ``daq/frames`` blocks as one run, custom_data as metadata."""
     with bagio.read_bag(path) as bag:
-        promised = sum(t.meta_count for t in bag.topics.values() if t.meta_count is not None)
-        stored = sum(t.count for t in bag.topics.values() if t.meta_count is not None)
+        promised = sum(t.metadata_count for t in bag.topics.values() if t.metadata_count is not None)
+        stored = sum(t.count for t in bag.topics.values() if t.metadata_count is not None)
         if stored < promised:  # a copy cut short, a storage file truncated: not the recording
-            short = next(t for t in bag.topics.values() if t.meta_count is not None and t.count < t.meta_count)
+            short = next(t for t in bag.topics.values()
+                         if t.metadata_count is not None and t.count < t.metadata_count)
             raise WorkbenchError(f"{path}: holds {stored} of the {promised} messages its metadata.yaml lists "
-                                 f"({short.name}: {short.count} of {short.meta_count}): the bag is truncated or "
-                                 "damaged (copy it again, or recover_bag what is left into a bag of its own)")
+                                 f"({short.name}: {short.count} of {short.metadata_count}): the bag is truncated or "
+                                 "damaged (a copy cut short?)")
         topics = standard_topics.frames_topics(bag.topics)
         custom = dict(bag.custom_data or {})
         if not topics:
