@@ -18,8 +18,10 @@ def _block(k: int = 0) -> np.ndarray:
     """A (C, N) block of frame k: distinct values everywhere, physical where it matters."""
     s = k * N + np.arange(N)
     t = s * 1e-4
-    blk = np.vstack([1.7e9 + t, s, 0.01 + 0.001 * np.sin(t * 30.0), 0.03 * np.cos(t * 30.0), np.full(N, 1.0),
-                     np.full(N, 1.0), 2.0e6 + 10.0 * s, 1.5e6 + 5.0 * s, 3.0e3 + s, np.full(N, 0.01)])
+    v = 0.03 * np.cos(t * 30.0)
+    # the fluid side above the gas side by a drop that rises with the velocity (Eq 6)
+    blk = np.vstack([1.7e9 + t, s, 0.01 + 0.001 * np.sin(t * 30.0), v, np.full(N, 1.0),
+                     np.full(N, 1.0), 2.0e6 + 10.0 * s + 3e7 * v, 1.5e6 + 5.0 * s, 3.0e3 + s, np.full(N, 0.01)])
     assert blk.shape == (C, N)
     return blk
 
