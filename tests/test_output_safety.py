@@ -159,7 +159,8 @@ def test_simulate_over_an_existing_csv_is_refused_and_force_replaces_only_its_ow
 
 def test_simulated_bag_force_replaces_only_a_simulated_bag(work, capsys):
     ok(capsys, ["simulate", "run.csv", "--out", "nb"])
-    assert sorted(p.name for p in (work / "nb").iterdir()) == ["metadata.yaml", "nb.mcap"]  # nothing hidden
+    # the bag and its manifest (hidden; rosbag2 readers go by metadata.yaml's file list)
+    assert sorted(p.name for p in (work / "nb").iterdir()) == [".mr-strut-output.json", "metadata.yaml", "nb.mcap"]
     ok(capsys, ["simulate", "run.csv", "--out", "nb", "--params", "initial", "--force"])
     (work / "nb" / "notes.txt").write_text("mine\n")
     before = snapshot(work)
@@ -250,6 +251,16 @@ def test_force_takes_no_file_that_only_looks_like_the_commands_own(work, capsys)
     side = json.loads((work / ".pred.csv.mr-strut-output.json").read_text())
     assert side["written_by"] == "simulate" and side["file"] == "pred.csv" and len(side["sha256"]) == 64
     assert (work / "pred.csv").read_text().splitlines()[0] == ",".join(MEASURED)
+
+
+def test_simulate_bag_force_only_over_its_own_unchanged_bag(work, capsys):
+    ok(capsys, ["simulate", "run.csv", "--out", "nb"])
+    ok(capsys, ["simulate", "run.csv", "--out", "nb", "--force", "--params", "initial"])
+    meta = work / "nb" / "metadata.yaml"
+    meta.write_text(meta.read_text() + "# re-recorded on rig B\n")
+    before = snapshot(work)
+    refused(capsys, ["simulate", "run.csv", "--out", "nb", "--force"], "holds metadata.yaml, changed since simulate")
+    assert snapshot(work) == before
 
 
 def test_campaign_force_after_a_user_appended_a_line_leaves_it(work, capsys, monkeypatch):
@@ -510,9 +521,9 @@ def test_outputs_take_the_users_umask(work, capsys):
         assert (work / p).stat().st_mode & 0o777 == 0o640, p
     assert (work / "nb").stat().st_mode & 0o777 == 0o750
     # hidden: only the manifests (beside each file, inside the directories), with the same mode
-    assert sorted(p.name for p in work.rglob(".*")) == [".pred.csv.mr-strut-output.json",
-                                                        ".v.json.mr-strut-output.json"]
-    for p in work.glob(".*"):
+    assert sorted(str(p.relative_to(work)) for p in work.rglob(".*")) == [
+        ".pred.csv.mr-strut-output.json", ".v.json.mr-strut-output.json", "nb/.mr-strut-output.json"]
+    for p in work.rglob(".*"):
         assert p.stat().st_mode & 0o777 == 0o640, p
 
 

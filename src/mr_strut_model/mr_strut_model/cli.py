@@ -105,8 +105,8 @@ def cmd_simulate(a: argparse.Namespace) -> int:
     inputs = [a.input, *_params_input(a.params)]
     # refused now, before the simulation, not after it
     if to_bag:
-        outputs.plan(a.out, "dir", inputs=inputs, force=a.force, owner=outputs.owned_bag(SIMULATE_GENERATOR),
-                     command="simulate")
+        outputs.plan(a.out, "dir", inputs=inputs, force=a.force,
+                     owner=outputs.owned_bag(SIMULATE_GENERATOR, manifest="simulate"), command="simulate")
     else:
         outputs.plan(a.out, "file", inputs=inputs, force=a.force, owner=outputs.owned_file("simulate"),
                      command="simulate")

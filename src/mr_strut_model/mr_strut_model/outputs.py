@@ -11,8 +11,8 @@ written atomically, never half, never over an input, an existing file or a non-e
 * Never over an existing file or a non-empty directory, unless ``force``; and then only over the
   command's own earlier output, unchanged since it was written: a directory the command makes
   holds a manifest (``.mr-strut-output.json``: the command and the SHA-256 of every file it
-  wrote), a single file it writes has one beside it (``.NAME.mr-strut-output.json``: the
-  command and the file's SHA-256), and a bag it writes is recognised by its ``custom_data``.
+  wrote; ``simulate``'s bags too, beside their ``custom_data`` generator), a single file it writes
+  has one beside it (``.NAME.mr-strut-output.json``: the command and the file's SHA-256).
   Anything else (a file with no manifest, a file changed, added or replaced by a link since) is
   refused with the reason, ``--force`` or not.  A directory the command makes holds nothing but
   its output.
@@ -446,18 +446,22 @@ def bag_generator(bag_dir: Path) -> tuple[str | None, list[str]]:
     return (str(gen) if gen is not None else None), files
 
 
-def owned_bag(generator_prefix: str) -> Owner:
-    """A bag whose custom_data generator starts with ``generator_prefix``, holding only its files."""
+def owned_bag(generator_prefix: str, manifest: str | None = None) -> Owner:
+    """A bag whose custom_data generator starts with ``generator_prefix``, holding only its files;
+    with ``manifest`` (the command's name) also unchanged since, by the manifest inside it."""
+    checksums = owned_by_marker(manifest) if manifest is not None else None
+
     def owner(path: Path) -> str | None:
         if not _is_bag_dir(path):
             return "not a bag directory"
         gen, files = bag_generator(path)
         if gen is None or not gen.startswith(generator_prefix):
             return f"a bag not written by {generator_prefix} (generator {gen or 'unknown'})"
-        extra = [f for f in _all_files(path) if f not in set(files) | {"metadata.yaml"}]
+        ours = set(files) | {"metadata.yaml"} | ({MARKER_FILE} if manifest is not None else set())
+        extra = [f for f in _all_files(path) if f not in ours]
         if extra:
             return f"holds {extra[0]}, which is not part of the bag"
-        return None
+        return checksums(path) if checksums is not None else None
 
     return owner
 

@@ -33,10 +33,12 @@ def write_prediction_bag(path: str | os.PathLike[str], columns: dict[str, np.nda
     """Write ``columns`` (``CHANNELS`` but ``sample_index``, equal lengths; time relative [s]) as a bag.
 
     ``start_time_s`` [s since the epoch] makes the frames' absolute time (and receive stamps).
-    ``custom_data['generator']`` is what ``--force`` recognises the bag by.
+    ``custom_data['generator']`` and the manifest inside the bag (its files' SHA-256) are what
+    ``--force`` recognises the bag by.
     """
     generator = str(custom_data.get("generator", "mr-strut simulate"))
-    stage = outputs.stage_directory(path, owner=outputs.owned_bag(generator), create=False, command="simulate")
+    stage = outputs.stage_directory(path, marker="simulate", owner=outputs.owned_bag(generator, manifest="simulate"),
+                                    create=False, command="simulate")
     n = int(np.asarray(columns["time_s"]).size)
     block = np.vstack([np.asarray(columns["time_s"], float) + start_time_s, np.arange(n, dtype=float)]
                       + [np.asarray(columns[c], float) for c in CHANNELS[2:]])
