@@ -7,15 +7,20 @@ survive byte for byte; each output is created new (no temporary left, the user's
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import shutil
+import socket
+import subprocess
+import sys
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from mr_strut_model import outputs
 from mr_strut_model.cli import main
 from mr_strut_model.io_csv import read_columns, write_columns
 
@@ -148,12 +153,14 @@ def test_simulate_over_an_existing_csv_is_refused_and_force_replaces_only_its_ow
     assert (work / "pred.csv").read_bytes() == first
     ok(capsys, ["simulate", "run.csv", "--out", "pred.csv", "--params", "initial", "--force"])
     assert (work / "pred.csv").read_bytes() != first  # its own earlier output, replaced
-    assert sorted(p.name for p in work.iterdir()) == ["bag", "existing.csv", "pred.csv", "run.csv"]
+    assert sorted(p.name for p in work.iterdir()) == [".pred.csv.mr-strut-output.json", "bag", "existing.csv",
+                                                     "pred.csv", "run.csv"]
 
 
 def test_simulated_bag_force_replaces_only_a_simulated_bag(work, capsys):
     ok(capsys, ["simulate", "run.csv", "--out", "nb"])
-    assert sorted(p.name for p in (work / "nb").iterdir()) == ["metadata.yaml", "nb.mcap"]  # nothing hidden
+    # the bag and its manifest (hidden; rosbag2 readers go by metadata.yaml's file list)
+    assert sorted(p.name for p in (work / "nb").iterdir()) == [".mr-strut-output.json", "metadata.yaml", "nb.mcap"]
     ok(capsys, ["simulate", "run.csv", "--out", "nb", "--params", "initial", "--force"])
     (work / "nb" / "notes.txt").write_text("mine\n")
     before = snapshot(work)
@@ -177,15 +184,27 @@ def test_report_force_replaces_its_own_earlier_report_only(work, capsys):
     for f in (work / "rep").rglob("*"):
         assert f.stat().st_mode & 0o777 == (0o750 if f.is_dir() else 0o640), f
     marker = json.loads((work / "rep" / ".mr-strut-output.json").read_text())
-    assert marker["written_by"] == "report" and "index.html" in marker["files"]
+    assert marker["written_by"] == "report"
+    assert marker["files"]["index.html"] == hashlib.sha256((work / "rep" / "index.html").read_bytes()).hexdigest()
     refused(capsys, ["report", "run.csv", "--out", "rep", "--no-fit", "--quiet"], "refusing to overwrite")
-    (work / "rep" / "index.html").write_text("an earlier report")
-    ok(capsys, ["report", "run.csv", "--out", "rep", "--no-fit", "--quiet", "--force"])
-    assert (work / "rep" / "index.html").read_text() != "an earlier report"
+    first = (work / "rep" / "index.html").read_bytes()
+    ok(capsys, ["report", "run.csv", "--out", "rep", "--no-fit", "--quiet", "--force"])  # unchanged: replaced
+    assert (work / "rep" / "index.html").read_bytes() == first
     (work / "rep" / "my_notes.txt").write_text("mine\n")
     before = snapshot(work)
     refused(capsys, ["report", "run.csv", "--out", "rep", "--no-fit", "--quiet", "--force"], "my_notes.txt")
     assert snapshot(work) == before
+    (work / "rep" / "my_notes.txt").unlink()
+    # a user's edit of index.html: the report is no longer only the command's
+    (work / "rep" / "index.html").write_bytes(first.replace(b"</body>", b"<p>my comment</p></body>"))
+    before = snapshot(work)
+    refused(capsys, ["report", "run.csv", "--out", "rep", "--no-fit", "--quiet", "--force"],
+            "holds index.html, changed since report wrote it")
+    assert snapshot(work) == before
+    (work / "rep" / "index.html").unlink()
+    (work / "rep" / "index.html").symlink_to(work / "run.csv")  # a link put in its place
+    refused(capsys, ["report", "run.csv", "--out", "rep", "--no-fit", "--quiet", "--force"], "now a symlink")
+    (work / "rep" / "index.html").unlink()
     assert sorted(p.name for p in work.iterdir()) == ["bag", "rep", "run.csv"]  # no temporary left
 
 
@@ -196,8 +215,70 @@ def test_validate_json_force_replaces_its_own_json_only(work, capsys):
     ok(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "v.json", "--force"])
     (work / "other.json").write_text('{"mine": 1}\n')
     refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "other.json", "--force"],
-            "not validate's JSON output")
+            "not validate's output")
     assert (work / "other.json").read_text() == '{"mine": 1}\n'
+
+
+def test_force_takes_no_file_that_only_looks_like_the_commands_own(work, capsys):
+    """A measured run with simulate's header, a user's JSON with validate's keys and one more, and
+    the command's own file edited since: each is left in place, with --force (one line, exit 2)."""
+    shutil.copy(work / "run.csv", work / "my_measured_run.csv")  # the very header simulate writes
+    assert (work / "my_measured_run.csv").read_text().splitlines()[0] == ",".join(MEASURED)
+    ok(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "v.json"])
+    notes = json.loads((work / "v.json").read_text())
+    notes["my_comment"] = "the seal was replaced before this run"
+    (work / "notes.json").write_text(json.dumps(notes))
+    before = snapshot(work)
+    refused(capsys, ["simulate", "run.csv", "--out", "my_measured_run.csv", "--force"],
+            "my_measured_run.csv: exists and is not simulate's output")
+    refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "notes.json", "--force"],
+            "notes.json: exists and is not validate's output")
+    refused(capsys, ["diagnose", "run.csv", "--quiet", "--json", "v.json", "--force"],
+            "v.json: exists and is not diagnose's output")  # validate's, not diagnose's
+    assert snapshot(work) == before
+    # the command's own output, edited by the user since: kept
+    ok(capsys, ["simulate", "run.csv", "--out", "pred.csv"])
+    with (work / "pred.csv").open("a") as fh:
+        fh.write("# checked against the rig log\n")
+    (work / "v.json").write_text((work / "v.json").read_text().replace('"tests"', '"tests" ', 1))
+    before = snapshot(work)
+    refused(capsys, ["simulate", "run.csv", "--out", "pred.csv", "--force"],
+            "pred.csv: changed since simulate wrote it")
+    refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "v.json", "--force"],
+            "v.json: changed since validate wrote it")
+    assert snapshot(work) == before
+    # the manifest is beside the file, hidden; the file itself is the documented CSV / JSON
+    side = json.loads((work / ".pred.csv.mr-strut-output.json").read_text())
+    assert side["written_by"] == "simulate" and side["file"] == "pred.csv" and len(side["sha256"]) == 64
+    assert (work / "pred.csv").read_text().splitlines()[0] == ",".join(MEASURED)
+
+
+def test_simulate_bag_force_only_over_its_own_unchanged_bag(work, capsys):
+    ok(capsys, ["simulate", "run.csv", "--out", "nb"])
+    ok(capsys, ["simulate", "run.csv", "--out", "nb", "--force", "--params", "initial"])
+    meta = work / "nb" / "metadata.yaml"
+    meta.write_text(meta.read_text() + "# re-recorded on rig B\n")
+    before = snapshot(work)
+    refused(capsys, ["simulate", "run.csv", "--out", "nb", "--force"], "holds metadata.yaml, changed since simulate")
+    assert snapshot(work) == before
+
+
+def test_campaign_force_after_a_user_appended_a_line_leaves_it(work, capsys, monkeypatch):
+    from mr_strut_model import excitation
+
+    monkeypatch.setattr(excitation, "paper_campaign", lambda: [excitation.constant_velocity(0.1, 1.0, stroke_m=0.01)])
+    ok(capsys, ["campaign", "--out", "camp"])
+    ok(capsys, ["campaign", "--out", "camp", "--force"])  # its own, unchanged: replaced
+    f = next((work / "camp").glob("*.csv"))
+    with f.open("a") as fh:
+        fh.write("9.9,0.001,0.1,0.5\n")
+    before = snapshot(work)
+    refused(capsys, ["campaign", "--out", "camp", "--force"], f"holds {f.name}, changed since")
+    assert snapshot(work) == before
+    # a directory of an older version's marker (no checksums) is not taken either
+    marker = work / "camp" / ".mr-strut-output.json"
+    marker.write_text(json.dumps({"written_by": "mr-strut campaign", "files": [f.name]}))
+    refused(capsys, ["campaign", "--out", "camp", "--force"], "has no checksums")
 
 
 # -- "Tracebacks instead of a one-line error" ----------------------------------------------------
@@ -291,15 +372,25 @@ def test_demo_replaces_only_its_own_working_directory(work, capsys, monkeypatch)
     (work / "mine").mkdir()
     (work / "mine" / "notes.txt").write_text("mine\n")
     refused(capsys, ["demo", "--out", "mine"], "refusing to overwrite")
-    refused(capsys, ["demo", "--out", "mine", "--force"], "notes.txt, which demo did not write")
+    refused(capsys, ["demo", "--out", "mine", "--force"], "mine: exists and is not demo's output")
     earlier = work / "out" / "demo"
     (earlier / "campaign").mkdir(parents=True)
+    (earlier / "campaign" / "quasi_steady.csv").write_text("time_s\n0\n")
     (earlier / "diagnose.json").write_text("{}\n")
+    refused(capsys, ["demo"], "not demo's output")  # what the demo writes, but no manifest of it
+    outputs.write_marker(earlier, "demo")  # as the demo leaves it
     ok(capsys, ["demo"])
     refused(capsys, ["demo", "--out", "out/demo"], "refusing to overwrite")
     ok(capsys, ["demo", "--out", "out/demo", "--force"])
     (earlier / "notes.txt").write_text("mine\n")
     refused(capsys, ["demo"], "notes.txt, which demo did not write")
+    (earlier / "notes.txt").unlink()
+    # a user's own recording put among the demo's campaign: never deleted
+    (earlier / "campaign" / "my_rig_run.csv").write_text("time_s,p_fluid_pa\n0,1\n")
+    before = snapshot(work)
+    refused(capsys, ["demo"], "holds campaign/my_rig_run.csv, which demo did not write")
+    refused(capsys, ["demo", "--out", "out/demo", "--force"], "my_rig_run.csv")
+    assert snapshot(work) == before
     assert ran == ["out/demo", "out/demo"] and (work / "mine" / "notes.txt").exists()
 
     def interrupted(a):  # Ctrl-C while the demo works in NAME.tmp
@@ -429,7 +520,11 @@ def test_outputs_take_the_users_umask(work, capsys):
     for p in ("pred.csv", "v.json", "nb/metadata.yaml", "nb/nb.mcap"):
         assert (work / p).stat().st_mode & 0o777 == 0o640, p
     assert (work / "nb").stat().st_mode & 0o777 == 0o750
-    assert not [p for p in work.rglob(".*") if p.name != ".mr-strut-output.json"]
+    # hidden: only the manifests (beside each file, inside the directories), with the same mode
+    assert sorted(str(p.relative_to(work)) for p in work.rglob(".*")) == [
+        ".pred.csv.mr-strut-output.json", ".v.json.mr-strut-output.json", "nb/.mr-strut-output.json"]
+    for p in work.rglob(".*"):
+        assert p.stat().st_mode & 0o777 == 0o640, p
 
 
 def test_campaign_csv_directory_force_only_over_its_own(work, capsys, monkeypatch):
@@ -477,3 +572,137 @@ def test_the_twin_campaign_replaces_only_a_directory_of_its_own_bags(work, capsy
         err = capsys.readouterr().err
         assert len(err.strip().splitlines()) == 1 and needle in err and "Traceback" not in err, err
     assert snapshot(work) == before
+
+
+# -- outputs and inputs that are not files ------------------------------------------------------
+def test_devices_fifos_and_sockets_are_refused_as_outputs(work, capsys):
+    """/dev/full (which grew the process to the memory limit with --force), a link to /dev/zero,
+    a FIFO (which hung) and a socket: refused before anything is opened, --force or not."""
+    (work / "zero.json").symlink_to("/dev/zero")
+    os.mkfifo(work / "fifo.json")
+    sock = socket.socket(socket.AF_UNIX)
+    sock.bind(str(work / "sock.csv"))
+    try:
+        for extra in ([], ["--force"]):
+            refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "/dev/full", *extra],
+                    "/dev/full: is a character device; an output is a regular file or a directory")
+            refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "zero.json", *extra],
+                    "zero.json: is a character device")
+            refused(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "fifo.json", *extra],
+                    "fifo.json: is a FIFO")
+            refused(capsys, ["simulate", "run.csv", "--out", "sock.csv", *extra], "sock.csv: is a socket")
+            refused(capsys, ["report", "run.csv", "--out", "fifo.json", "--no-fit", "--quiet", *extra], "is a FIFO")
+    finally:
+        sock.close()
+    assert sorted(p.name for p in work.iterdir()) == ["bag", "fifo.json", "run.csv", "sock.csv", "zero.json"]
+
+
+def test_a_fifo_as_json_never_hangs(work):
+    """As a separate process with a deadline: a writer that opened the FIFO would block for ever."""
+    os.mkfifo(work / "v.json")
+    proc = subprocess.run([sys.executable, "-m", "mr_strut_model.cli", "validate", "run.csv", "--no-fit", "--quiet",
+                           "--json", "v.json", "--force"], cwd=work, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2 and proc.stderr.strip() == "mr-strut validate: error: v.json: is a FIFO; an output " \
+        "is a regular file or a directory, even with --force", proc.stderr
+
+
+def test_devices_and_fifos_are_refused_as_inputs(work, capsys):
+    """An input linking to /dev/zero gave MemoryError; a FIFO would be waited on."""
+    (work / "zero.csv").symlink_to("/dev/zero")
+    (work / "zero.yaml").symlink_to("/dev/zero")
+    os.mkfifo(work / "pipe.csv")
+    refused(capsys, ["simulate", "zero.csv", "--out", "o.csv"], "zero.csv: is a character device; an input is")
+    refused(capsys, ["validate", "zero.csv", "--no-fit", "--quiet"], "zero.csv: is a character device")
+    refused(capsys, ["validate", "/dev/zero", "--no-fit", "--quiet"], "/dev/zero: is a character device")
+    refused(capsys, ["inspect", "pipe.csv"], "pipe.csv: is a FIFO")
+    refused(capsys, ["simulate", "run.csv", "--out", "o.csv", "--params", "zero.yaml"], "zero.yaml: is a character")
+    # inside a directory of runs too
+    camp = work / "camp"
+    camp.mkdir()
+    shutil.copy(work / "run.csv", camp / "a.csv")
+    (camp / "b.csv").symlink_to("/dev/zero")
+    refused(capsys, ["validate", "camp", "--no-fit", "--quiet"], "b.csv: is a character device; a run is")
+    assert not (work / "o.csv").exists()
+
+
+# -- exit 2 or 130, not "internal error" --------------------------------------------------------
+def test_bad_candidates_and_a_malformed_diagnosis_are_exit_2(work, capsys):
+    refused(capsys, ["diagnose", "run.csv", "--quiet", "--candidates", "bogus"],
+            "--candidates: unknown effect bogus (known: ")
+    ok(capsys, ["validate", "run.csv", "--no-fit", "--quiet", "--json", "v.json"])
+    v = json.loads((work / "v.json").read_text())
+    # a diagnosis result of these runs (its ladder is theirs), but its verdict is a string
+    diag = {"ladder": [{"model": "baseline", "effects": [], "nrmse": v["overall"]["nrmse"],
+                        "parameters": v["parameters"]}], "candidates": [], "verdict": "minor_loss"}
+    (work / "d.json").write_text(json.dumps(diag))
+    refused(capsys, ["report", "run.csv", "d.json", "--out", "rep", "--quiet"],
+            "d.json: not a diagnosis result as mr-strut diagnose --json writes it ('verdict' is str")
+    diag["verdict"] = {"missing": "minor_loss", "ambiguous": []}
+    (work / "d.json").write_text(json.dumps(diag))
+    refused(capsys, ["report", "run.csv", "d.json", "--out", "rep", "--quiet"], "verdict.missing is not a list")
+    diag["verdict"] = {"missing": [], "ambiguous": [{"effects": ["a"]}]}  # no separating_test
+    (work / "d.json").write_text(json.dumps(diag))
+    refused(capsys, ["report", "run.csv", "d.json", "--out", "rep", "--quiet"], "KeyError: 'separating_test'")
+    assert not (work / "rep").exists()
+
+
+def test_an_error_behind_an_interrupt_is_exit_130(capsys):
+    """matplotlib, cut by SIGINT mid-draw, swallowed the KeyboardInterrupt and raised "Invalid
+    bounding box" later, outside any except block: the command was interrupted, and says so."""
+    import signal
+    import time
+
+    from mr_strut_model.cli import guarded
+
+    def drawing() -> int:
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            deadline = time.monotonic() + 10.0
+            while time.monotonic() < deadline:  # the handler runs at the next bytecode
+                time.sleep(0.001)
+        except KeyboardInterrupt:
+            pass  # a library's own cleanup swallowed it
+        raise ValueError("Invalid bounding box")
+
+    capsys.readouterr()
+    assert guarded("mr-strut report", drawing) == 130
+    err = capsys.readouterr().err
+    assert err == "mr-strut report: interrupted (SIGINT); no partial output left\n", err
+    # the next command starts afresh: its own error is its own (exit 1 for a defect, not 130)
+    assert guarded("mr-strut report", lambda: 1 // 0) == 1
+    assert "internal error: ZeroDivisionError" in capsys.readouterr().err
+
+
+# -- taken silently before: refused or noted -----------------------------------------------------
+def test_swapped_pressure_columns_are_refused(work, capsys):
+    cols = read_columns(work / "run.csv", MEASURED)
+    cols["p_fluid_pa"], cols["p_gas_pa"] = cols["p_gas_pa"], cols["p_fluid_pa"]
+    write_columns(work / "swapped.csv", cols)
+    for argv in (["validate", "swapped.csv", "--no-fit", "--quiet"], ["diagnose", "swapped.csv", "--quiet"]):
+        refused(capsys, argv, "swapped.csv: p_fluid_pa and p_gas_pa look swapped")
+    ok(capsys, ["validate", "run.csv", "--no-fit", "--quiet"])  # as measured: taken
+
+
+def test_absolute_pressures_are_noted_by_validate_and_simulate(work, capsys):
+    cols = read_columns(work / "run.csv", MEASURED)
+    for c in ("p_fluid_pa", "p_gas_pa"):
+        cols[c] = cols[c] + 101325.0
+    write_columns(work / "absolute.csv", cols)
+    needle = "the pressures look absolute, logged as gauge (subtract p_atm_pa = 101325 Pa)"
+    out = ok(capsys, ["validate", "absolute.csv", "--no-fit", "--quiet", "--json", "v.json"])
+    assert needle in out
+    assert any(needle in n for n in json.loads((work / "v.json").read_text())["notes"])
+    out = ok(capsys, ["simulate", "absolute.csv", "--out", "pred.csv"])
+    assert "note: absolute.csv: absolute: at rest at full extension p_fluid reads" in out and needle in out
+    for argv in (["validate", "run.csv", "--no-fit", "--quiet"], ["simulate", "run.csv", "--out", "p2.csv"]):
+        assert "look absolute" not in ok(capsys, argv)  # gauge, as documented: no note
+
+
+def test_overlapping_recordings_are_refused(work, capsys):
+    cols = read_columns(work / "run.csv", MEASURED)
+    write_columns(work / "a.csv", {c: v[:1500] for c, v in cols.items()})
+    write_columns(work / "b.csv", {c: v[1400:] for c, v in cols.items()})  # 100 samples again
+    refused(capsys, ["validate", "a.csv", "b.csv", "--no-fit", "--quiet"],
+            "b.csv: starts at 0.140000 s, 100 samples before a.csv ends (0.149900 s): the two recordings overlap")
+    write_columns(work / "b.csv", {c: v[1500:] for c, v in cols.items()})  # split, no overlap: one run
+    ok(capsys, ["validate", "a.csv", "b.csv", "--no-fit", "--quiet"])

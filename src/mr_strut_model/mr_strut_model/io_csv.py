@@ -205,14 +205,16 @@ def read_run(path: str | Path, kind: str | None = None) -> TestRun:
 def read_excitation(path: str | Path) -> TestRun:
     """An excitation (time, displacement, current, optional velocity) for ``simulate``."""
     path = Path(path)
-    cols = read_columns(path, EXCITATION_REQUIRED)
+    cols = read_columns(path, EXCITATION_REQUIRED, OPTIONAL + ("p_fluid_pa", "p_gas_pa"))
     check_time_units(path, cols["time_s"])
     check_current_units(path, cols["current_a"])
     t = cols["time_s"]
     vel = cols.get("velocity_m_s")
     if vel is None:
         vel = estimate_velocity(t, cols["displacement_m"])
-    return TestRun(path.stem, t, cols["displacement_m"], vel, cols["current_a"], meta={"source": str(path)})
+    # measured pressures, when the file has them, only for notes (absolute logged as gauge)
+    return TestRun(path.stem, t, cols["displacement_m"], vel, cols["current_a"], cols.get("p_fluid_pa"),
+                   cols.get("p_gas_pa"), meta={"source": str(path)})
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
