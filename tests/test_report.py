@@ -170,10 +170,10 @@ def test_report_ladder_is_the_diagnosis_ladder(tmp_path):
     from mr_strut_model.workbench.diagnose import diagnose, ladder_parameter_sets
     from mr_strut_model.workbench.scoring import campaign_nrmse
 
-    truth = demo.truth_parameters(["minor_loss"])
-    # holds recorded as fast as the strokes (not isothermal), so the staged estimates find the
-    # holds' gas exponent: the one part of a diagnosis' models its JSON does not carry
-    truth.meta["stationary_m_poly"] = truth["m_poly"]
+    # the holds relax with a gas heat transfer: the baseline the staged estimates give carries the
+    # gas law's relaxation, which the ladder's effects and parameters must carry to the figures
+    truth = demo.truth_parameters(["minor_loss", "gas_heat_transfer"],
+                                  magnitudes={"gas_heat_transfer": {"tau_th_s": 0.5}})
     planned = [r for r in demo.compact_campaign()
                if r.name in SUBSET and r.kind in ("stationary", "quasi_steady", "half_sine", "sinusoid")]
     sel = demo.synthesize(truth, planned, seed=5)
@@ -197,9 +197,8 @@ def test_report_ladder_is_the_diagnosis_ladder(tmp_path):
     assert np.max(np.abs(np.array(cells) - np.array(want))) <= 1e-9
     # the predictions the figures draw reproduce the diagnosis' numbers
     camp = S.Campaign.build(sel)
-    base = report.staged_start(sel, start)
-    assert base is not None and base.meta["stationary_m_poly"] > 1.2
-    for (label, ps), step in zip(ladder_parameter_sets(res, base), res["ladder"]):
+    assert "gas_heat_transfer" in res["ladder"][0]["effects"]
+    for (label, ps), step in zip(ladder_parameter_sets(res, start), res["ladder"]):
         got = campaign_nrmse(camp.y, camp.stack(S.simulate(ps, camp.runs)), camp)
         for c in CHANNELS:
             assert got[c] == pytest.approx(step["nrmse"][c], abs=1e-9), (label, c)

@@ -154,9 +154,7 @@ def test_rig_like_data_noisy_lvdt_and_adiabatic_holds(truth):
     the model driven by the noisy displacement still fits (the inputs are made consistent)."""
     runs = paper_campaign(qs_speeds=(0.1,), qs_currents=(0.0, 1.0))
     runs = [r for r in runs if r.kind in ("stationary", "quasi_steady", "sinusoid", "step_velocity")]
-    adiabatic = truth.copy()
-    adiabatic.meta["stationary_m_poly"] = truth["m_poly"]
-    preds = simulate_runs(adiabatic, runs)
+    preds = simulate_runs(truth, runs)
     rng = np.random.default_rng(9)
     lsb = 0.07 / 2**16
     for r in runs:
@@ -171,8 +169,9 @@ def test_rig_like_data_noisy_lvdt_and_adiabatic_holds(truth):
     assert any("not isothermal" in n for n in res.notes)
     assert rel(res.params["va0_m3"], truth["va0_m3"]) < 0.01
     assert rel(res.params["m_poly"], truth["m_poly"]) < 0.01
-    assert res.params.meta.get("stationary_isothermal") is False
-    assert abs(res.params.meta["stationary_m_poly"] - truth["m_poly"]) < 0.02
+    # the holds do not relax (no heat exchange in the truth): the gas law stays polytropic
+    assert res.stages["gas_relaxation"]["relaxes"] is False
+    assert "gas_heat_transfer" not in res.params.effects
     fitted = simulate_runs(res.params, runs)
     for r in runs:
         f = metrics.run_metrics(r, fitted[r.name])["fit_percent"]

@@ -12,8 +12,10 @@ kind it is.  The workbench never reads ``truth.json``; tests and benches compare
 Every test starts and ends at rest.  In a file that joins several tests, each test is followed by
 a slow return to full extension at 0 A and a rest, so the strut is back at its initial state
 (valve open, pressures equal) before the next; those return strokes are tests in their own right
-(slow extension strokes) and are listed in ``truth.json`` too.  The stationary staircase is
-simulated with the gas isothermal (m = 1), the paper's assumption for its holds (Fig 11a).
+(slow extension strokes) and are listed in ``truth.json`` too.  Every test is simulated with the
+one truth model, whatever its kind: the staircase's holds are isothermal when the truth's gas
+exchanges heat with the wall (``gas_heat_transfer``, a time constant shorter than the holds) and
+stay at the polytropic pressure when it does not (the truth without hidden effects, as the sim twin).
 
     python -m mr_strut_model.layouts --seed 3 --out DIR [--hidden minor_loss] [--set NAME=VALUE ...]
 """
@@ -88,7 +90,6 @@ class _Test:
     x: np.ndarray
     v: np.ndarray
     i: np.ndarray
-    isothermal: bool = False
     meta: dict[str, Any] = field(default_factory=dict)
 
 
@@ -130,9 +131,8 @@ def paper_tests(lay: Layout, rng: np.random.Generator, ranges: Ranges = Ranges()
         segs += move_segments(lay.step_m, lay.staircase_speed_m_s, min(0.01, 0.25 * lay.step_m
                                                                       / lay.staircase_speed_m_s))
         segs.append((lay.hold_s * float(rng.uniform(0.8, 1.2)), 0.0))
-    st = _test("staircase", "stationary", segs, fs, 0.0, step_m=lay.step_m, hold_s=lay.hold_s, holds=n_steps + 1)
-    st.isothermal = True
-    tests.append(st)
+    tests.append(_test("staircase", "stationary", segs, fs, 0.0, step_m=lay.step_m, hold_s=lay.hold_s,
+                       holds=n_steps + 1))
     # Figs 7-8: constant-velocity compressions, each with its own ramp
     for cur in (0.0, 0.5, 1.0, 2.0):
         for speed in (0.01, 0.03, 0.1, 0.2, 0.4):
@@ -209,8 +209,7 @@ def _return_tail(test: _Test, fs: float, rng: np.random.Generator) -> _Test | No
 def _simulate(truth: ParameterSet, test: _Test, max_step_s: float) -> dict[str, np.ndarray]:
     from .strut import StrutModel
 
-    ps = truth.copy(m_poly=1.0) if test.isothermal else truth
-    pr = StrutModel(ps, max_step_s=max_step_s).simulate(test.t, test.x, test.v, test.i)
+    pr = StrutModel(truth, max_step_s=max_step_s).simulate(test.t, test.x, test.v, test.i)
     return {"p_fluid_pa": pr.p_fluid_pa, "p_gas_pa": pr.p_gas_pa, "force_n": pr.force_n}
 
 
@@ -221,8 +220,6 @@ def shifted_truth(seed: int, hidden: Sequence[str] = (), overrides: dict[str, fl
     for k in SHIFTED:
         f = 1.0 + float(rng.choice([-1.0, 1.0])) * _u(rng, SHIFT_RANGE)
         ps.set(k, ps[k] * f)
-    if ps["m_poly"] < 1.05:
-        ps.set("m_poly", 1.05)  # a dynamic exponent at 1 would make the staircase's isothermal truth no test
     for k, v in (overrides or {}).items():
         ps.set(k, float(v))
     return ps
@@ -247,15 +244,15 @@ def write_campaign(out: Path, seed: int, hidden: Sequence[str] = (), overrides: 
     # sequences: lists of tests simulated back to back in one time base
     seqs: list[list[_Test]] = []
     if lay.grouping == "joined":
-        # the staircase, simulated isothermal, keeps a file of its own; the others are recorded
-        # back to back, one simulation a file, so the strut's state carries from test to test
-        others = [t for t in tests if not t.isothermal]
+        # the staircase keeps a file of its own; the others are recorded back to back, one
+        # simulation a file, so the strut's state carries from test to test
+        others = [t for t in tests if t.kind != "stationary"]
         k = 0
         while k < len(others):
             size = int(rng.integers(2, 7))
             seqs.append(others[k:k + size])
             k += size
-        seqs.insert(int(rng.integers(0, len(seqs) + 1)), [t for t in tests if t.isothermal])
+        seqs.insert(int(rng.integers(0, len(seqs) + 1)), [t for t in tests if t.kind == "stationary"])
     else:
         seqs = [[t] for t in tests]
     files: list[tuple[str, dict[str, np.ndarray]]] = []
@@ -284,7 +281,7 @@ def write_campaign(out: Path, seed: int, hidden: Sequence[str] = (), overrides: 
             t0 = float(tt[-1]) + 1.0 / fs
         data = {c: np.concatenate(v) for c, v in cols.items() if v}
         whole = _Test(f"seq{si}", parts[0].kind, data["time_s"] - data["time_s"][0], data["displacement_m"],
-                      data["velocity_m_s"], data["current_a"], isothermal=all(p.isothermal for p in parts))
+                      data["velocity_m_s"], data["current_a"])
         data.update(_simulate(truth, whole, max_step_s))
         t_file0 = t0 + float(rng.uniform(5.0, 50.0))  # the next sequence later on the rig's clock
         if lay.grouping == "split" and si % 3 == 0 and data["time_s"].size > 2000:

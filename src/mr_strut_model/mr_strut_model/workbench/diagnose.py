@@ -519,8 +519,6 @@ class Diagnoser:
                          "heldout_tests": sorted(self.held), "eval_rate_hz": S.CAMPAIGN_EVAL_RATE_HZ,
                          "noise_sigma": camp.sigma, "nrmse_floor": remainder.noise_floors(camp, y),
                          "simulations": self.ev.nsim,
-                         "stationary": {k: self.start.meta[k] for k in ("stationary_isothermal", "stationary_m_poly")
-                                        if k in self.start.meta},
                          "timing_s": {k: round(v, 3) for k, v in self.timing.items()}},
         }
 
@@ -667,8 +665,6 @@ def ladder_parameter_sets(res: dict, base: ParameterSet | None = None) -> list[t
         ps = base.with_effects(step["effects"])
         for k, v in step["parameters"].items():
             ps.values[k] = float(v)
-        # how the stationary tests were simulated (the holds' gas exponent), as in the diagnosis
-        ps.meta.update(res.get("settings", {}).get("stationary", {}))
         out.append((step["model"], ps))
     return out
 

@@ -13,8 +13,12 @@ Stages (docs/model.md section 3), each cheap and each from the tests the paper u
    displacement the model is driven by, and the rise is regressed on it through a first-order lag
    (one time constant for all step tests, 0 when the reading follows the chamber), so that a
    transducer that trails the chamber does not read as a softer fluid.
-3. ``stationary`` (Fig 11a, isothermal m = 1): at rest P1 = P2 = P and the gas and fluid fill
-   the strut, va0 (Pa0 / P - 1) = V_f (1 - exp(-(P - Pa0) / beta)) - a1o x, linear in va0.
+3. ``gas_relaxation`` (:mod:`.gas_relaxation`): the gas law's thermal time constant tau_th from
+   the decay of the gas pressure in every rest of every test; when the rests relax (in the thermal
+   direction) the baseline carries the relaxation (the ``gas_heat_transfer`` law) and fits tau_th.
+   ``stationary`` (Fig 11a, isothermal m = 1): at rest P1 = P2 = P and the gas and fluid fill
+   the strut, va0 (Pa0 / P - 1) = V_f (1 - exp(-(P - Pa0) / beta)) - a1o x, linear in va0 (the
+   rests' isothermal asymptotes when they relax; the holds' curvature tells when they do not).
 4. ``sinusoid`` (Fig 11b): P1 va^m = Pa0 va0^m with va = va0 - a1o x + (fluid compression),
    so ln(P1 / Pa0) = m ln(va0 / va): m by regression through the origin.
 5. ``current_step`` (Fig 15): the yield-stress lag tau_m (Eq 7) by a one-parameter
@@ -49,13 +53,15 @@ from scipy.stats import f as f_dist
 
 from ..dataset import CHANNELS, TestRun
 from ..effects import get_effect
+from ..effects.gas_heat_transfer import TAU_OFF_S
 from ..params import MODEL_PARAMETERS, ParameterSet, all_declarations
 from ..strut import MAX_STEP_S, Prediction, StrutModel, chamber_pole_s
 from ..valve import dp_of_q, yield_dp
+from .gas_relaxation import GAS_LAW_EFFECT, stage_gas_relaxation
 from .hac import hac_cov_fast, residual_lag
 from .metrics import noise_referenced, run_metrics
 from .progress import Progress
-from .run_inputs import model_inputs, run_params
+from .run_inputs import model_inputs
 from .segment import rest_intervals, smoothed_velocity, velocity_noise_m_s
 from .threads import worker_threads
 
@@ -158,14 +164,14 @@ def decimated(run: TestRun, k: int) -> TestRun:
 
 def simulate_run(params: ParameterSet, run: TestRun, max_step_s: float = MAX_STEP_S) -> Prediction:
     """Prediction for one run (inputs from :func:`model_inputs`)."""
-    model = StrutModel(run_params(params, run), max_step_s=max_step_s)
+    model = StrutModel(params, max_step_s=max_step_s)
     x, v = model_inputs(run)
     return model.simulate(run.time_s, x, v, run.current_a)
 
 
 def simulate_runs(params: ParameterSet, runs: Sequence[TestRun], max_step_s: float = MAX_STEP_S,
                   workers: int | None = None) -> dict[str, Prediction]:
-    """Predictions for every run (stationary runs with m_poly = 1, as the paper does).
+    """Predictions for every run, each with the same parameter set (whatever its kind).
 
     Runs are simulated in parallel threads (the kernel releases the GIL), longest first.
     """
@@ -558,29 +564,44 @@ def hold_points(r: TestRun) -> list[tuple[float, float, float]]:
     return pts
 
 
-def stage_stationary(runs: Sequence[TestRun], ps: ParameterSet, notes: list[str]) -> dict[str, Any]:
+def stage_stationary(runs: Sequence[TestRun], ps: ParameterSet, notes: list[str],
+                     isothermal_points: Sequence[Mapping[str, Any]] | None = None) -> dict[str, Any]:
     """va0 from the hold pressures (Fig 11a), and a check that the holds are isothermal.
 
     At rest P1 = P2 = P and the gas and the fluid fill the strut:
     va0 (Pa0 / P)^(1/n) + V_f exp(-(P - Pa0) / beta) = V_f + va0 - a1o x.  The paper takes n = 1
     (held until the gas is at wall temperature), which makes it linear in va0.  With three or
     more holds the curvature of P(x) also gives n; when n differs from 1 by more than three
-    standard errors (and 0.03) the holds are not isothermal, va0 comes from the joint fit, and the
-    stationary runs are simulated with that n instead of m = 1 (a note says so).
+    standard errors (and 0.03) the holds are not isothermal (the gas has not relaxed to wall
+    temperature, or does not exchange heat at all) and va0 comes from the joint fit (a note says
+    so).  The hold exponent is only a stage estimate: every run is simulated with the one gas law.
+
+    ``isothermal_points`` (``gas_relaxation``: each rest's fitted asymptote, the gas at wall
+    temperature) replace the hold averages when the rests relax.  Without them the holds are the
+    rests of the stationary tests, or of every test when none was recognised as stationary (a
+    staircase cut into pieces still gives its holds).
     """
     v = ps.values
     pa0 = ps.pa0_abs_pa()
     vf = v["v10_m3"] + v["v20_m3"]
     beta = v["beta_pa"]
     a1o = v["a1o_m2"]
+    raw: list[tuple[str, float, float, float]] = []
+    if isothermal_points:
+        raw = [(str(q["run"]), float(q["x_m"]), float(q["p_gas_pa"]), float(q["p_fluid_pa"]))
+               for q in isothermal_points]
+    else:
+        held = [r for r in runs if r.kind == "stationary"]
+        raw = [(r.name, x, pg, pf) for r in held if r.p_gas_pa is not None and r.p_fluid_pa is not None
+               for x, pg, pf in hold_points(r)]
+        if not held:  # every rest whose chambers have equalised (P1 = P2, as Fig 11a needs)
+            raw = [(r.name, x, pg, pf) for r in runs if r.p_gas_pa is not None and r.p_fluid_pa is not None
+                   for x, pg, pf in hold_points(r) if abs(pf - pg) < 0.01 * abs(pg) + 5e3]
     pts = []
-    for r in runs:
-        if r.kind != "stationary":
-            continue
-        for x, pg, pf in hold_points(r):
-            p = pg + v["p_atm_pa"]
-            pts.append({"run": r.name, "x_m": x, "p_gas_pa": pg, "p_fluid_pa": pf,
-                        "a": pa0 / p - 1.0, "b": vf * (1.0 - math.exp(-(p - pa0) / beta)) - a1o * x})
+    for name, x, pg, pf in raw:
+        p = pg + v["p_atm_pa"]
+        pts.append({"run": name, "x_m": x, "p_gas_pa": pg, "p_fluid_pa": pf,
+                    "a": pa0 / p - 1.0, "b": vf * (1.0 - math.exp(-(p - pa0) / beta)) - a1o * x})
     out: dict[str, Any] = {"points": pts, "isothermal": True}
     informative = [p for p in pts if p["x_m"] > 2e-3]
     if not informative:
@@ -606,16 +627,18 @@ def stage_stationary(runs: Sequence[TestRun], ps: ParameterSet, notes: list[str]
         try:
             cov = np.linalg.inv(sol.jac.T @ sol.jac) * s2
             se_n = float(math.sqrt(max(cov[1, 1], 0.0)))
+            se_va0 = float(math.sqrt(max(cov[0, 0], 0.0))) * 1e-6
         except np.linalg.LinAlgError:
-            se_n = math.inf
+            se_n = se_va0 = math.inf
         n_st = float(sol.x[1])
         out.update({"n_stationary": n_st, "n_stationary_stderr": se_n})
         if abs(n_st - 1.0) > max(0.03, 3.0 * se_n):
             out["isothermal"] = False
             out["va0_m3"] = float(sol.x[0] * 1e-6)
+            out["va0_stderr_m3"] = se_va0
             notes.append(f"stationary holds are not isothermal: the hold pressures give a gas exponent "
-                         f"n = {n_st:.3f} +- {se_n:.3f} (the paper's model takes 1, gas at wall temperature); "
-                         "va0_m3 from the joint fit, stationary runs simulated with that exponent")
+                         f"n = {n_st:.3f} +- {se_n:.3f} (1 for a gas at wall temperature); va0_m3 from the "
+                         "joint fit of va0 and n")
     for p in pts:  # the fitted curve's va0, for Fig 11a
         p["va0_fit_m3"] = out["va0_m3"]
     out["identified"] = ["va0_m3"]
@@ -638,6 +661,18 @@ def _m_regression(r: TestRun, ps: ParameterSet) -> tuple[float, float, int]:
     ok = (va > 0) & (p1 > 0)
     xx = np.log(v["va0_m3"] / va[ok])
     yy = np.log(p1[ok] / pa0)
+    tau = float(v.get("tau_th_s", TAU_OFF_S)) if GAS_LAW_EFFECT in ps.effects else TAU_OFF_S
+    if tau < TAU_OFF_S:
+        # the gas relaxes (gas_heat_transfer's G2): ln C moves by the integral of
+        # (Pa0 va0 / (P va) - 1) / tau_th, computable from the measured P and va; what is left,
+        # ln P - d ln C = ln C0 - m ln va, is the gas law with its fast exponent m (C0: the run's
+        # start state, free, so that a run need not start at wall temperature at x = 0)
+        t = r.time_s[ok]
+        rate = (pa0 * v["va0_m3"] / (p1[ok] * va[ok]) - 1.0) / tau
+        dlnc = np.concatenate([[0.0], np.cumsum(0.5 * (rate[1:] + rate[:-1]) * np.diff(t))])
+        yy = yy - dlnc
+        xx = xx - xx.mean()
+        yy = yy - yy.mean()
     return float(np.dot(xx, yy)), float(np.dot(xx, xx)), int(ok.sum())
 
 
@@ -784,8 +819,6 @@ def _depends(name: str, run: TestRun, params: ParameterSet) -> bool:
         return float(np.max(np.abs(run.current_a))) > 0.02
     if name == "tau_m_s":
         return float(np.ptp(run.current_a)) > 0.05
-    if name == "m_poly":
-        return run.kind != "stationary"  # stationary runs use their own exponent (run_params)
     return True
 
 
@@ -1081,12 +1114,15 @@ def identify(runs: Sequence[TestRun], start: ParameterSet, progress: bool = True
         stages["quasi_steady"] = st1
         for n in st1.get("identified", []):
             ps.set(n, st1[n])
-    st = stage_stationary(runs, ps, notes)
+    st = stage_gas_relaxation(runs, notes)
+    stages["gas_relaxation"] = st
+    if st["identified"]:  # the gas law's thermal relaxation, in every test alike
+        if GAS_LAW_EFFECT not in ps.effects:
+            ps = ps.with_effects([*ps.effects, GAS_LAW_EFFECT])
+        apply(st)
+    st = stage_stationary(runs, ps, notes, stages["gas_relaxation"].get("isothermal_points"))
     stages["stationary"] = st
     apply(st)
-    if not st.get("isothermal", True):
-        ps.meta["stationary_isothermal"] = False
-        ps.meta["stationary_m_poly"] = float(min(max(st["n_stationary"], 1.0), 1.67))
     st = stage_sinusoid(runs, ps, notes, va0_known="va0_m3" in identified)
     stages["sinusoid"] = st
     apply(st)
@@ -1115,6 +1151,7 @@ def identify(runs: Sequence[TestRun], start: ParameterSet, progress: bool = True
                          "refinement fits the other parameters")
     stages["held"] = held
     free = [n for n in BASE_FREE if n in identified and n not in held] + \
+        [n for n in identified if n not in BASE_FREE and n not in extra_free] + \
         [n for n in extra_free if n not in BASE_FREE]
     if not refine_fit or not free:
         return IdentResult(ps, {n: math.nan for n in free}, stages, notes, math.nan, free, {}, 0,
@@ -1169,7 +1206,11 @@ def _stage_stderrs(stages: Mapping[str, Any]) -> list[tuple[str, str, float, flo
             out.append((stage, key, float(st[key]), float(np.std(vals, ddof=1) / math.sqrt(len(vals)))))
     st = stages.get("stationary", {})
     pts = st.get("points", [])
-    if "va0_m3" in st.get("identified", []) and st.get("isothermal", True) and len(pts) >= 3:
+    if "va0_m3" in st.get("identified", []) and not st.get("isothermal", True):
+        se = float(st.get("va0_stderr_m3", math.nan))
+        if math.isfinite(se):  # the joint (va0, n) fit of the holds
+            out.append(("stationary", "va0_m3", float(st["va0_m3"]), se))
+    elif "va0_m3" in st.get("identified", []) and len(pts) >= 3:
         a = np.array([p["a"] for p in pts])
         b = np.array([p["b"] for p in pts])
         va0 = float(st["va0_m3"])

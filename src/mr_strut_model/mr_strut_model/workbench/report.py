@@ -260,22 +260,6 @@ def ladder_figure(ax, ladder: list[tuple[str, dict]]) -> None:
     ax.legend(fontsize=7)
 
 
-def staged_start(runs: Sequence[TestRun], start: ParameterSet) -> ParameterSet | None:
-    """``start`` with what the campaign's staged estimates (``identify`` without its output-error
-    refinement, the start of ``mr-strut diagnose``) say about simulating its runs: the holds' gas
-    exponent of the stationary tests.  None when the campaign has no stationary test."""
-    if not any(_kind(r) == "stationary" for r in runs):
-        return None
-    from .identify import identify
-
-    found = identify(runs, start, progress=False, refine_fit=False).params
-    if "stationary_m_poly" not in found.meta:
-        return None
-    base = start.copy()
-    base.meta["stationary_m_poly"] = found.meta["stationary_m_poly"]
-    return base
-
-
 def campaign_ladder(camp: S.Campaign, preds_all: Sequence[tuple[str, dict]], stacks: Sequence[np.ndarray],
                     diagnosis: dict | None) -> tuple[list[tuple[str, dict]], str, float]:
     """The report's error ladder and a note on where its numbers come from.
@@ -381,7 +365,6 @@ def write_report(runs: Sequence[TestRun], out: str | Path, models: Sequence[tupl
 
     plt = _plt()
     out = Path(out)
-    from_diagnosis = models is None and bool(diagnosis)
     if models is None:
         models = ladder_parameter_sets(diagnosis, start) if diagnosis else [("model", start or load_parameter_set())]
     models = list(models)[:5]
@@ -395,18 +378,6 @@ def write_report(runs: Sequence[TestRun], out: str | Path, models: Sequence[tupl
     preds_all = [(label, S.simulate(ps, camp.runs)) for label, ps in models]
     stacks = [camp.stack(p) for _, p in preds_all]
     ladder, ladder_note, worst = campaign_ladder(camp, preds_all, stacks, diagnosis)
-    if diagnosis and from_diagnosis and worst > LADDER_TOLERANCE:
-        # a diagnosis started from the campaign's staged estimates (mr-strut diagnose does)
-        # simulates the stationary tests with the holds' gas exponent those estimates found, which
-        # its JSON does not record: the same staged estimates give it back
-        staged = staged_start(runs, start or load_parameter_set())
-        if staged is not None:
-            retry = ladder_parameter_sets(diagnosis, staged)[:5]
-            preds_2 = [(label, S.simulate(ps, camp.runs)) for label, ps in retry]
-            stacks_2 = [camp.stack(p) for _, p in preds_2]
-            ladder_2, note_2, worst_2 = campaign_ladder(camp, preds_2, stacks_2, diagnosis)
-            if worst_2 < worst:
-                preds_all, stacks, ladder, ladder_note, worst = preds_2, stacks_2, ladder_2, note_2, worst_2
     t_sim = time.perf_counter() - t0
     if strict and worst > LADDER_TOLERANCE:
         from ..io_csv import DataError

@@ -1,5 +1,7 @@
 """What a test run is simulated with, wherever it is simulated (the fit, the diagnosis, the metrics):
-its parameter set (:func:`run_params`) and its model inputs (:func:`model_inputs`).
+its model inputs (:func:`model_inputs`).  Every run is simulated with the campaign's one parameter
+set, whatever kind it was recognised as: the physics does not depend on a label (the gas follows
+its own thermal time scale, :mod:`.gas_relaxation`).
 
 A leaf module (no other workbench module), so that ``identify`` and ``sensitivity`` share one
 definition without importing one another.
@@ -11,18 +13,6 @@ import numpy as np
 
 from ..dataset import TestRun
 from ..inputs import fuse
-from ..params import ParameterSet
-
-
-def run_params(params: ParameterSet, run: TestRun) -> ParameterSet:
-    """The parameter set a run is simulated with: stationary tests are isothermal (m = 1, the paper),
-    unless identification found otherwise from the holds: ``params.meta["stationary_m_poly"]``."""
-    if run.kind == "stationary":
-        m_st = float(params.meta.get("stationary_m_poly", 1.0))
-        if params.values.get("m_poly", 1.0) != m_st:
-            return params.copy(m_poly=m_st)
-    return params
-
 
 _INPUT_CACHE: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 

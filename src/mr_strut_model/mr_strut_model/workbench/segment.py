@@ -236,17 +236,27 @@ def _groups(run: TestRun, events: list[Event]) -> list[tuple[str | None, int, in
 
 
 def settled(run: TestRun, a: int, b: int) -> bool:
-    """Have the pressures settled over the rest [a, b): |median(p_fluid - p_gas)| over its second
-    half within four noise standard deviations of the difference (or 1 % of the run's dP span)?
-    At 0 A the valve equalises the chambers in milliseconds; a locked plug keeps a difference."""
+    """Have the pressures settled over the rest [a, b)?  |median(p_fluid - p_gas)| over its second
+    half within four noise standard deviations of the difference (or 1 % of the run's dP span),
+    and the gas pressure no longer moving: over that half without the rest's last tenth (where
+    the next test may already have begun at rest), the means of its first and last quarter within
+    four standard errors of their difference (or 1 kPa).  At 0 A the valve equalises the
+    chambers in milliseconds; a locked plug keeps a difference; a gas still exchanging heat with
+    the wall keeps relaxing over its thermal time constant, and a cut there would start the next
+    piece from a gas state the model cannot know (docs/limitations.md)."""
     if run.p_fluid_pa is None or run.p_gas_pa is None:
         return True
     dp = run.p_fluid_pa - run.p_gas_pa
     h = dp[(a + b) // 2:b]
-    if h.size < 5:
+    if h.size < 8:
         return False
     tol = max(4.0 * noise_sigma(h), 0.01 * float(np.ptp(dp)), 2e3)
-    return abs(float(np.median(h))) <= tol
+    if abs(float(np.median(h))) > tol:
+        return False
+    g = run.p_gas_pa[(a + b) // 2:b - (b - a) // 10]
+    q = g.size // 4
+    drift = abs(float(np.mean(g[:q])) - float(np.mean(g[-q:])))
+    return drift <= max(4.0 * math.sqrt(2.0 / q) * noise_sigma(g), 1e3)
 
 
 def _weight(run: TestRun, a: int, b: int) -> float:

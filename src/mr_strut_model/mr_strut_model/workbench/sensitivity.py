@@ -33,7 +33,7 @@ from ..dataset import CHANNELS, TestRun
 from ..effects import all_effects, get_effect
 from ..params import ParameterSet, all_declarations
 from ..strut import StrutModel, half_pole_step_s
-from .run_inputs import model_inputs, run_params
+from .run_inputs import model_inputs
 from .signals import clipped, noise_sigma
 from .threads import worker_threads
 
@@ -58,19 +58,14 @@ def stable_step_s(ps: ParameterSet) -> float:
 def simulate(ps: ParameterSet, runs: Sequence[TestRun], max_step_s: float | None = None) -> dict:
     """Predictions for every run (full input rate), {run name: Prediction}.
 
-    Each run with the parameters it is simulated with everywhere (``identify.run_params``: the
-    stationary tests with the holds' gas exponent, m = 1 when they are isothermal), so the
-    diagnosis and the fit see one prediction of a run."""
+    Every run with the same parameters (whatever its kind), so the diagnosis and the fit see one
+    prediction of a run."""
     step = max_step_s or stable_step_s(ps)
-    models: dict[float, StrutModel] = {}
+    model = StrutModel(ps, max_step_s=step)
     out = {}
     for r in runs:
-        p = run_params(ps, r)
-        key = float(p.values.get("m_poly", 0.0))
-        if key not in models:
-            models[key] = StrutModel(p, max_step_s=step)
         x, v = model_inputs(r)  # a run's own inputs (fused once: a Campaign's runs already are)
-        out[r.name] = models[key].simulate(r.time_s, x, v, r.current_a)
+        out[r.name] = model.simulate(r.time_s, x, v, r.current_a)
     return out
 
 

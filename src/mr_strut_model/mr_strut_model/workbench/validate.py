@@ -246,9 +246,7 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
         intervals.update(in_noise["intervals"])
     out = {
         "command": "validate", "paths": [str(p) for p in paths],
-        "model": {"start": params_spec, "effects": list(params.effects), "fitted": bool(fit),
-                  "stationary_isothermal": bool(params.meta.get("stationary_isothermal", True)),
-                  "stationary_m_poly": float(params.meta.get("stationary_m_poly", 1.0))},
+        "model": {"start": params_spec, "effects": list(params.effects), "fitted": bool(fit)},
         "tests": tests, "overall": ev["overall"],
         "parameters": model_parameters(params),
         "rig": {k: v for k, v in params.values.items() if k in RIG_NAMES},
