@@ -56,7 +56,7 @@ from scipy import stats
 from ..dataset import COLUMNS, TestRun
 from ..effects import all_effects, exclusive_conflict, get_effect, names_of
 from ..params import ParameterSet, all_declarations, load_parameter_set
-from . import remainder
+from . import remainder, trouble
 from . import sensitivity as S
 from .hac import hac_cov as hac_cov  # re-exported: tests check hac_cov_fast against it
 from .hac import hac_cov_fast, residual_lag
@@ -321,6 +321,7 @@ class Diagnoser:
                          progress=self.progress)
         self._tick("baseline fit", t0)
         yhat_baseline = model.yhat
+        yhat_params_baseline = model.params
         missing: list[str] = []
         ambiguous: list[dict] = []
         ladder = [{"model": "baseline", "effects": list(model.params.effects),
@@ -484,6 +485,13 @@ class Diagnoser:
                                       score_test) if self.with_clues and unexplained else [])
         self._tick("clues", t0)
         proxies = likely_proxies(missing, model.params)
+        # signs that the fitted parameters are not the strut's (trouble.py): the baseline's or the
+        # final model's parameters at a bound, a clue that one of them differs between tests
+        troubles = trouble.at_bounds(yhat_params_baseline, self.free_of(yhat_params_baseline))
+        seen = {t["parameter"] for t in troubles}
+        troubles += [t for t in trouble.at_bounds(model.params, self.free_of(model.params))
+                     if t["parameter"] not in seen]
+        troubles += trouble.differing_parameters(hints)
         level = self.level
         out_c = []
         untestable = []
@@ -507,7 +515,7 @@ class Diagnoser:
         return {
             "candidates": out_c,
             "verdict": {"missing": missing, "ambiguous": ambiguous, "unexplained": unexplained, "clues": hints,
-                        "likely_proxies": proxies},
+                        "likely_proxies": proxies, "troubles": troubles, "baseline_reliable": not troubles},
             "candidates_considered": list(self.effects),
             "untestable": untestable,
             "skipped": skipped,
@@ -725,6 +733,7 @@ def format_result(res: dict) -> str:
     lines.extend(clues.describe(v.get("clues") or []))
     if not left:
         lines.append("the final model reaches the noise floor on every channel")
+    lines.extend(trouble.lines(v.get("troubles") or []))
     for g in v["ambiguous"]:
         lines.append(f"ambiguous: {' / '.join(g['effects'])}: {g['separating_test']}")
     for u in res.get("untestable", []):

@@ -61,6 +61,9 @@ JSON (``--json FILE``, written atomically; nothing is written on error).  All va
   ``parameters``, ``stderr``, ``cost``, ``rel_rms`` ({"velocity_band_m_s": {band: {channel: RMS / std}},
   "kind": {kind: {...}}}: where each step's error falls).  One step (the baseline) without ``--effects``.
 * ``notes``: list of strings: parameters that could not be identified and why, fit warnings.
+* ``troubles``: the final fit's signs of trouble (:mod:`.trouble`: a parameter at a bound, a stage
+  estimate far from the joint fit), each ``kind``, ``parameter``, ``words``; the printout ends with
+  them and says the baseline is unreliable until they are resolved.
 * ``model``: {"start": PARAMS, "effects": [...], "fitted": bool}; ``timing``: seconds per phase.
 """
 
@@ -80,7 +83,7 @@ from ..dataset import CHANNELS, TestRun
 from ..effects import names_of
 from ..io_csv import atomic_write_text
 from ..params import RIG_PARAMETERS, ParameterSet, load_parameter_set
-from . import metrics
+from . import metrics, trouble
 from . import sensitivity as S
 from .identify import (
     IdentResult,
@@ -257,6 +260,8 @@ def run_validate(paths: Sequence[str], params_spec: str = "identified", effects:
         "stages": stages, "breakdown": bd,
         "worst": [list(c) for c in metrics.worst_classes(bd)],
         "residuals": residuals, "ladder": ladder, "notes": notes, "timing": timing,
+        "troubles": (trouble.at_bounds(final_res.params, final_res.free)
+                     + trouble.stage_disagreements(res.stages.get("consistency", [])) if final_res and res else []),
     }
     return out
 
@@ -335,6 +340,8 @@ def format_report(out: Mapping[str, Any]) -> str:
             lines.append(f"    {t['name'][:34]:<34} {vals}")
     if out["notes"]:
         lines += ["", "notes:"] + [f"  - {n}" for n in out["notes"]]
+    if out.get("troubles"):
+        lines += [""] + trouble.lines(out["troubles"])
     return "\n".join(lines)
 
 
