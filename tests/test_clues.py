@@ -14,6 +14,7 @@ clue comes out.
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -78,6 +79,14 @@ def _clues(add, seed: int, **kw):
     return found, left, (camp, yfit, x, ps, preds)
 
 
+def _printed(words: str, unit: str) -> float:
+    """The first number printed with ``unit`` in a clue's words, in SI (kPa, MPa, ms, cm^3 scaled)."""
+    scale = {"kPa": 1e3, "MPa": 1e6, "ms": 1e-3, "cm^3": 1e-6}.get(unit, 1.0)
+    m = re.search(r"([-+]?[0-9]*\.?[0-9]+(?:e[-+]?[0-9]+)?) " + re.escape(unit) + r"(?![A-Za-z^])", words)
+    assert m is not None, (unit, words)
+    return float(m.group(1)) * scale
+
+
 def _of(found, channel):
     return [c for c in found if c["channel"] == channel]
 
@@ -111,6 +120,11 @@ def test_extra_valve_pressure_at_the_highest_current_is_named_with_its_current()
     assert top[0]["share"] > 0.9
     assert top[0]["estimate"] == pytest.approx(5e11, rel=0.1)
     assert top[0]["unit"] == "Pa s^2/m^6" and "Q|Q| at 2 A" in top[0]["words"]
+    # printed: the coefficient in its unit, and the drop it makes at the largest flow, in kPa
+    assert _printed(top[0]["words"], "Pa s^2/m^6") == pytest.approx(5e11, rel=0.2)
+    runs, _ps, preds = _base()
+    q_peak = max(float(np.max(np.abs(preds[r.name].q_m3_s))) for r in runs if r.name.endswith("_i2"))
+    assert _printed(top[0]["words"], "kPa") == pytest.approx(5e11 * q_peak ** 2, rel=0.2)
 
 
 def test_first_order_lag_on_p_fluid_is_a_sensor_lag_of_its_size():
@@ -121,6 +135,7 @@ def test_first_order_lag_on_p_fluid_is_a_sensor_lag_of_its_size():
     assert top[0]["share"] > 0.9
     assert top[0]["estimate"] == pytest.approx(3e-3, rel=0.15)
     assert "lags the model by" in top[0]["words"]
+    assert _printed(top[0]["words"], "ms") == pytest.approx(3e-3, rel=0.2)
 
 
 def test_gain_error_on_p_gas_is_a_sensor_gain():
@@ -132,6 +147,10 @@ def test_gain_error_on_p_gas_is_a_sensor_gain():
     gain = top[families.index("sensor gain p_gas")]
     assert gain["estimate"] == pytest.approx(0.02, rel=0.15)
     assert gain["share"] > 0.9
+    # printed: the gain, and what it makes of the mean reading in kPa (2 % of the mean)
+    assert _printed(gain["words"], "%") == pytest.approx(2.0, rel=0.2)
+    mean = _printed(gain["words"].split("mean of")[1], "MPa")
+    assert _printed(gain["words"], "kPa") == pytest.approx(0.02 * mean, rel=0.2)
 
 
 def test_drift_of_p_fluid_over_the_campaign_is_a_drift():
@@ -143,6 +162,8 @@ def test_drift_of_p_fluid_over_the_campaign_is_a_drift():
     drift = top[families.index("drift p_fluid")]
     assert drift["estimate"] == pytest.approx(3e3, rel=0.15)
     assert drift["share"] > 0.9
+    duration = _printed(drift["words"], "s")
+    assert _printed(drift["words"], "kPa") == pytest.approx(3e3 * duration, rel=0.2)
 
 
 def test_viscosity_that_differs_at_one_current_is_a_parameter_split_by_current():
@@ -168,7 +189,11 @@ def test_viscosity_that_differs_at_one_current_is_a_parameter_split_by_current()
     assert "param mu_pa_s by current" in families[:3], families
     clue = next(c for c in found if c["family"] == "param mu_pa_s by current")
     assert "at 2 A" in clue["words"]
-    assert clue["estimate"]["2 A"] == pytest.approx(0.3, abs=0.1)
+    # the viscosity the 2 A tests would need, in Pa s (not a percentage of the fitted value)
+    assert clue["unit"] == "Pa s"
+    assert clue["estimate"]["2 A"] == pytest.approx(1.3 * ps["mu_pa_s"], rel=0.2)
+    assert _printed(clue["words"], "Pa s") == pytest.approx(1.3 * ps["mu_pa_s"], rel=0.2)
+    assert "%" not in clue["words"]
 
 
 def test_coulomb_friction_on_the_force_is_named():
@@ -177,6 +202,44 @@ def test_coulomb_friction_on_the_force_is_named():
     top = _of(found, "force")
     assert top[0]["family"] == "friction Coulomb", [c["family"] for c in top]
     assert top[0]["estimate"] == pytest.approx(300.0, rel=0.15)
+    assert _printed(top[0]["words"], "N") == pytest.approx(300.0, rel=0.2)
+
+
+def _offset_in_one_test(r, p, pf, pg, f, t0):
+    return (pf + 25e3 if r.name == "sinusoid_a25mm_f1_i0" else pf), pg, f
+
+
+def test_an_offset_in_one_test_is_a_sensor_offset_by_test_in_kpa():
+    found, left, _ = _clues(_offset_in_one_test, 9)
+    assert "p_fluid" in left
+    top = _of(found, "p_fluid")
+    families = [c["family"] for c in top]
+    assert "sensor offset p_fluid by test" in families[:3], families
+    clue = top[families.index("sensor offset p_fluid by test")]
+    assert "sinusoid_a25mm_f1_i0" in clue["words"]
+    assert _printed(clue["words"], "kPa") == pytest.approx(25.0e3, rel=0.2)
+
+
+def test_a_gas_exponent_that_differs_in_one_test_is_given_as_that_exponent():
+    """The sinusoid's gas at exponent 1.20 (the others at the fitted 1.33): the clue gives the
+    exponent that test would need, not a percentage of the fitted one."""
+    runs, ps, _preds = _base()
+    other_ps = ps.copy(m_poly=1.20)
+    name = "sinusoid_a25mm_f1_i0"
+    other = S.simulate(other_ps, [r for r in runs if r.name == name], max_step_s=MAX_STEP_S)[name]
+
+    def add(r, p, pf, pg, f, t0):
+        if r.name == name:
+            return other.p_fluid_pa.copy(), other.p_gas_pa.copy(), other.force_n.copy()
+        return pf, pg, f
+
+    found, left, _ = _clues(add, 10)
+    assert "p_gas" in left
+    clue = next(c for c in found if c["family"] == "param m_poly by test" and name in c["words"])
+    assert clue["unit"] == "1" and "%" not in clue["words"]
+    assert "the gas exponent would have to be" in clue["words"]
+    assert float(clue["words"].split("would have to be ")[1].split()[0]) == pytest.approx(1.20, rel=0.2)
+    assert clue["estimate"] == pytest.approx(1.20, abs=0.05)
 
 
 def test_no_clue_at_the_noise_floor():

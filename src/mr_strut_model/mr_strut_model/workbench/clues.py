@@ -396,18 +396,11 @@ def parameter_terms(sg: Signals, x: np.ndarray, free: Sequence[str]) -> list[Ter
         col = x[:, j] * sg.valid
         scale = S.param_scale(ps, name)
         value = float(ps.values[name])
-        unit = decls[name].unit if name in decls else ""
+        decl = decls.get(name)
+        unit = decl.unit if decl is not None else ""
 
-        def rel(b: float, scale: float = scale, value: float = value) -> float:
-            return b * scale / value if value != 0 else b * scale
-
-        rel_unit = "1 (relative)" if value != 0 else unit
-
-        def amount(v: float, value: float = value, unit: str = unit) -> str:
-            return f"{100 * abs(v):.2g} %" if value != 0 else f"{abs(v):.3g} {unit}"
-
-        def signed(v: float, value: float = value, unit: str = unit) -> str:
-            return f"{100 * v:+.2g} %" if value != 0 else f"{v:+.3g} {unit}"
+        def new_value(b: float, scale: float = scale, value: float = value) -> float:
+            return value + b * scale  # the column is d yhat / d (parameter / scale)
 
         for gname, groups in groupings:
             energy = [(lab, float(np.sum(col[m] ** 2))) for lab, m in groups]
@@ -422,19 +415,21 @@ def parameter_terms(sg: Signals, x: np.ndarray, free: Sequence[str]) -> list[Ter
                 return np.column_stack([col * m for _lab, m in others])
 
             def read(b: np.ndarray, labels: list = labels, ref: str = ref, name: str = name,
-                     rel: Callable = rel, amount: Callable = amount, signed: Callable = signed,
-                     gname: str = gname) -> tuple[Any, str]:
-                est = {lab: rel(float(v)) for lab, v in zip(labels, b)}
-                lab = max(est, key=lambda k: abs(est[k]))
+                     new_value: Callable = new_value, value: float = value, gname: str = gname) -> tuple[Any, str]:
+                est = {lab: new_value(float(v)) for lab, v in zip(labels, b)}
+                lab = max(est, key=lambda k: abs(est[k] - value))
                 pre = "at " if gname == "current" else "in "
-                words = (f"{name} would have to be {amount(est[lab])} {_more(est[lab])} {pre}{lab} than {pre}{ref}")
-                rest = [f"{k} {signed(v)}" for k, v in est.items() if k != lab]
+                words = (f"{_physical(ps, name, est[lab], lab if gname == 'current' else None)} {pre}{lab} "
+                         f"against {_physical(ps, name, value, ref if gname == 'current' else None, short=True)} "
+                         f"{pre}{ref}{_outside(decls, name, est[lab])}")
+                rest = [f"{k} {_physical(ps, name, v, k if gname == 'current' else None, short=True)}"
+                        for k, v in est.items() if k != lab]
                 if rest:
-                    words += f" (against {ref}: {', '.join(rest)})"
+                    words += f" (also {', '.join(rest)})"
                 return est, words
 
             out.append(Term(f"param {name} by {gname}", f"d yhat/d {name} by {gname}, against {ref}",
-                            tuple(camp.channels), rel_unit, build, read))
+                            tuple(camp.channels), unit, build, read))
         for r in camp.runs:
             m = run_rows[r.name]
             if not np.any(col[m]) or np.all(m | (col == 0)):
@@ -443,14 +438,66 @@ def parameter_terms(sg: Signals, x: np.ndarray, free: Sequence[str]) -> list[Ter
             def build_t(m: np.ndarray = m, col: np.ndarray = col) -> np.ndarray:
                 return (col * m)[:, None]
 
-            def read_t(b: np.ndarray, test: str = r.name, name: str = name, rel: Callable = rel,
-                       amount: Callable = amount) -> tuple[Any, str]:
-                v = rel(float(b[0]))
-                return v, f"{name} would have to be {amount(v)} {_more(v)} in test {test} than in the others"
+            def read_t(b: np.ndarray, test: str = r.name, name: str = name, new_value: Callable = new_value,
+                       value: float = value) -> tuple[Any, str]:
+                v = new_value(float(b[0]))
+                return v, (f"{_physical(ps, name, v)} in test {test}, against "
+                           f"{_physical(ps, name, value, short=True)} in the others{_outside(decls, name, v)}")
 
             out.append(Term(f"param {name} by test", f"d yhat/d {name} in test {r.name}", tuple(camp.channels),
-                            rel_unit, build_t, read_t))
+                            unit, build_t, read_t))
     return out
+
+
+def _quantity(v: float, unit: str) -> str:
+    """A value in the unit a person reads it in: pressures in kPa / MPa, volumes in cm^3, times in
+    ms below a second, exponents and other pure numbers as they are."""
+    if unit == "Pa":
+        return _pa(v)
+    if unit == "m^3":
+        return f"{v * 1e6:.3g} cm^3"
+    if unit == "s":
+        return _ms(v) if abs(v) < 1.0 else f"{v:.3g} s"
+    if unit in ("1", ""):
+        return f"{v:.3g}"
+    return f"{v:.3g} {unit}"
+
+
+# what a parameter stands for, in words, where its name alone does not say (a person's term)
+_PHYSICS = {"mu_pa_s": "the plastic viscosity", "tau_y_1a_pa": "the yield stress at 1 A",
+            "i_sat_a": "the yield stress's saturation current", "beta_pa": "the fluid's bulk modulus",
+            "va0_m3": "the gas volume at full extension", "m_poly": "the gas exponent",
+            "tau_m_s": "the yield stress's lag", "tau_th_s": "the gas's thermal time constant"}
+
+
+def _physical(ps: ParameterSet, name: str, v: float, current: str | None = None, short: bool = False) -> str:
+    """``name`` at value v [SI] in the unit of the physics it stands for: the yield stress at a
+    current level (``current``, e.g. "2 A") for tau_y_1a_pa, else the parameter itself.  ``short``:
+    the value alone."""
+    decls = all_declarations(ps.effects)
+    unit = decls[name].unit if name in decls else ""
+    if name == "tau_y_1a_pa" and current is not None:
+        try:
+            i = float(current.split()[0])
+        except ValueError:
+            i = 1.0
+        isat = float(ps.values.get("i_sat_a", 1.0))
+        tau = v * math.tanh(abs(i) / isat) / math.tanh(1.0 / isat)  # tau_ss(I) scaled through 1 A
+        return _pa(tau) if short else f"the yield stress would have to be {_pa(tau)} ({name} {_pa(v)})"
+    q = _quantity(v, unit)
+    if short:
+        return q
+    what = _PHYSICS.get(name)
+    return f"{what} would have to be {q} ({name})" if what else f"{name} would have to be {q}"
+
+
+def _outside(decls: Mapping[str, Any], name: str, v: float) -> str:
+    """'' when v is inside the parameter's declared range, else words that say no value of it fits."""
+    d = decls.get(name)
+    if d is None or d.lower <= v <= d.upper:
+        return ""
+    return (f", outside its range {_quantity(d.lower, d.unit)} to {_quantity(d.upper, d.unit)}: no value of "
+            f"{name} serves those tests, the misfit is not this parameter's")
 
 
 def term_library(sg: Signals, x: np.ndarray, free: Sequence[str], channels: Sequence[str]) -> list[Term]:
