@@ -210,11 +210,20 @@ def test_null_layouts_name_nothing_and_leave_nothing(tmp_path, seed):
 @pytest.mark.parametrize("hidden, over, channel", [("minor_loss", {"k_minor": 1.8}, "p_fluid"),
                                                     ("gas_heat_transfer", {"tau_th_s": 2.0}, "p_gas")])
 def test_hidden_effects_are_named_first_on_unseen_layouts(tmp_path, seed, hidden, over, channel):
+    """Named first and the error at least halved, or (a gas heat transfer whose rests relax) taken
+    up by the baseline's gas law with its time constant within 20 %; at the floor either way."""
     d, _ = _campaign(tmp_path, seed, (hidden,), over)
     res, text = _diagnose(d, tmp_path)
-    assert res["verdict"]["missing"][:1] == [hidden], text
-    base, final = res["ladder"][0]["nrmse"][channel], res["ladder"][-1]["nrmse"][channel]
-    assert final <= 0.5 * base, (base, final)
+    base_fx = res["ladder"][0]["effects"]
+    if hidden == "gas_heat_transfer" and hidden in base_fx:
+        tau = res["ladder"][0]["parameters"]["tau_th_s"]
+        assert tau == pytest.approx(over["tau_th_s"], rel=0.2), text
+        assert hidden not in res["verdict"]["missing"], text
+    else:
+        assert res["verdict"]["missing"][:1] == [hidden], text
+        base, final = res["ladder"][0]["nrmse"][channel], res["ladder"][-1]["nrmse"][channel]
+        assert final <= 0.5 * base, (base, final)
+    assert res["verdict"]["unexplained"] == [], text
 
 
 @pytest.mark.full
