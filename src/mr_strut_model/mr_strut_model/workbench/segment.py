@@ -202,9 +202,15 @@ def ramp_time_s(run: TestRun, a: int, b: int, speed: float) -> float:
     pre = slice(max(0, a - int(0.05 / dt)), max(1, a - int(0.01 / dt)))
     x0 = float(np.median(x[pre])) if pre.stop > pre.start else float(x[0])
     t_int = float(t[mid][0] + (x0 - x1) / k)
-    w = (t > t_int - 0.04) & (t < t_int + 0.04)
+    # the ramps tried: up to twice the time the smoothed speed takes to reach 90 % of the plateau
+    # (at least 30 ms), in steps of one sample of this campaign (at least 0.25 ms, at most 200)
+    reach = float(t[c0] - t[a])
+    tr_max = max(30e-3, 2.0 * reach)
+    step = max(0.25e-3, dt, tr_max / 200.0)
+    half = max(0.04, tr_max)
+    w = (t > t_int - half) & (t < t_int + half)
     best, best_t = np.inf, float("nan")
-    for tr in np.arange(0.5e-3, 30e-3, 0.25e-3):
+    for tr in np.arange(max(0.5e-3, dt), tr_max, step):
         t_on = t_int - tr / 2
         u = np.clip((t[w] - t_on) / tr, 0.0, None)
         model = x0 + k * tr * np.where(u < 1.0, 0.5 * u * u, u - 0.5)
@@ -337,9 +343,13 @@ def classify(run: TestRun) -> tuple[str, dict[str, object]]:
         rise = ramp_time_s(run, a, b, plateau)
         info["rise_s"] = round(rise, 5)
         if rise <= STEP_RISE_S:
-            info["why"] = f"a constant-velocity stroke reached within {rise * 1e3:.1f} ms (a velocity step)"
+            info["why"] = (f"a constant-velocity stroke at {plateau:.3g} m/s reached within {rise * 1e3:.1f} ms "
+                           "(a velocity step)")
             return "step_velocity", info
-        info["why"] = f"a constant-velocity stroke, ramp {rise * 1e3:.1f} ms"
+        plateau_s = float(np.count_nonzero(np.abs(sp - plateau) < 0.05 * plateau)) * dt
+        info["plateau_s"] = round(plateau_s, 4)
+        info["why"] = (f"a constant-velocity stroke at {plateau:.3g} m/s, ramp {rise * 1e3:.3g} ms, "
+                       f"plateau {plateau_s:.3g} s (flat share {flat:.2f})")
         return "quasi_steady", info
     if len(lobes) == 2:
         rise_share = _rise_share(vs[a:b], lobe_iv[0][0], lobe_iv[0][1])
