@@ -115,7 +115,9 @@ def test_null_campaign_via_cli_gives_empty_missing(tmp_path):
     res = json.loads(out.read_text())
     assert res["verdict"]["missing"] == []
     assert min(c["p_value"] for c in res["candidates"]) > 1e-6, [(c["effect"], c["p_value"]) for c in res["candidates"]]
-    assert set(res["verdict"]) == {"missing", "ambiguous", "unexplained", "likely_proxies", "clues"}
+    assert set(res["verdict"]) == {"missing", "ambiguous", "unexplained", "likely_proxies", "clues", "troubles",
+                                   "baseline_reliable"}
+    assert res["verdict"]["baseline_reliable"] is (not res["verdict"]["troubles"])
     assert res["verdict"]["unexplained"] == []
     assert {c["effect"] for c in res["candidates"]} == set(all_effects())
     for c in res["candidates"]:
