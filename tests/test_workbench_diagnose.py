@@ -146,7 +146,8 @@ def test_an_effect_the_data_cannot_show_is_reported_untestable(tmp_path, capsys)
     text = capsys.readouterr().out
     res = json.loads(out.read_text())
     assert res["verdict"]["missing"] == []
-    assert set(res["verdict"]) == {"missing", "ambiguous", "unexplained", "likely_proxies", "clues"}
+    assert set(res["verdict"]) == {"missing", "ambiguous", "unexplained", "likely_proxies", "clues", "troubles",
+                                   "baseline_reliable"}
     sf = candidate(res, "seal_friction")
     assert sf["testable"] is False and "needs force_n in every run" in sf["untestable_reason"]
     assert res["untestable"] == [{"effect": "seal_friction", "reason": sf["untestable_reason"]}]
