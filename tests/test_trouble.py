@@ -35,6 +35,12 @@ def test_an_effect_switched_off_is_no_trouble_and_an_inside_value_is_none():
     ps.set("mu_pa_s", 5.0 * 0.999)  # within 0.5 % of the log range below the 5 Pa s bound
     assert [t["parameter"] for t in trouble.at_bounds(ps, ["mu_pa_s"])] == ["mu_pa_s"]
     assert trouble.verdict_line([]) is None and trouble.lines([]) == []
+    # a linear range from a far sentinel ("off") to 100 kPa: 6.5 kPa is nowhere near its top
+    cav = load_parameter_set("identified", ["cavitation"])
+    cav.set("p_vap_pa", 6491.0)
+    assert trouble.at_bounds(cav, ["p_vap_pa"]) == []
+    cav.set("p_vap_pa", 0.9999e5)
+    assert [t["side"] for t in trouble.at_bounds(cav, ["p_vap_pa"])] == ["upper"]
 
 
 def test_stage_and_clue_troubles_and_the_diagnosis_printout():

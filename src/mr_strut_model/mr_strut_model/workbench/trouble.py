@@ -3,7 +3,8 @@
 Three signs that a fitted model's parameters are not the strut's, whatever its residual:
 
 * ``at_bound``: a fitted parameter at or near a bound of its declared range (within BOUND_SHARE of
-  the range, on a log scale for a positive parameter whose range starts above zero): the fit would
+  the range, on a log scale for a positive parameter whose range starts above zero, and on a
+  linear one also within BOUND_SHARE of the bound's own size): the fit would
   move it further, so no physical value serves the data (an effect the model lacks, a test misread,
   a fixed parameter that is wrong).  An effect's strength at its neutral value is not a trouble:
   that is the effect switched off (tau_th at 1e6 s: no heat exchange).
@@ -52,7 +53,10 @@ def at_bounds(ps: ParameterSet, free: Iterable[str]) -> list[dict[str, Any]]:
             span = math.log(hi / lo)
             gaps = {"lower": math.log(v / lo) / span, "upper": math.log(hi / v) / span}
         else:
-            gaps = {"lower": (v - lo) / (hi - lo), "upper": (hi - v) / (hi - lo)}
+            # on a linear range, near a bound also relative to the bound itself: a range that
+            # starts at a far sentinel (p_vap_pa's "off") would put every value near its other end
+            gaps = {side: max((abs(v - bound)) / (hi - lo), abs(v - bound) / abs(bound) if bound else 0.0)
+                    for side, bound in (("lower", lo), ("upper", hi))}
         side = min(gaps, key=lambda k: gaps[k])
         if gaps[side] > BOUND_SHARE:
             continue
