@@ -115,7 +115,9 @@ def test_null_campaign_via_cli_gives_empty_missing(tmp_path):
     res = json.loads(out.read_text())
     assert res["verdict"]["missing"] == []
     assert min(c["p_value"] for c in res["candidates"]) > 1e-6, [(c["effect"], c["p_value"]) for c in res["candidates"]]
-    assert set(res["verdict"]) == {"missing", "ambiguous", "unexplained", "likely_proxies", "clues"}
+    assert set(res["verdict"]) == {"missing", "ambiguous", "unexplained", "likely_proxies", "clues", "troubles",
+                                   "baseline_reliable"}
+    assert res["verdict"]["baseline_reliable"] is (not res["verdict"]["troubles"])
     assert res["verdict"]["unexplained"] == []
     assert {c["effect"] for c in res["candidates"]} == set(all_effects())
     for c in res["candidates"]:
@@ -144,7 +146,8 @@ def test_an_effect_the_data_cannot_show_is_reported_untestable(tmp_path, capsys)
     text = capsys.readouterr().out
     res = json.loads(out.read_text())
     assert res["verdict"]["missing"] == []
-    assert set(res["verdict"]) == {"missing", "ambiguous", "unexplained", "likely_proxies", "clues"}
+    assert set(res["verdict"]) == {"missing", "ambiguous", "unexplained", "likely_proxies", "clues", "troubles",
+                                   "baseline_reliable"}
     sf = candidate(res, "seal_friction")
     assert sf["testable"] is False and "needs force_n in every run" in sf["untestable_reason"]
     assert res["untestable"] == [{"effect": "seal_friction", "reason": sf["untestable_reason"]}]

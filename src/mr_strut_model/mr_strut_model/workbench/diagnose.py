@@ -57,7 +57,7 @@ from ..dataset import COLUMNS, TestRun
 from ..effects import all_effects, exclusive_conflict, get_effect, names_of
 from ..parameter import ConfigError
 from ..params import ParameterSet, all_declarations, load_parameter_set
-from . import remainder
+from . import remainder, trouble
 from . import sensitivity as S
 from .cluster import Runner, scheduler_address
 from .hac import hac_cov as hac_cov  # re-exported: tests check hac_cov_fast against it
@@ -327,6 +327,7 @@ class Diagnoser:
                          progress=self.progress)
         self._tick("baseline fit", t0)
         yhat_baseline = model.yhat
+        yhat_params_baseline = model.params
         missing: list[str] = []
         ambiguous: list[dict] = []
         ladder = [{"model": "baseline", "effects": list(model.params.effects),
@@ -490,6 +491,13 @@ class Diagnoser:
                                       score_test) if self.with_clues and unexplained else [])
         self._tick("clues", t0)
         proxies = likely_proxies(missing, model.params)
+        # signs that the fitted parameters are not the strut's (trouble.py): the baseline's or the
+        # final model's parameters at a bound, a clue that one of them differs between tests
+        troubles = trouble.at_bounds(yhat_params_baseline, self.free_of(yhat_params_baseline))
+        seen = {t["parameter"] for t in troubles}
+        troubles += [t for t in trouble.at_bounds(model.params, self.free_of(model.params))
+                     if t["parameter"] not in seen]
+        troubles += trouble.differing_parameters(hints)
         level = self.level
         out_c = []
         untestable = []
@@ -513,7 +521,7 @@ class Diagnoser:
         return {
             "candidates": out_c,
             "verdict": {"missing": missing, "ambiguous": ambiguous, "unexplained": unexplained, "clues": hints,
-                        "likely_proxies": proxies},
+                        "likely_proxies": proxies, "troubles": troubles, "baseline_reliable": not troubles},
             "candidates_considered": list(self.effects),
             "untestable": untestable,
             "skipped": skipped,
@@ -525,8 +533,6 @@ class Diagnoser:
                          "heldout_tests": sorted(self.held), "eval_rate_hz": S.CAMPAIGN_EVAL_RATE_HZ,
                          "noise_sigma": camp.sigma, "nrmse_floor": remainder.noise_floors(camp, y),
                          "simulations": self.ev.nsim,
-                         "stationary": {k: self.start.meta[k] for k in ("stationary_isothermal", "stationary_m_poly")
-                                        if k in self.start.meta},
                          "timing_s": {k: round(v, 3) for k, v in self.timing.items()}},
         }
 
@@ -677,8 +683,6 @@ def ladder_parameter_sets(res: dict, base: ParameterSet | None = None) -> list[t
         ps = base.with_effects(step["effects"])
         for k, v in step["parameters"].items():
             ps.values[k] = float(v)
-        # how the stationary tests were simulated (the holds' gas exponent), as in the diagnosis
-        ps.meta.update(res.get("settings", {}).get("stationary", {}))
         out.append((step["model"], ps))
     return out
 
@@ -739,6 +743,7 @@ def format_result(res: dict) -> str:
     lines.extend(clues.describe(v.get("clues") or []))
     if not left:
         lines.append("the final model reaches the noise floor on every channel")
+    lines.extend(trouble.lines(v.get("troubles") or []))
     for g in v["ambiguous"]:
         lines.append(f"ambiguous: {' / '.join(g['effects'])}: {g['separating_test']}")
     for u in res.get("untestable", []):
