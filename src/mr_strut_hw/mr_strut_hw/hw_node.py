@@ -119,6 +119,9 @@ class HwNode(LifecycleNode):
         self.state_pub = self.create_publisher(JointState, "joint_states", SENSOR_QOS)
         self.pf_pub = self.create_publisher(FluidPressure, "pressure/fluid", SENSOR_QOS)
         self.pg_pub = self.create_publisher(FluidPressure, "pressure/gas", SENSOR_QOS)
+        # the marker a replay recognises a hw node by (node_common.command_takers): offered
+        # before the command subscription exists, so no subscriber of ours is ever unmarked
+        self.create_service(Trigger, "~/reset_fault", self._on_reset_fault)
         # commands from this one topic only (a replay publishes its recorded commands elsewhere)
         try:
             self.cmd_sub = self.create_subscription(Float64, self.cfg["command_topic"], self._on_command, COMMAND_QOS)
@@ -128,7 +131,6 @@ class HwNode(LifecycleNode):
         self.last_error = ""
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_DEPTH)
         self.create_timer(1.0, self._publish_diagnostics)
-        self.create_service(Trigger, "~/reset_fault", self._on_reset_fault)
         guard_change_state(self)  # an invalid transition request answers success: false
         why = apply_rt_priority(int(self.cfg["rt_priority"]))  # the acquisition thread inherits it
         if why:

@@ -201,6 +201,40 @@ def format_limits(values: Mapping[str, Any], names: Iterable[str]) -> str:
     return ", ".join(f"{n} {fmt(values[n])}" for n in names)
 
 
+# -- who takes coil commands ----------------------------------------------------------------------
+HW_NODE_NAME = "mr_strut_hw"
+# Every hw node offers ``~/reset_fault`` (created before its command subscription), whatever its
+# name, namespace or command topic: a node subscribed to a topic that offers it takes coil commands.
+HW_MARKER_SERVICE = "reset_fault"
+
+
+def command_takers(node: Node, topic: str) -> tuple[list[str], int]:
+    """The hw nodes subscribed to ``topic`` (full names), and how many of its subscriptions belong
+    to nodes not yet known in the graph (DDS matched the endpoint before the node's entry came).
+
+    A hw node is known by its ``~/reset_fault`` service (or the name ``mr_strut_hw``), not by the
+    topic's name: a remapped or configured command topic is found the same way."""
+    hw: list[str] = []
+    unknown = 0
+    for info in node.get_subscriptions_info_by_topic(topic):
+        name, ns = info.node_name, info.node_namespace
+        if not name or name.startswith("_"):  # _NODE_NAME_UNKNOWN_: the graph lags the match
+            unknown += 1
+            continue
+        fqn = f"{ns.rstrip('/')}/{name}"
+        if name == HW_NODE_NAME:
+            hw.append(fqn)
+            continue
+        try:
+            services = {s for s, _ in node.get_service_names_and_types_by_node(name, ns)}
+        except Exception:  # the node left between the two queries
+            unknown += 1
+            continue
+        if f"{fqn}/{HW_MARKER_SERVICE}" in services:
+            hw.append(fqn)
+    return sorted(set(hw)), unknown
+
+
 # -- the lifecycle services -----------------------------------------------------------------------
 def guard_change_state(node: Any) -> None:
     """Make a lifecycle node answer an invalid ``change_state`` request with ``success: false``.

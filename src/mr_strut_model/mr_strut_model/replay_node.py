@@ -9,8 +9,15 @@ Messages are republished serialized, as recorded, on their recorded (absolute) t
 (remap with ``--ros-args -r``), with a reliable QoS of depth 1000, except the coil current
 commands: a recorded ``.../current/command`` topic goes out on ``command_topic`` (default
 ``replay/current/command``, i.e. ``/strut/replay/current/command``), which no hw node listens
-to, unless ``publish_real_commands`` is true.  So a replay never drives an amplifier unless
-asked to.  ``/diagnostics`` at 1 Hz.  Without ``loop`` the node exits 0 when the bag has been played.
+to, unless ``publish_real_commands`` is true; so does a topic the bag's hw-node diagnostics name
+as its ``command_topic``.  Whatever the names, no replayed topic is published where a hw node
+subscribes: before each message the node checks who is matched on its topic
+(:func:`node_common.command_takers`: a hw node is known by its ``~/reset_fault`` service), for 1.5 s
+before playing and whenever the topic's subscribers change, and refuses (one line, exit 2)
+rather than publish to one, unless ``publish_real_commands`` is true.  Replayed ``/diagnostics``
+statuses are renamed ``replayed <name>`` (and carry ``replayed_from``), so they are never taken
+for a live node's.  ``/diagnostics`` at 1 Hz.  Without ``loop`` the node exits 0 when the bag has
+been played.
 """
 
 from __future__ import annotations
@@ -26,11 +33,56 @@ from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 
 from .bagio import BagError
-from .node_common import DEEP_QOS, DIAGNOSTICS_DEPTH, NAMESPACE, Param, declare_parameters, diagnostic, run_node
+from .node_common import (
+    DEEP_QOS,
+    DIAGNOSTICS_DEPTH,
+    NAMESPACE,
+    Param,
+    command_takers,
+    declare_parameters,
+    diagnostic,
+    run_node,
+)
 from .params import ConfigError
-from .replay import ReplayPlan, message_class
+from .replay import ReplayMessage, ReplayPlan, message_class
 
 COMMAND_SUFFIX = "current/command"  # recorded topics ending so carry coil current demands
+DIAGNOSTICS_TYPE = "diagnostic_msgs/msg/DiagnosticArray"
+REPLAYED_PREFIX = "replayed "       # the name of a replayed diagnostic status starts so
+LOOK_S = 1.5      # before playing, look this long for hw nodes on the replayed topics (discovery)
+RECHECK_S = 0.25  # and look again this often while playing, whatever the subscriber counts
+UNKNOWN_WAIT_S = 2.0  # a subscriber whose node the graph does not know yet: hold this long, then refuse
+
+
+def recorded_command_topics(plan: ReplayPlan) -> set[str]:
+    """The topics the bag's hw-node statuses on /diagnostics name as their ``command_topic``."""
+    from diagnostic_msgs.msg import DiagnosticArray as Diag
+    from rclpy.serialization import deserialize_message
+
+    diag = {t for t, mt in plan.types.items() if mt == DIAGNOSTICS_TYPE}
+    out: set[str] = set()
+    for m in plan.messages:
+        if m.topic in diag:
+            for st in deserialize_message(m.data, Diag).status:
+                out |= {kv.value for kv in st.values if kv.key == "command_topic" and kv.value.startswith("/")}
+    return out
+
+
+def tag_replayed(data: bytes, bag: str) -> bytes:
+    """A serialized DiagnosticArray with each status renamed ``replayed <name>``, its message
+    prefixed and a ``replayed_from`` value: a replay's statuses beside a live node's never look live."""
+    from diagnostic_msgs.msg import DiagnosticArray as Diag
+    from diagnostic_msgs.msg import KeyValue
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    arr = deserialize_message(data, Diag)
+    for st in arr.status:
+        if not st.name.startswith(REPLAYED_PREFIX):
+            st.name = REPLAYED_PREFIX + st.name
+            st.message = f"replayed: {st.message}"
+            st.hardware_id = f"replay:{st.hardware_id}"
+            st.values = [*st.values, KeyValue(key="replayed_from", value=bag)]
+    return serialize_message(arr)
 
 PARAMETERS: dict[str, Param] = {
     "bag": Param("", "bag directory to replay (required)"),
@@ -42,7 +94,7 @@ PARAMETERS: dict[str, Param] = {
     "wait_for_subscribers": Param(0, "wait (up to 30 s) until every replayed topic has this many subscribers",
                                   (0, 1000)),
     "command_topic": Param("replay/current/command", "where recorded current/command messages go (relative "
-                                                     "names are under /strut); no hw node listens here"),
+                                                     "names are under /strut); refused where a hw node subscribes"),
     "publish_real_commands": Param(False, "true: recorded current commands go out on their recorded topic, "
                                           "where an active hw node takes them and drives the coil"),
 }
@@ -65,11 +117,13 @@ class ReplayNode(Node):
         topics = str(p["topics"])
         self.plan = ReplayPlan(bag, [t.strip() for t in topics.split(",") if t.strip()] or None,
                                float(p["start_offset_s"]))
+        self.real_commands = bool(p["publish_real_commands"])
+        commands = recorded_command_topics(self.plan)
         self.pubs = {}
         self.remapped: dict[str, str] = {}  # recorded command topic -> where it goes
         for topic, msgtype in self.plan.types.items():
             out = topic
-            if topic.rstrip("/").endswith(COMMAND_SUFFIX) and not p["publish_real_commands"]:
+            if (topic.rstrip("/").endswith(COMMAND_SUFFIX) or topic in commands) and not self.real_commands:
                 out = str(p["command_topic"])
             try:
                 self.pubs[topic] = self.create_publisher(message_class(msgtype), out, DEEP_QOS)
@@ -89,10 +143,16 @@ class ReplayNode(Node):
         self.loops = 0
         self.state = "waiting"
         self._stop = threading.Event()
+        self._verified: dict[str, int] = {}  # topic -> subscriber count last found free of hw nodes
+        self._checked_s = 0.0
+        diag_topics = [t for t, mt in self.plan.types.items() if mt == DIAGNOSTICS_TYPE]
+        if diag_topics:
+            self.plan.messages = [ReplayMessage(m.t_ns, m.topic, tag_replayed(m.data, self.bag))
+                                  if m.topic in diag_topics else m for m in self.plan.messages]
         for topic, out in self.remapped.items():
-            self.get_logger().info(f"recorded commands {topic} -> {out} (no hw node listens there; "
-                                   "publish_real_commands:=true to drive the coil from the bag)")
-        if p["publish_real_commands"]:
+            self.get_logger().info(f"recorded commands {topic} -> {out} (never published where a hw node "
+                                   "subscribes; publish_real_commands:=true to drive the coil from the bag)")
+        if self.real_commands:
             commands = [t for t in self.pubs if t.rstrip("/").endswith(COMMAND_SUFFIX)]
             self.get_logger().warn("publish_real_commands: recorded commands go out on "
                                    + (", ".join(commands) or "(none in this bag)")
@@ -124,7 +184,52 @@ class ReplayNode(Node):
             self.exit_code = 1
             self.done = True
 
+    # -- never where a hw node takes commands -------------------------------------------------
+    def _free(self, topic: str, force: bool = False) -> bool:
+        """True when no hw node subscribes to where ``topic`` is replayed.  Asks the graph only when
+        the matched count changed since the last answer (or ``force``): a new subscriber is looked
+        at before the next message goes out.  A hw node found: refused (one line, exit 2)."""
+        if self.real_commands:
+            return True
+        pub = self.pubs[topic]
+        n = pub.get_subscription_count()
+        if not force and self._verified.get(topic) == n:
+            return True
+        t_end = time.monotonic() + UNKNOWN_WAIT_S
+        while True:
+            hw, unknown = command_takers(self, pub.topic_name)
+            if hw:
+                return self._refuse(f"{pub.topic_name} is where hw node {', '.join(hw)} takes coil commands")
+            if not unknown:
+                break
+            if self._stop.is_set():
+                return False
+            if time.monotonic() > t_end:
+                return self._refuse(f"{pub.topic_name}: {unknown} subscriber(s) whose node is not known "
+                                    f"after {UNKNOWN_WAIT_S:g} s (a hw node?)")
+            self._stop.wait(0.02)
+        self._verified[topic] = n
+        return True
+
+    def _all_free(self) -> bool:
+        self._checked_s = time.monotonic()
+        return all(self._free(t, force=True) for t in self.pubs)
+
+    def _refuse(self, why: str) -> bool:
+        self.get_logger().error(f"refused: {why}; nothing replayed there (publish_real_commands:=true "
+                                "to drive the coil from the bag)")
+        self.state = "refused"
+        self.exit_code = 2
+        self._stop.set()
+        return False
+
     def _play(self) -> None:
+        look_end = time.monotonic() + LOOK_S  # discovery: hw nodes already running are seen first
+        while time.monotonic() < look_end:
+            if not self._all_free():
+                self.done = True
+                return
+            self._stop.wait(0.05)
         deadline = time.monotonic() + 30.0
         while self.wait_subs and not self._stop.is_set() and time.monotonic() < deadline:
             if all(p.get_subscription_count() >= self.wait_subs for p in self.pubs.values()):
@@ -150,6 +255,13 @@ class ReplayNode(Node):
                 if last_clock is None or m.t_ns - last_clock >= self.clock_dt_ns:
                     self._publish_clock(m.t_ns)
                     last_clock = m.t_ns
+                if time.monotonic() - self._checked_s > RECHECK_S:
+                    ok = self._all_free()
+                else:
+                    ok = self._free(m.topic)
+                if not ok:
+                    self.done = True
+                    return
                 pub.publish(m.data)
                 self.played += 1
             self.loops += 1
