@@ -55,7 +55,15 @@ def test_bringup_starts_the_rig_and_sigint_leaves_a_complete_bag_and_zero_amps(t
         cmd = b.float64("/strut/current/command")
         assert "/strut/model/frames" in b.topics and "/strut/controller/status" in b.topics
     idx, i_cmd = fr["sample_index"], fr["current_cmd_a"]
+    assert idx[0] == 0, f"the bag starts at index {idx[0]}: its first samples are missing"
     assert idx.size > 5000 and np.all(np.diff(idx) == 1), "every sample from configure to shutdown"
+    # `mr-strut inspect` reads every frames topic the rig's nodes write, with no notes
+    from mr_strut_model.inspect_data import inspect_path
+
+    info = inspect_path(bag)
+    assert not info["notes"], info["notes"]
+    assert {"/strut/daq/frames", "/strut/model/frames", "/strut/model/state", "/strut/controller/status"} <= \
+        {f["topic"] for f in info["frames"]}, info["frames"]
     assert len(cmd) > 500 and np.any(np.isclose(cmd.value, 0.5)), "the controller's passive 0.5 A recorded"
     on = np.flatnonzero(np.isclose(i_cmd, 0.5))
     assert on.size > 2000, "the hw node applied the controller's current while active"
@@ -158,3 +166,91 @@ def test_bringup_refuses_a_bad_parameter_file_in_one_line(tmp_path, capsys):
         assert bringup.main(args) == 2, args
         lines = capsys.readouterr().err.strip().splitlines()
         assert len(lines) == 1 and want in lines[0], (args, lines)
+
+
+def _bringup_once(tmp_path, tag: str, offset: int) -> np.ndarray:
+    """One bring-up, stopped as soon as it is up: the bag's sample indices."""
+    bag = tmp_path / f"bag_{tag}"
+    proc = Proc([sys.executable, "-m", "mr_strut_hw.bringup", "--bag", str(bag)], ros_env(domain_id(offset)),
+                tmp_path / f"bringup_{tag}.log")
+    try:
+        proc.wait_for("rig up: hw node active", 120)
+    finally:
+        rc = proc.stop(signal.SIGINT, timeout_s=90)
+    assert rc == 0, proc.text()[-3000:]
+    with bagio.read_bag(bag) as b:
+        return b.frames("/strut/daq/frames")["sample_index"]
+
+
+@pytest.mark.full
+def test_ten_bringups_in_a_row_each_bag_starts_at_the_first_sample(tmp_path):
+    """The hw node's first sample waits for its daq/frames publisher to match the recorder: no
+    bring-up loses the first samples (one in six did, by 380 samples, when it waited on the graph)."""
+    firsts = [int(_bringup_once(tmp_path, str(k), 90 + k)[0]) for k in range(10)]
+    assert firsts == [0] * 10, firsts
+
+
+def _launch_style(tmp_path, offset: int) -> tuple[dict[str, Proc], Path]:
+    """The four nodes and `bringup --manage-only`, started as rig.launch.py starts them."""
+    env = ros_env(domain_id(offset))
+    params = bringup.default_params_file()
+    bag = tmp_path / "launch_bag"
+    procs = {spec.executable: Proc([sys.executable, "-m", spec.module,
+                                    *bringup.node_arguments(spec, params, bag)], env,
+                                   tmp_path / f"{spec.executable}.log") for spec in bringup.NODES}
+    procs["bringup"] = Proc([sys.executable, "-m", "mr_strut_hw.bringup", "--manage-only", "--params-file",
+                             str(params)], env, tmp_path / "manager.log")
+    return procs, bag
+
+
+def test_launch_style_sigint_to_every_process_at_once_ends_within_3_s(tmp_path):
+    """What Ctrl-C on `ros2 launch` does: SIGINT to the four nodes and the manager at once.  All
+    end within 3 s (the manager gives up on a hw node that is gone within a second), exit 0, the
+    manager says what it did (it stops no node), the bag is closed and the coil at 0 A."""
+    procs, bag = _launch_style(tmp_path, 77)
+    try:
+        procs["bringup"].wait_for("rig up: hw node active", 120)
+        t0 = time.monotonic()
+        for p in procs.values():
+            p.p.send_signal(signal.SIGINT)
+        t_end = t0 + 30
+        while time.monotonic() < t_end and any(p.p.poll() is None for p in procs.values()):
+            time.sleep(0.02)
+        took = time.monotonic() - t0
+    finally:
+        codes = {name: p.stop(timeout_s=30) for name, p in procs.items()}
+    logs = {name: p.text() for name, p in procs.items()}
+    assert took < 3.0, (took, {k: v[-800:] for k, v in logs.items()})
+    assert all(c == 0 for c in codes.values()), (codes, {k: v[-800:] for k, v in logs.items()})
+    manager = logs["bringup"]
+    assert "stopping: deactivate the hw node\n" in manager and "controller, observer" not in manager, manager
+    assert any(s in manager for s in ("hw node deactivate: done", "hw node gone", "given up",
+                                      "nothing to deactivate")), manager
+    assert not any("Traceback" in v for v in logs.values())
+    assert "shut down: coil at 0 A" in logs["hw_node"]
+    with bagio.read_bag(bag) as b:
+        assert b.frames("/strut/daq/frames")["current_cmd_a"][-1] == 0.0
+
+
+def test_a_typo_in_the_parameter_file_is_one_line_and_leaves_no_bag(tmp_path, capfd):
+    """A mistyped parameter name or an out-of-range value in one node's section: one line naming
+    the file, the section and the parameter, exit 2, before any node starts (no other node's
+    traceback, no bag directory to block the rerun)."""
+    text = bringup.default_params_file().read_text()
+    cases = ((text.replace("    mode: passive", "    mdoe: passive"),
+              "unknown parameter mdoe for /strut/mr_strut_controller"),
+             (text.replace("    i_max_a: 2.39                     # current clamp [A]\n    watchdog",
+                           "    i_max_a: 12.0\n    watchdog", 1), "parameter i_max_a for /strut/mr_strut_hw"),
+             (text.replace("/strut/mr_strut_recorder:\n  ros__parameters:\n",
+                           "/strut/mr_strut_recorder:\n  ros__parameters:\n    bag_pth: x\n"),
+              "unknown parameter bag_pth"))
+    for k, (body, want) in enumerate(cases):
+        assert body != text, want
+        params = tmp_path / f"typo{k}.yaml"
+        params.write_text(body)
+        bag = tmp_path / f"bag{k}"
+        capfd.readouterr()
+        assert bringup.main(["--params-file", str(params), "--bag", str(bag)]) == 2, want
+        err = capfd.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and want in err[0] and str(params) in err[0], err
+        assert not bag.exists() and not Path(f"{bag}.partial").exists()

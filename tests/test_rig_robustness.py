@@ -277,3 +277,37 @@ def test_every_node_parameter_has_a_description_and_numbers_a_range():
             assert d.read_only == (not p.dynamic)
     assert {n for t in (hw, observer, controller, recorder, replay) for n, p in t.items() if p.dynamic} == \
         {"mode", "lag_compensation"}
+
+
+def test_fifty_simultaneous_change_state_requests_are_all_answered(tmp_path):
+    """50 callers (each its own client, as 50 `ros2 lifecycle set` would be) ask at once, while
+    the first configure runs: every one gets an answer, and the answers agree with the state the
+    node ends in (one configure and at most one activate succeed; the rest are refused)."""
+    from lifecycle_msgs.srv import ChangeState
+
+    dom = domain_id(64)
+    hw = Proc.module("mr_strut_hw.hw_node", [], ros_env(dom), tmp_path / "hw.log")
+    c = HwClient(dom, frames=False)
+    clients = [c.node.create_client(ChangeState, "/strut/mr_strut_hw/change_state") for _ in range(50)]
+    try:
+        hw.wait_for("ready")
+        c.wait_services()
+        c.wait(lambda: all(cl.service_is_ready() for cl in clients), 60, "50 clients matched")
+        reqs = []
+        for k, _ in enumerate(clients):
+            req = ChangeState.Request()
+            req.transition.label = ("configure", "activate")[k % 2]
+            reqs.append(req)
+        futures = [cl.call_async(r) for cl, r in zip(clients, reqs, strict=True)]
+        c.wait(lambda: all(f.done() for f in futures), 60, "an answer to each of the 50 requests")
+        answers = [(r.transition.label, f.result().success) for r, f in zip(reqs, futures, strict=True)]
+        ok = [lab for lab, success in answers if success]
+        assert ok.count("configure") == 1 and ok.count("activate") <= 1, answers
+        assert c.state() == ("active" if "activate" in ok else "inactive")
+        assert hw.p.poll() is None
+    finally:
+        c.close()
+        rc = hw.stop()
+    log = hw.text()
+    assert rc == 0 and "Traceback" not in log, log[-2000:]
+    assert log.count("refused: not a transition from") == 50 - len(ok)

@@ -12,6 +12,7 @@
     hold_x_m: 0.0                     # position held by 'hold' [m]
     current_source: topic             # coil current from the controller's current/command
     command_topic: current/command    # the only topic commands are taken from
+    start_after_subscribers: 3        # first sample once observer, controller, recorder are matched
     i_max_a: 2.39                     # current clamp [A]
     watchdog_timeout_s: 0.1           # commands silent this long -> 0 A [s]
     p_max_gauge_pa: 21.0e+6           # over-pressure fault [Pa gauge]

@@ -39,6 +39,7 @@ NAMESPACE = "/strut"
 READY_TIMEOUT_S = 120.0  # node start-up (imports, numba kernels from the cache) and topic matching
 LIVE_TIMEOUT_S = 30.0    # configured hw node -> the controller answering with the observer's state
 STOP_TIMEOUT_S = 30.0
+GONE_S = 1.0             # stopping: a hw node that does not answer in this is given up on
 
 
 @dataclass(frozen=True)
@@ -160,10 +161,10 @@ class Manager:
     def state(self, timeout_s: float = 20.0) -> str:
         return str(self._call(self.get, self._types[1].Request(), timeout_s).current_state.label)
 
-    def transition(self, label: str) -> bool:
+    def transition(self, label: str, timeout_s: float = 20.0) -> bool:
         req = self._types[0].Request()
         req.transition.label = label
-        ok = bool(self._call(self.change, req).success)
+        ok = bool(self._call(self.change, req, timeout_s).success)
         self.log(f"hw node {label}: {'done' if ok else 'refused'}")
         return ok
 
@@ -205,6 +206,28 @@ def check_sections(params_file: Path) -> None:
                                 + ", ".join(f"{NAMESPACE}/{spec.name}" for spec in NODES) + ")")
 
 
+def check_parameters(params_file: Path) -> None:
+    """Every parameter the file gives a node is one that node takes (known, of its type, in its
+    range): each node would refuse it alone, in one line, but only once the others had started,
+    and the bring-up would leave them half-started.  Checked here, before any node starts."""
+    import importlib
+
+    from mr_strut_model.node_common import check_value, params_file_sections
+
+    from .errors import HwConfigError
+
+    sections = params_file_sections(params_file, HwConfigError)
+    for spec in NODES:
+        table = importlib.import_module(spec.module).PARAMETERS
+        full = f"{NAMESPACE}/{spec.name}"
+        for key, values in sections.items():
+            if "*" in key or key in (spec.name, full, full.lstrip("/")):
+                for name, value in values.items():
+                    why = check_value(table, name, value, full)
+                    if why:
+                        raise HwConfigError(f"{params_file}: section '{key}': {why}")
+
+
 def walk_up(mgr: Manager, stop: threading.Event, procs: dict[str, subprocess.Popen] | None) -> bool:
     """Matched -> configure -> the loop live -> activate.  False if stopped on the way."""
     if not _wait(mgr.matched, READY_TIMEOUT_S, stop, procs):
@@ -229,13 +252,23 @@ def walk_up(mgr: Manager, stop: threading.Event, procs: dict[str, subprocess.Pop
     return True
 
 
-def walk_down(mgr: Manager) -> None:
-    """Deactivate the hw node (0 A) if it is active (its own shutdown drives 0 A as well)."""
+def walk_down(mgr: Manager, say: Any) -> None:
+    """Deactivate the hw node (0 A) if it is active (its own shutdown drives 0 A as well).
+
+    Bounded: a hw node that has left the graph is not asked, and one that does not answer within
+    GONE_S is given up on (under ``ros2 launch`` Ctrl-C reaches every node at once: the hw node
+    may be shutting down itself, which drives 0 A).  Says what it did."""
     try:
-        if mgr.get.service_is_ready() and mgr.state(5.0) == "active":
-            mgr.transition("deactivate")
+        if not mgr.get.service_is_ready():
+            say("hw node gone: nothing to deactivate (its own shutdown drives 0 A)")
+            return
+        state = mgr.state(GONE_S)
+        if state != "active":
+            say(f"hw node {state}: nothing to deactivate")
+            return
+        mgr.transition("deactivate", GONE_S)
     except BringupError as exc:
-        mgr.node.get_logger().error(f"deactivate: {exc}")
+        say(f"hw node did not answer ({exc}): given up (its own shutdown drives 0 A)")
 
 
 def _stop(procs: dict[str, subprocess.Popen], say: Any) -> int:
@@ -248,7 +281,9 @@ def _stop(procs: dict[str, subprocess.Popen], say: Any) -> int:
         if exe == "recorder_node":
             time.sleep(0.5)  # the hw node's last frames reach the recorder
         if p.poll() is None:
-            p.send_signal(signal.SIGINT)
+            # SIGTERM, not SIGINT: a node still importing (no handler yet, nothing of it open)
+            # ends at once without a KeyboardInterrupt traceback; a running one stops as on SIGINT
+            p.send_signal(signal.SIGTERM)
         try:
             rc = p.wait(STOP_TIMEOUT_S)
         except subprocess.TimeoutExpired:
@@ -289,6 +324,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         params_file = Path(args.params_file or default_params_file()).resolve()
         params_file_values(params_file, HwConfigError)
         check_sections(params_file)
+        check_parameters(params_file)
         if not args.manage_only and bag.exists():
             raise HwConfigError(f"{bag}: exists already; a bag is never overwritten")
     except HwConfigError as exc:
@@ -315,18 +351,41 @@ def main(argv: Sequence[str] | None = None) -> int:
             while not stop.is_set():
                 _check_alive(procs)
                 time.sleep(0.1)
-            say("stopping: deactivate the hw node, then controller, observer, hw node, recorder")
+            say("stopping: deactivate the hw node" + ("" if args.manage_only else
+                                                        ", then controller, observer, hw node, recorder"))
     except BringupError as exc:
         say(f"error: {exc}; stopping the rig")
         code = exc.code
     finally:
         if mgr is not None:
-            walk_down(mgr)
+            walk_down(mgr, say)
             mgr.close()
         worst = _stop(procs, say)
-    if not args.manage_only and code == 0 and worst == 0:
-        say(f"bag closed: {bag.resolve()}")
+    if not args.manage_only:
+        if code == 0 and worst == 0:
+            say(f"bag closed: {bag.resolve()}")
+        else:
+            drop_empty_bag(bag, say)
     return code or (1 if worst else 0)
+
+
+def drop_empty_bag(bag: Path, say: Any) -> None:
+    """A failed bring-up leaves no bag without messages (a rerun with the same --bag would be
+    refused for an empty directory); a bag with messages is kept, a .partial one left to recover."""
+    import shutil
+
+    from mr_strut_model.bagio import BagError, read_bag
+
+    if not (bag / "metadata.yaml").is_file():
+        return
+    try:
+        with read_bag(bag) as b:
+            n = sum(t.count for t in b.topics.values())
+    except BagError:
+        return
+    if n == 0:
+        shutil.rmtree(bag)
+        say(f"no messages recorded: {bag.resolve()} removed")
 
 
 if __name__ == "__main__":

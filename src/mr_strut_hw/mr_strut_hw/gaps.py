@@ -18,6 +18,7 @@ class GapCounter:
     first_index: int | None = None
     last_index: int | None = None
     bad_frames: int = 0         # frames that did not unpack
+    missing_at_start: int = 0   # samples before the first one seen (acquisition starts at index 0)
 
     def add(self, sample_index: np.ndarray) -> int:
         """Account one frame's sample indices; returns the samples found missing before it."""
@@ -28,6 +29,7 @@ class GapCounter:
         missing = 0
         if self.last_index is None:
             self.first_index = first
+            self.missing_at_start = max(0, first)
         elif first > self.last_index + 1:
             missing = first - self.last_index - 1
             self.gaps += 1

@@ -47,7 +47,7 @@ from mr_strut_model.node_common import (
     format_limits,
     freeze_startup_heap,
     gc_health,
-    guard_change_state,
+    lifecycle_services,
 )
 from mr_strut_model.node_common import run_node as _run_node
 from mr_strut_model.workbench.standard_topics import P_ATM_PA  # FluidPressure is absolute: gauge + this
@@ -62,6 +62,7 @@ from .safety import Fault, SafetyLimits, SafetySupervisor
 
 NODE_NAME = "mr_strut_hw"
 FAULT_POLL_S = 0.02  # the lifecycle follows a fault within this (the coil is at 0 A at once)
+MATCH_WAIT_S = 10.0  # start_after_subscribers: configure waits at most this long for the matches
 
 PARAMETERS: dict[str, Param] = {
     "backend": Param("sim", f"hardware backend: {' | '.join(BACKENDS)}"),
@@ -81,6 +82,9 @@ PARAMETERS: dict[str, Param] = {
     "command_topic": Param("current/command", "the only topic current commands are taken from (std_msgs/Float64 "
                                               "[A]; relative names are in the node's namespace)"),
     "exit_when_done": Param(False, "leave the process when the protocol has run to its end"),
+    "start_after_subscribers": Param(0, "configure starts the acquisition only once daq/frames has this many "
+                                        f"matched subscribers (at most {MATCH_WAIT_S:g} s, then it starts and "
+                                        "warns): a recorder among them gets the first sample", (0, 1000)),
     "autostart": Param("", "'' (lifecycle services drive the node) | inactive | active"),
     "i_max_a": Param(2.39, "current clamp [A] (paper Table 1)", (0.0, 10.0)),
     "watchdog_timeout_s": Param(0.1, "command watchdog: 0 A when commands stop this long [s]", (1e-3, 60.0)),
@@ -97,7 +101,9 @@ LIMITS = ("i_max_a", "watchdog_timeout_s", "p_max_gauge_pa", "x_min_m", "x_max_m
 
 class HwNode(LifecycleNode):
     def __init__(self, defaults_file: str = "hw_node.yaml", **kwargs: Any):
-        super().__init__(NODE_NAME, namespace=NAMESPACE, **kwargs)
+        # the lifecycle services are the node's own (lifecycle_services): every request answered
+        super().__init__(NODE_NAME, namespace=NAMESPACE, enable_communication_interface=False, **kwargs)
+        lifecycle_services(self)
         self.cfg: dict[str, Any] = declare_parameters(self, PARAMETERS, load_defaults(defaults_file, PARAMETERS))
         self._validate()
         self.supervisor = SafetySupervisor(self._limits())
@@ -131,7 +137,6 @@ class HwNode(LifecycleNode):
         self.last_error = ""
         self.diag_pub = self.create_publisher(DiagnosticArray, "/diagnostics", DIAGNOSTICS_DEPTH)
         self.create_timer(1.0, self._publish_diagnostics)
-        guard_change_state(self)  # an invalid transition request answers success: false
         why = apply_rt_priority(int(self.cfg["rt_priority"]))  # the acquisition thread inherits it
         if why:
             self.get_logger().warn(why)
@@ -196,6 +201,7 @@ class HwNode(LifecycleNode):
         try:
             if self.backend is None:
                 self.backend = self._make_backend()
+            self._wait_for_subscribers()
             protocol = by_name(self.cfg["protocol"], self.cfg["sample_rate_hz"], self.cfg["hold_x_m"])
             self.acq = Acquisition(self.backend, self.supervisor, protocol, self.cfg["current_source"],
                                    hold_until_active=self.cfg["lockstep"])
@@ -245,6 +251,20 @@ class HwNode(LifecycleNode):
         return TransitionCallbackReturn.SUCCESS  # -> unconfigured, fault stays latched until reset
 
     # -- helpers ---------------------------------------------------------------------------
+    def _wait_for_subscribers(self) -> None:
+        """Before the first sample: until daq/frames has start_after_subscribers matched readers.
+        The count is the DDS match of this publisher (kept by the middleware's own threads), not
+        the graph's: a reader the graph lists but the writer has not matched yet would miss the
+        first frames (published volatile), and a bag would start at index 380."""
+        want = int(self.cfg["start_after_subscribers"])
+        t_end = time.monotonic() + MATCH_WAIT_S
+        while self.frames_pub.get_subscription_count() < want:
+            if time.monotonic() > t_end:
+                self.get_logger().warn(f"{self.frames_pub.get_subscription_count()} of {want} daq/frames "
+                                       f"subscribers matched in {MATCH_WAIT_S:g} s; acquiring anyway")
+                return
+            time.sleep(0.005)
+
     def _zero(self) -> None:
         self.supervisor.set_enabled(False)
         if self.backend is not None:

@@ -13,6 +13,7 @@ Parameters: ``bag_path`` (required), ``topics`` (list; default the rig's topics)
 
 from __future__ import annotations
 
+import difflib
 import json
 import queue
 import sys
@@ -54,6 +55,7 @@ KNOWN_TYPES = {
     "/clock": "rosgraph_msgs/msg/Clock",
 }
 SENSOR_TOPICS = ("joint_states", "pressure/fluid", "pressure/gas")
+PUBLISHERS_CHECK_S = 0.9  # a requested topic no one publishes is warned about within a second
 
 PARAMETERS: dict[str, Param] = {
     "bag_path": Param("", "bag directory to create (must not exist; required)"),
@@ -75,6 +77,21 @@ def get_message(msgtype: str) -> Any:
         return getattr(importlib.import_module(f"{parts[0]}.msg"), parts[2])
     except (ImportError, AttributeError):
         raise HwConfigError(f"message type '{msgtype}' is not installed") from None
+
+
+def valid_topic(name: str, param: str) -> str:
+    """The full name of a requested topic (relative names under /strut); HwConfigError (one line)
+    for a name that is no valid ROS topic name ('/strut/daq frames' would record nothing)."""
+    from rclpy.exceptions import InvalidTopicNameException
+    from rclpy.validate_full_topic_name import validate_full_topic_name
+
+    full = name if str(name).startswith("/") else f"{NAMESPACE}/{name}"
+    try:
+        validate_full_topic_name(full)
+    except InvalidTopicNameException as exc:
+        why = str(exc).splitlines()[0].split(":", 1)[-1].strip()
+        raise HwConfigError(f"parameter {param}: '{name}' is not a valid topic name ({why})") from None
+    return full
 
 
 def topic_type(topic: str) -> str | None:
@@ -107,8 +124,8 @@ class RecorderNode(Node):
             raise HwConfigError(f"parameter custom_data_json: not JSON ({exc.msg})") from None
         if not isinstance(custom_data, dict) or not all(isinstance(v, str) for v in custom_data.values()):
             raise HwConfigError("parameter custom_data_json: must be a JSON object of string values")
-        self.topics = [t if t.startswith("/") else f"/strut/{t}" for t in topics]
-        self.frames_topics = {t if t.startswith("/") else f"/strut/{t}" for t in frames}
+        self.topics = [valid_topic(t, "topics") for t in topics]
+        self.frames_topics = {valid_topic(t, "frames_topics") for t in frames}
         custom_data.setdefault("recorder", "mr_strut_hw.recorder_node")
         custom_data["recorded_topics"] = json.dumps(self.topics)
         self.writer = BagWriter(self.bag_path, custom_data)  # BagError if the path exists
@@ -129,6 +146,9 @@ class RecorderNode(Node):
         self.create_timer(1.0, self._diagnostics)
         if self._pending:
             self.create_timer(0.5, self._discover)
+        self._unpublished: set[str] = set()   # warned: no one publishes it
+        self._silent_warned = False
+        self._publishers_timer = self.create_timer(PUBLISHERS_CHECK_S, self._check_publishers)
         self.write_errors = 0
         self.get_logger().info(f"running with: bag {self.writer.path}, topics {', '.join(self.topics)}; "
                                f"sample-index gaps counted on {', '.join(sorted(self.gaps)) or 'none'}")
@@ -160,6 +180,33 @@ class RecorderNode(Node):
                 self._pending.pop(t)
                 self._subscribe(t, known[t][0])
                 self.get_logger().info(f"recording {t} ({known[t][0]})")
+
+    def _check_publishers(self) -> None:
+        """Every PUBLISHERS_CHECK_S (the first within a second of the start): a requested topic
+        no one publishes is warned about once (with the similar topics the graph has: a typo) as
+        soon as other nodes are seen; one that gets a publisher later says so."""
+        have = {t: self.count_publishers(t) for t in self.topics}
+        missing = [t for t, n in have.items() if n == 0]
+        for t in sorted(self._unpublished - set(missing)):
+            self._unpublished.discard(t)
+            self.get_logger().info(f"{t}: now published ({have[t]} publisher(s)), recording")
+        if not missing:
+            return
+        me = (self.get_name(), self.get_namespace())
+        if not any(n != me for n in self.get_node_names_and_namespaces()):  # no other node seen yet
+            if not self._silent_warned:
+                self._silent_warned = True
+                self.get_logger().warn(f"no publisher yet on any of the {len(self.topics)} requested topics; "
+                                       "recording each once it is published")
+            return
+        graph = [name for name, _ in self.get_topic_names_and_types()]
+        for t in missing:
+            if t in self._unpublished:
+                continue
+            self._unpublished.add(t)
+            near = difflib.get_close_matches(t, [g for g in graph if g not in self.topics], n=2, cutoff=0.8)
+            self.get_logger().warn(f"{t}: no one publishes it; nothing is recorded from it until a node does"
+                                   + (f" (published: {', '.join(near)} - a typo?)" if near else ""))
 
     def _write_loop(self) -> None:
         while True:
@@ -218,7 +265,10 @@ class RecorderNode(Node):
         for t, g in self.gaps.items():
             text = (f"{t}: {g.frames} frames, {g.samples} samples, {g.gaps} gaps, {g.samples_missing} samples "
                     f"missing, indices {g.first_index}..{g.last_index}")
-            (self.get_logger().warn if g.samples_missing else self.get_logger().info)(text)
+            if g.missing_at_start:
+                text += (f"; the first {g.missing_at_start} samples of the acquisition (from index 0) are not in "
+                         "the bag: it started late")
+            (self.get_logger().warn if g.samples_missing or g.missing_at_start else self.get_logger().info)(text)
         self.get_logger().info(f"bag closed: {path} ({sum(self.counts.values())} messages)")
 
 

@@ -36,7 +36,10 @@ class SafetyLimits:
     debounce_samples: int = 3              # consecutive samples beyond a limit before a fault
 
     def __post_init__(self) -> None:
-        for name in ("i_max_a", "watchdog_timeout_s", "p_max_gauge_pa", "force_max_n", "velocity_max_m_s"):
+        # i_max_a 0 is a coil locked at 0 A (every command clamped to 0 and counted above the limit)
+        if not (math.isfinite(self.i_max_a) and self.i_max_a >= 0):
+            raise ValueError(f"safety limit 'i_max_a' = {self.i_max_a} must be finite and >= 0")
+        for name in ("watchdog_timeout_s", "p_max_gauge_pa", "force_max_n", "velocity_max_m_s"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0):
                 raise ValueError(f"safety limit '{name}' = {v} must be finite and > 0")

@@ -31,6 +31,7 @@ from .bagio import (
     WORK_SUFFIXES,
     BagContents,
     BagError,
+    FrameSeries,
     frame_series,
     read_bag,
 )
@@ -131,14 +132,39 @@ def _frames_report(bag: BagContents, topic: str, stamps: np.ndarray, payloads: l
     from .bagio import decode_float64_multiarray
 
     where = f"{bag.path} {topic}"
-    batch = decode_float64_multiarray(payloads, stamps, where=where, typestore=bag.typestore)
-    labels = batch.dims[0][0] if batch.dims else ""
-    if not labels.startswith("channels:"):
-        return None
-    series = frame_series(batch, where=where)
+    groups: dict[int, list[int]] = {}
+    for i, data in enumerate(payloads):
+        groups.setdefault(len(data), []).append(i)
+    # The rig's model/frames, model/state and controller/status carry as many samples per
+    # message as were ready (a varying block size, same channels): each size is decoded as one
+    # batch (a message's size fixes its layout) and the samples put back in message order.
+    parts = []
+    for idx in groups.values():
+        batch = decode_float64_multiarray([payloads[i] for i in idx], stamps[idx], where=where,
+                                          typestore=bag.typestore)
+        labels = batch.dims[0][0] if batch.dims else ""
+        if not labels.startswith("channels:"):
+            return None
+        parts.append((idx, frame_series(batch, where=where)))
+    channels = parts[0][1].labels
+    if any(series.labels != channels for _, series in parts):
+        raise BagError(f"{where}: messages with different channels")
+    sizes = {series.samples_per_frame for _, series in parts}
+    if len(parts) == 1:
+        series = parts[0][1]
+    else:
+        blocks: list[np.ndarray] = [np.empty(0)] * len(payloads)
+        for idx, part in parts:
+            n = part.samples_per_frame
+            for j, i in enumerate(idx):
+                blocks[i] = part.data[:, j * n:(j + 1) * n]
+        series = FrameSeries(stamps, channels, sizes.pop() if len(sizes) == 1 else 0,
+                             np.concatenate(blocks, axis=1))
     report: dict[str, Any] = {"topic": topic, "frames": series.n_frames,
-                              "samples_per_frame": series.samples_per_frame,
+                              "samples_per_frame": series.samples_per_frame or None,
                               "samples": series.n_samples, "channels": list(series.labels)}
+    if len(sizes) > 1:
+        report["samples_per_frame_range"] = [min(sizes), max(sizes)]
     if "sample_index" in series.labels:
         report.update(series.sample_index_gaps())
         report["lost_frames_est"] = (int(round(report["missing_samples"] / series.samples_per_frame))

@@ -172,26 +172,66 @@ def refuse_unknown_parameters(node: Node) -> None:
                           f"{node.get_fully_qualified_name()} (known: {', '.join(known)})")
 
 
+AUTO_PARAMETERS = ("use_sim_time", "start_type_description_service")  # every rclpy node declares these
+
+
+def check_value(table: Mapping[str, Param], name: str, value: Any, node: str) -> str:
+    """Why ``value`` for parameter ``name`` would be refused by the node with this table
+    (unknown name, wrong type, outside the range), as the node's own refusal says it; '' when
+    the node takes it.  The bring-up checks a parameter file with it before any node starts."""
+    if name in AUTO_PARAMETERS:
+        return ""
+    p = table.get(name)
+    if p is None:
+        return f"unknown parameter {name} for {node} (known: {', '.join(sorted(table))})"
+    d = p.default
+    if isinstance(d, bool):
+        ok = isinstance(value, bool)
+    elif isinstance(d, float):
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    elif isinstance(d, int):
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif isinstance(d, list):
+        ok = isinstance(value, list) and all(isinstance(v, str) for v in value)
+    else:
+        ok = isinstance(value, str)
+    if not ok:
+        return (f"parameter {name} for {node}: {value!r} is not a "
+                f"{'list of strings' if isinstance(d, list) else type(d).__name__}")
+    if p.range is not None and not p.range[0] <= value <= p.range[1]:
+        return f"parameter {name} for {node}: {value!r} is outside its range {p.range[0]:g} .. {p.range[1]:g}"
+    return ""
+
+
 def params_file_values(path: str | os.PathLike[str], error: type[Exception] = ConfigError) -> dict[str, Any]:
     """The parameters of a ROS parameter file (``NODE: ros__parameters: {...}`` sections, merged in
     file order), nested mappings flattened to dotted names as rcl does (``dp_reference.kind``)."""
+    out: dict[str, Any] = {}
+    for section in params_file_sections(path, error).values():
+        out.update(section)
+    return out
+
+
+def params_file_sections(path: str | os.PathLike[str],
+                         error: type[Exception] = ConfigError) -> dict[str, dict[str, Any]]:
+    """Each section of a ROS parameter file (keyed as in the file: a node name or a wildcard)
+    with its parameters, nested mappings flattened to dotted names as rcl does."""
     from .params import read_yaml_mapping
 
-    data = read_yaml_mapping(path, error)
-    out: dict[str, Any] = {}
-
-    def flat(prefix: str, m: Mapping[str, Any]) -> None:
+    def flat(prefix: str, m: Mapping[str, Any], out: dict[str, Any]) -> dict[str, Any]:
         for k, v in m.items():
             if isinstance(v, Mapping):
-                flat(f"{prefix}{k}.", v)
+                flat(f"{prefix}{k}.", v, out)
             else:
                 out[f"{prefix}{k}"] = v
+        return out
 
-    for key, body in data.items():
+    sections: dict[str, dict[str, Any]] = {}
+    for key, body in read_yaml_mapping(path, error).items():
         if not isinstance(body, Mapping) or not isinstance(body.get("ros__parameters"), Mapping):
             raise error(f"{path}: '{key}' has no 'ros__parameters' mapping (not a ROS parameter file)")
-        flat("", body["ros__parameters"])
-    return out
+        sections[str(key)] = flat("", body["ros__parameters"], {})
+    return sections
 
 
 def format_limits(values: Mapping[str, Any], names: Iterable[str]) -> str:
@@ -236,25 +276,54 @@ def command_takers(node: Node, topic: str) -> tuple[list[str], int]:
 
 
 # -- the lifecycle services -----------------------------------------------------------------------
-def guard_change_state(node: Any) -> None:
-    """Make a lifecycle node answer an invalid ``change_state`` request with ``success: false``.
+# Lifecycle requests queue without a limit (KEEP_ALL: a burst waits in the middleware, the
+# caller's side blocks rather than a request being dropped).  rcl_lifecycle's own services keep
+# the 10 newest requests: 21 change_state requests at once while configure ran left 10 unanswered.
+LIFECYCLE_SERVICE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_ALL)
 
-    rclpy's service handler passes the requested transition id straight to the state machine,
-    which raises for a transition not registered from the current state (activate from
-    unconfigured, configure from active or finalized, an unknown id): the exception leaves the
-    executor and ends the process, and the caller gets no answer.  This handler checks the
-    request against the transitions available in the current state first (by label when one is
-    given, as rclpy does, else by id), refuses anything else with ``success: false`` and a log
-    line, and takes a valid one through the node's own transition machinery.
+
+def lifecycle_services(node: Any) -> None:
+    """The standard lifecycle services of a lifecycle node built with
+    ``enable_communication_interface=False`` (``~/change_state``, ``~/get_state``,
+    ``~/get_available_states``, ``~/get_available_transitions``, ``~/get_transition_graph``, and
+    the ``~/transition_event`` topic), with LIFECYCLE_SERVICE_QOS, so every request is answered
+    whatever the rate.
+
+    ``change_state`` answers an invalid request with ``success: false``: rclpy's handler passes
+    the requested transition id straight to the state machine, which raises for a transition not
+    registered from the current state (activate from unconfigured, configure from active or
+    finalized, an unknown id): the exception leaves the executor and ends the process, and the
+    caller gets no answer.  This handler checks the request against the transitions available in
+    the current state first (by label when one is given, as rclpy does, else by id), refuses
+    anything else with ``success: false`` and a log line, and takes a valid one through the
+    node's own transition machinery.
     """
-    from lifecycle_msgs.srv import ChangeState
-
-    service = node._service_change_state  # noqa: SLF001
-    change = node._LifecycleNodeMixin__change_state  # noqa: SLF001 - the transition itself
+    from lifecycle_msgs.msg import State, TransitionDescription, TransitionEvent
+    from lifecycle_msgs.srv import ChangeState, GetAvailableStates, GetAvailableTransitions, GetState
     from rclpy.lifecycle import TransitionCallbackReturn
 
+    sm = node._state_machine  # noqa: SLF001
+    change = node._LifecycleNodeMixin__change_state  # noqa: SLF001 - the transition itself
+    events = node.create_publisher(TransitionEvent, "~/transition_event", 10)
+
+    def change_and_tell(tid: int) -> Any:
+        start = sm.current_state
+        labels = {int(t[0]): str(t[1]) for t in sm.available_transitions}
+        ret = change(tid)
+        ev = TransitionEvent()
+        ev.timestamp = node.get_clock().now().nanoseconds
+        ev.transition.id, ev.transition.label = int(tid), labels.get(int(tid), "")
+        ev.start_state = State(id=int(start[0]), label=str(start[1]))
+        goal = sm.current_state
+        ev.goal_state = State(id=int(goal[0]), label=str(goal[1]))
+        events.publish(ev)
+        return ret
+
+    # every transition (requested, autostart, a fault's) goes through the mixin's private
+    # __change_state: an instance attribute of that name is what the trigger_* methods call
+    node._LifecycleNodeMixin__change_state = change_and_tell  # noqa: SLF001
+
     def on_change_state(req: ChangeState.Request, resp: ChangeState.Response) -> ChangeState.Response:
-        sm = node._state_machine  # noqa: SLF001
         state = sm.current_state[1]
         available = {int(t[0]): str(t[1]) for t in sm.available_transitions}
         label = str(req.transition.label)
@@ -272,13 +341,37 @@ def guard_change_state(node: Any) -> None:
             resp.success = False
             return resp
         try:
-            resp.success = change(tid) == TransitionCallbackReturn.SUCCESS
+            resp.success = change_and_tell(tid) == TransitionCallbackReturn.SUCCESS
         except Exception as exc:  # the state machine refused after all: answer, never die
             node.get_logger().error(f"change_state {what} from {state} failed: {exc}")
             resp.success = False
         return resp
 
-    service.callback = on_change_state
+    def on_get_state(req: GetState.Request, resp: GetState.Response) -> GetState.Response:
+        resp.current_state.id, resp.current_state.label = sm.current_state
+        return resp
+
+    def on_states(req: GetAvailableStates.Request, resp: GetAvailableStates.Response) -> GetAvailableStates.Response:
+        resp.available_states = [State(id=i, label=lab) for i, lab in sm.available_states]
+        return resp
+
+    def describe(rows: Any, resp: GetAvailableTransitions.Response) -> GetAvailableTransitions.Response:
+        for tid, tlab, s_id, s_lab, g_id, g_lab in rows:
+            item = TransitionDescription()
+            item.transition.id, item.transition.label = tid, tlab
+            item.start_state = State(id=s_id, label=s_lab)
+            item.goal_state = State(id=g_id, label=g_lab)
+            resp.available_transitions.append(item)
+        return resp
+
+    q = LIFECYCLE_SERVICE_QOS
+    node.create_service(ChangeState, "~/change_state", on_change_state, qos_profile=q)
+    node.create_service(GetState, "~/get_state", on_get_state, qos_profile=q)
+    node.create_service(GetAvailableStates, "~/get_available_states", on_states, qos_profile=q)
+    node.create_service(GetAvailableTransitions, "~/get_available_transitions",
+                        lambda req, resp: describe(sm.available_transitions, resp), qos_profile=q)
+    node.create_service(GetAvailableTransitions, "~/get_transition_graph",
+                        lambda req, resp: describe(sm.transition_graph, resp), qos_profile=q)
 
 
 # -- real-time priority and the garbage collector -------------------------------------------------
