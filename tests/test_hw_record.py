@@ -147,3 +147,53 @@ def test_campaign_over_dds_records_a_test(tmp_path):
     np.testing.assert_array_equal(fr["x_demand_m"][k:k + proto.n], proto.x_demand_m)
     np.testing.assert_array_equal(cur[k:k + proto.n], proto.current_a)
     assert cd["test_name"] == name and "--ros" in cd["generator"] and json.loads(cd["currents_a"]) == [0.5, 2.0]
+
+
+def test_recorder_refuses_bad_topic_names_warns_of_unpublished_ones_and_says_when_it_started_late(tmp_path, capfd):
+    """`topics: ["/strut/daq frames"]` is no topic name: one line, exit 2, no bag.  A typo
+    (`/strut/daq/frame`) beside the real topic is warned about as soon as the recorder sees the
+    other nodes, naming the published one; and a recorder started after the hw node began
+    acquiring says, in its summary and the bag's custom_data, that the first samples are missing."""
+    import importlib
+
+    main = importlib.import_module("mr_strut_hw.recorder_node").main
+    handlers = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    try:
+        capfd.readouterr()
+        bad = tmp_path / "bad"
+        assert main(["recorder_node", "--ros-args", "-p", f"bag_path:={bad}", "-p",
+                     'topics:=["/strut/daq frames"]']) == 2
+        err = capfd.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and "'/strut/daq frames' is not a valid topic name" in err[0], err
+        assert not bad.exists() and not (tmp_path / "bad.partial").exists()
+    finally:
+        signal.signal(signal.SIGINT, handlers[0])
+        signal.signal(signal.SIGTERM, handlers[1])
+    dom = domain_id(54)
+    env = ros_env(dom)
+    hw = Proc.module("mr_strut_hw.hw_node", ["-p", "autostart:=inactive"], env, tmp_path / "hw.log")
+    c = HwClient(dom)
+    bag = tmp_path / "late"
+    rec = None
+    try:
+        hw.wait_for("configured: acquiring")
+        c.wait(lambda: len(c.blocks) > 50, 60, "frames")
+        rec = Proc.module("mr_strut_hw.recorder_node", ["-p", f"bag_path:={bag}", "-p",
+                                                       "topics:=[/strut/daq/frames, /strut/daq/frame]"],
+                          env, tmp_path / "rec.log")
+        rec.wait_for("/strut/daq/frame: no one publishes it", 60)
+        assert "(published: /strut/daq/frames - a typo?)" in rec.text()
+        c.wait(lambda: c.node.count_subscribers("/strut/daq/frames") >= 2, 30, "the recorder subscribed")
+        rec.wait_for("recording 2 topics")
+        n0 = len(c.blocks)
+        c.wait(lambda: len(c.blocks) > n0 + 200, 60, "frames while recording")
+    finally:
+        rc = rec.stop() if rec is not None else 0
+        c.close()
+        hw.stop()
+    log = rec.text()
+    assert rc == 0, log[-2000:]
+    assert "samples of the acquisition (from index 0) are not in the bag: it started late" in log, log[-2000:]
+    meta = yaml.safe_load((bag / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    gaps = json.loads(meta["custom_data"]["sample_index_gaps"])["/strut/daq/frames"]
+    assert gaps["first_index"] > 0 and gaps["missing_at_start"] == gaps["first_index"], gaps

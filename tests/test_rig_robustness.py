@@ -106,15 +106,34 @@ def test_every_invalid_lifecycle_request_answers_false_and_the_node_keeps_acquir
         assert np.all(s["current_cmd_a"] == 0.0)  # no command came: the coil stayed at 0 A
         # a command on current/command is not taken; one on the configured topic is
         c.wait(lambda: c.node.count_subscribers("/strut/rig/command") >= 1, 10, "the command topic matched")
-        for topic_pub in (c.cmd_pub, rig_cmd):
-            t0 = time.time()
-            for _ in range(30):
-                topic_pub.publish(Float64(data=1.0))
-                time.sleep(0.01)
-            time.sleep(0.05)
-            s = c.samples()
-            applied = np.any(np.isclose(s["current_cmd_a"][s["time_s"] >= t0], 1.0))
-            assert applied == (topic_pub is rig_cmd), f"commands on {topic_pub.topic_name}"
+        # (waits on conditions with deadlines, not on a fixed delay: a loaded machine only slows them)
+
+        def received() -> int:
+            """commands_received of a hw status published after now."""
+            n = len(c.hw_diag())
+            c.wait(lambda: len(c.hw_diag()) > n, 10, "a hw status")
+            return int(c.hw_diag()[-1]["commands_received"])
+
+        assert received() == 0
+        k0 = len(c.blocks)
+        for _ in range(30):
+            c.cmd_pub.publish(Float64(data=1.0))  # /strut/current/command: not the node's topic
+            time.sleep(0.01)
+        received()  # a status after the commands were sent (the executor takes callbacks in order)
+        assert received() == 0, "a command on /strut/current/command was taken"
+        k1 = len(c.blocks)
+
+        def applied() -> bool:
+            rig_cmd.publish(Float64(data=1.0))
+            with c.lock:
+                new = c.blocks[k1:]
+            return any(np.any(np.isclose(b[frames.DAQ_CHANNELS.index("current_cmd_a")], 1.0)) for b in new)
+
+        c.wait(applied, 30, "a command on /strut/rig/command applied")
+        with c.lock:
+            before = c.blocks[k0:k1]
+        assert not any(np.any(b[frames.DAQ_CHANNELS.index("current_cmd_a")] != 0.0) for b in before)
+        assert received() > 0
         assert c.transition("shutdown") and c.state() == "finalized"
         sent += _barrage(c, "finalized")
         assert hw.p.poll() is None, "the node died"
@@ -181,28 +200,37 @@ def test_a_replayed_bag_with_commands_leaves_the_coil_at_zero(tmp_path):
 
         c.wait(lambda: c.node.count_subscribers("/strut/replay/current/command") >= 1
                and c.samples().get("sample_index", np.empty(0)).size > 1000, 30, "the client matched")
-        t_start = time.time()
+        ic, it = frames.DAQ_CHANNELS.index("current_cmd_a"), frames.DAQ_CHANNELS.index("time_s")
+
+        def live_coil(k: int) -> np.ndarray:
+            """current_cmd_a of the twin's samples received since block k (the replayed frames,
+            dated in 2025, left out); marks by block, not by wall time: a loaded twin lags the clock."""
+            with c.lock:
+                new = c.blocks[k:]
+            b = np.concatenate(new, axis=1) if new else np.zeros((len(frames.DAQ_CHANNELS), 0))
+            return b[ic][b[it] > 1.76e9]
+
+        k_start = len(c.blocks)
         rep = replay("default", "-p", "wait_for_subscribers:=1")
         assert "/strut/current/command -> /strut/replay/current/command" in rep.text()
-        time.sleep(0.3)
-        s = c.samples()
-        during = s["time_s"] >= t_start
-        assert during.sum() > 4000, "the twin kept publishing during the replay"
-        assert np.all(s["current_cmd_a"][during] == 0.0), "a replayed command reached the coil"
-        assert len(seen) == n and set(seen) == {0.8}, "the bag's commands went out on the replay topic"
+        k_end = len(c.blocks)
+        c.wait(lambda: len(c.blocks) > k_end + 300, 30, "the twin's frames after the replay")
+        coil = live_coil(k_start)
+        assert coil.size > 4000, "the twin kept publishing during the replay"
+        assert np.all(coil == 0.0), "a replayed command reached the coil"
+        c.wait(lambda: len(seen) == n, 10, "the bag's commands on the replay topic")
+        assert set(seen) == {0.8}
         # the replay node is /strut/mr_strut_replay and says on /diagnostics where the commands went
         c.wait(lambda: any(d["_name"] == "/strut/mr_strut_replay: replay" and d["state"] == "done"
                            for d in list(c.diag)), 5, "the replay node's diagnostics")
         d = [d for d in list(c.diag) if d["_name"] == "/strut/mr_strut_replay: replay"][-1]
         assert d["commands_to"] == "/strut/replay/current/command" and int(d["messages_played"]) == 2 * n, d
         # asked for explicitly, the recorded commands do reach the coil
-        t_real = time.time()
+        k_real = len(c.blocks)
         rep = replay("real", "-p", "publish_real_commands:=true", "-p", "topics:=/strut/current/command",
                      "-p", "wait_for_subscribers:=1")
         assert "publish_real_commands" in rep.text()
-        time.sleep(0.3)
-        s = c.samples()
-        assert np.any(np.isclose(s["current_cmd_a"][s["time_s"] >= t_real], 0.8)), "publish_real_commands"
+        c.wait(lambda: np.any(np.isclose(live_coil(k_real), 0.8)), 30, "publish_real_commands reached the coil")
     finally:
         c.close()
         rc = hw.stop()
@@ -288,7 +316,11 @@ def test_fifty_simultaneous_change_state_requests_are_all_answered(tmp_path):
     dom = domain_id(64)
     hw = Proc.module("mr_strut_hw.hw_node", [], ros_env(dom), tmp_path / "hw.log")
     c = HwClient(dom, frames=False)
-    clients = [c.node.create_client(ChangeState, "/strut/mr_strut_hw/change_state") for _ in range(50)]
+    from mr_strut_model.node_common import LIFECYCLE_SERVICE_QOS
+
+    # the callers keep every response too (KEEP_ALL): what is tested is the node's side
+    clients = [c.node.create_client(ChangeState, "/strut/mr_strut_hw/change_state",
+                                    qos_profile=LIFECYCLE_SERVICE_QOS) for _ in range(50)]
     try:
         hw.wait_for("ready")
         c.wait_services()
@@ -299,7 +331,14 @@ def test_fifty_simultaneous_change_state_requests_are_all_answered(tmp_path):
             req.transition.label = ("configure", "activate")[k % 2]
             reqs.append(req)
         futures = [cl.call_async(r) for cl, r in zip(clients, reqs, strict=True)]
-        c.wait(lambda: all(f.done() for f in futures), 60, "an answer to each of the 50 requests")
+        # configure builds the twin (seconds on a loaded PC): the deadline is generous, a lost
+        # request never comes
+        try:
+            c.wait(lambda: all(f.done() for f in futures), 180, "an answer to each of the 50 requests")
+        except AssertionError:
+            raise
+        except Exception as exc:
+            raise AssertionError(f"{sum(f.done() for f in futures)} of 50 answered: {exc}") from None
         answers = [(r.transition.label, f.result().success) for r, f in zip(reqs, futures, strict=True)]
         ok = [lab for lab, success in answers if success]
         assert ok.count("configure") == 1 and ok.count("activate") <= 1, answers

@@ -86,7 +86,7 @@ PARAMETERS: dict[str, Param] = {
                                         f"matched subscribers (at most {MATCH_WAIT_S:g} s, then it starts and "
                                         "warns): a recorder among them gets the first sample", (0, 1000)),
     "autostart": Param("", "'' (lifecycle services drive the node) | inactive | active"),
-    "i_max_a": Param(2.39, "current clamp [A] (paper Table 1)", (0.0, 10.0)),
+    "i_max_a": Param(2.39, "current clamp [A] (paper Table 1); 0 locks the coil at 0 A", (0.0, 10.0)),
     "watchdog_timeout_s": Param(0.1, "command watchdog: 0 A when commands stop this long [s]", (1e-3, 60.0)),
     "p_max_gauge_pa": Param(21e6, "over-pressure fault threshold [Pa gauge]", (1e5, 1e8)),
     "x_min_m": Param(-0.002, "over-travel fault below this displacement [m]", (-1.0, 1.0)),

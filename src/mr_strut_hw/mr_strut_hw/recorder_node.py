@@ -148,6 +148,7 @@ class RecorderNode(Node):
             self.create_timer(0.5, self._discover)
         self._unpublished: set[str] = set()   # warned: no one publishes it
         self._silent_warned = False
+        self._published: set[str] = set()     # topics that have had a publisher
         self._publishers_timer = self.create_timer(PUBLISHERS_CHECK_S, self._check_publishers)
         self.write_errors = 0
         self.get_logger().info(f"running with: bag {self.writer.path}, topics {', '.join(self.topics)}; "
@@ -186,7 +187,9 @@ class RecorderNode(Node):
         no one publishes is warned about once (with the similar topics the graph has: a typo) as
         soon as other nodes are seen; one that gets a publisher later says so."""
         have = {t: self.count_publishers(t) for t in self.topics}
-        missing = [t for t, n in have.items() if n == 0]
+        self._published |= {t for t, n in have.items() if n}
+        # a topic once published is not warned about (the rig stopping is not a typo)
+        missing = [t for t, n in have.items() if n == 0 and t not in self._published]
         for t in sorted(self._unpublished - set(missing)):
             self._unpublished.discard(t)
             self.get_logger().info(f"{t}: now published ({have[t]} publisher(s)), recording")
