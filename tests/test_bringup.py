@@ -206,7 +206,7 @@ def _launch_style(tmp_path, offset: int) -> tuple[dict[str, Proc], Path]:
 def test_launch_style_sigint_to_every_process_at_once_ends_within_3_s(tmp_path):
     """What Ctrl-C on `ros2 launch` does: SIGINT to the four nodes and the manager at once.  All
     end within 3 s (the manager gives up on a hw node that is gone within a second), exit 0, the
-    manager says what it did (it stops no node), the bag is closed and the coil at 0 A."""
+    manager says what it did (it stops no node), the hw node shuts down at 0 A, the bag is closed."""
     procs, bag = _launch_style(tmp_path, 77)
     try:
         procs["bringup"].wait_for("rig up: hw node active", 120)
@@ -214,13 +214,16 @@ def test_launch_style_sigint_to_every_process_at_once_ends_within_3_s(tmp_path):
         for p in procs.values():
             p.p.send_signal(signal.SIGINT)
         t_end = t0 + 30
-        while time.monotonic() < t_end and any(p.p.poll() is None for p in procs.values()):
+        ended: dict[str, float] = {}
+        while time.monotonic() < t_end and len(ended) < len(procs):
+            ended.update({name: round(time.monotonic() - t0, 2) for name, p in procs.items()
+                          if name not in ended and p.p.poll() is not None})
             time.sleep(0.02)
-        took = time.monotonic() - t0
     finally:
         codes = {name: p.stop(timeout_s=30) for name, p in procs.items()}
     logs = {name: p.text() for name, p in procs.items()}
-    assert took < 3.0, (took, {k: v[-800:] for k, v in logs.items()})
+    print("ended after SIGINT [s]:", ended)
+    assert len(ended) == len(procs) and max(ended.values()) < 3.0, (ended, logs["bringup"][-1500:])
     assert all(c == 0 for c in codes.values()), (codes, {k: v[-800:] for k, v in logs.items()})
     manager = logs["bringup"]
     assert "stopping: deactivate the hw node\n" in manager and "controller, observer" not in manager, manager
@@ -228,8 +231,10 @@ def test_launch_style_sigint_to_every_process_at_once_ends_within_3_s(tmp_path):
                                       "nothing to deactivate")), manager
     assert not any("Traceback" in v for v in logs.values())
     assert "shut down: coil at 0 A" in logs["hw_node"]
+    # the bag is closed and readable (stopped at once with the hw node, it need not end at 0 A)
+    assert (bag / "metadata.yaml").is_file() and not Path(f"{bag}.partial").exists()
     with bagio.read_bag(bag) as b:
-        assert b.frames("/strut/daq/frames")["current_cmd_a"][-1] == 0.0
+        assert b.frames("/strut/daq/frames")["sample_index"].size > 1000
 
 
 def test_a_typo_in_the_parameter_file_is_one_line_and_leaves_no_bag(tmp_path, capfd):

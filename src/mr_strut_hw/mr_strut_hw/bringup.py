@@ -39,6 +39,9 @@ NAMESPACE = "/strut"
 READY_TIMEOUT_S = 120.0  # node start-up (imports, numba kernels from the cache) and topic matching
 LIVE_TIMEOUT_S = 30.0    # configured hw node -> the controller answering with the observer's state
 STOP_TIMEOUT_S = 30.0
+# configure waits for the daq/frames matches (start_after_subscribers, at most 10 s) and builds
+# the backend (the twin's model: seconds on a loaded 2-core PC)
+CONFIGURE_TIMEOUT_S = 60.0
 GONE_S = 1.0             # stopping: a hw node that does not answer in this is given up on
 
 
@@ -236,7 +239,7 @@ def walk_up(mgr: Manager, stop: threading.Event, procs: dict[str, subprocess.Pop
         raise BringupError(f"the rig's topics did not match in {READY_TIMEOUT_S:g} s ({mgr.graph()})")
     mgr.log(f"matched: {mgr.graph()}")
     state = mgr.state()
-    if state == "unconfigured" and not mgr.transition("configure"):
+    if state == "unconfigured" and not mgr.transition("configure", CONFIGURE_TIMEOUT_S):
         raise BringupError("the hw node refused configure (a latched fault? see its log; "
                            "call /strut/mr_strut_hw/reset_fault)")
     # inactive: the twin or the DAQ publishes, coil at 0 A.  Activate once the controller answers
