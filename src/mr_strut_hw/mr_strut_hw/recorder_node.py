@@ -89,7 +89,7 @@ def valid_topic(name: str, param: str) -> str:
     try:
         validate_full_topic_name(full)
     except InvalidTopicNameException as exc:
-        why = str(exc).splitlines()[0].split(":", 1)[-1].strip()
+        why = str(exc).splitlines()[0].split(":", 1)[-1].strip().rstrip(":")
         raise HwConfigError(f"parameter {param}: '{name}' is not a valid topic name ({why})") from None
     return full
 
