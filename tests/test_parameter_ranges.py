@@ -107,6 +107,7 @@ def _sweep(monkeypatch, tmp_path, capfd, nodes) -> dict[str, list[str]]:
     return refused
 
 
+@pytest.mark.full  # each main() brings up a DDS participant in this process: about 200 threads by the end
 def test_the_hw_node_runs_with_every_value_its_ranges_allow(monkeypatch, tmp_path, capfd):
     """Each end of each range of the hw node: it starts (x_min_m = 1 above the default x_max_m
     and the like are refused by the cross-check, in one line)."""
