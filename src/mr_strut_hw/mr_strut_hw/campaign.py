@@ -190,14 +190,7 @@ def run_fast(tests: list[str], truth_spec: str, out_dir: Path, jobs: int, fs_hz:
             if not quiet:
                 _progress(done[futures[fut]])
     except BaseException:
-        # interrupted or failed: stop the workers now (not after their tests), so that the
-        # caller can remove what they were writing
-        workers = list(getattr(pool, "_processes", {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        for w in workers:
-            w.terminate()
-        for w in workers:
-            w.join(10.0)
+        interrupts.stop_workers_now(pool)
         raise
     pool.shutdown(wait=True)
     return [done[k] for k in range(len(todo))]

@@ -78,4 +78,16 @@ def worker_leaves_interrupts_to_parent() -> None:
     signal.pthread_sigmask(signal.SIG_UNBLOCK, _SIGNALS)
 
 
-__all__ = ["command_finished", "exit_on_signals", "worker_leaves_interrupts_to_parent", "workers_start_blocked"]
+def stop_workers_now(pool: object) -> None:
+    """Interrupted or failed: a process pool's workers end now, not after their jobs, so that the
+    caller can remove what they were writing (``pool`` is a ``ProcessPoolExecutor``)."""
+    workers = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)  # type: ignore[attr-defined]
+    for w in workers:
+        w.terminate()
+    for w in workers:
+        w.join(10.0)
+
+
+__all__ = ["command_finished", "exit_on_signals", "stop_workers_now", "worker_leaves_interrupts_to_parent",
+           "workers_start_blocked"]

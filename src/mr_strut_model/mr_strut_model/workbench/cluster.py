@@ -27,7 +27,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from typing import Any
 
-from ..interrupts import worker_leaves_interrupts_to_parent, workers_start_blocked
+from ..interrupts import stop_workers_now, worker_leaves_interrupts_to_parent, workers_start_blocked
 from .loading import WorkbenchError
 from .threads import one_blas_thread
 
@@ -125,13 +125,7 @@ class Runner:
                 futures = [pool.submit(_call, fn, shared, item) for item in items]
             out = [f.result() for f in futures]
         except BaseException:
-            # interrupted or failed: stop the workers now, not after their jobs
-            workers = list(getattr(pool, "_processes", {}).values())
-            pool.shutdown(wait=False, cancel_futures=True)
-            for w in workers:
-                w.terminate()
-            for w in workers:
-                w.join(10.0)
+            stop_workers_now(pool)
             raise
         pool.shutdown(wait=True)
         return out
