@@ -207,7 +207,8 @@ class RecorderNode(Node):
             if t in self._unpublished:
                 continue
             self._unpublished.add(t)
-            near = difflib.get_close_matches(t, [g for g in graph if g not in self.topics], n=2, cutoff=0.8)
+            # a published topic near the name (requested too or not) is the likely intent
+            near = difflib.get_close_matches(t, [g for g in graph if g not in missing], n=2, cutoff=0.8)
             self.get_logger().warn(f"{t}: no one publishes it; nothing is recorded from it until a node does"
                                    + (f" (published: {', '.join(near)} - a typo?)" if near else ""))
 
