@@ -706,3 +706,9 @@ def test_overlapping_recordings_are_refused(work, capsys):
             "b.csv: starts at 0.140000 s, 100 samples before a.csv ends (0.149900 s): the two recordings overlap")
     write_columns(work / "b.csv", {c: v[1500:] for c, v in cols.items()})  # split, no overlap: one run
     ok(capsys, ["validate", "a.csv", "b.csv", "--no-fit", "--quiet"])
+    # the same times with other samples: a second source recording at once (two twins in
+    # parallel, as the demo's campaign records), taken as it is
+    other = {c: v[1400:].copy() for c, v in cols.items()}
+    other["displacement_m"] = other["displacement_m"][::-1].copy()
+    write_columns(work / "b.csv", other)
+    ok(capsys, ["validate", "a.csv", "b.csv", "--no-fit", "--quiet"])

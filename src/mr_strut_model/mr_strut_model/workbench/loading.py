@@ -486,10 +486,11 @@ def _clock_s(r: TestRun) -> np.ndarray:
 
 def refuse_overlaps(runs: Sequence[TestRun]) -> None:
     """Refuse two recordings of which one starts while the other is still going, on the same
-    clock at the same rate: one strut records one run at a time, so the overlap is the same
-    samples twice (a split recording cut with overlap) or a clock error; taken as they are, the
-    overlap would count twice.  Recordings that start together (each file from t = 0, a
-    campaign's bags stamped from one epoch) are not on a shared clock and are not compared."""
+    clock at the same rate, with the same samples in the overlap: a split recording cut with
+    overlap, whose overlap would count twice.  Recordings that overlap in time with other
+    samples come from two sources at once (two twins recording in parallel, two struts) and are
+    taken as they are.  Recordings that start together (each file from t = 0, a campaign's bags
+    stamped from one epoch) are not on a shared clock and are not compared."""
     spans = []
     for r in runs:
         if r.n < 3:
@@ -504,6 +505,9 @@ def refuse_overlaps(runs: Sequence[TestRun]) -> None:
             if abs(adt - dt) > 1e-3 * dt or t0 - a0 < 0.5 * dt or t0 > a1 - 0.25 * dt:
                 continue  # another rate, started together, or starting after a ended
             n = int(np.count_nonzero(at >= t0 - 0.25 * dt))
+            if n > r.n or not all(np.array_equal(x[-n:], y[:n]) for x, y in
+                                  ((a.displacement_m, r.displacement_m), (a.current_a, r.current_a))):
+                continue  # other samples at the same times: another source, not this one twice
             raise WorkbenchError(f"{r.meta.get('source', r.name)}: starts at {t0:.6f} s, {n} samples before "
                                  f"{a.meta.get('source', a.name)} ends ({a1:.6f} s): the two recordings overlap in "
                                  "time; cut the overlap from one of them")
