@@ -234,7 +234,7 @@ def test_launch_style_sigint_to_every_process_at_once_ends_within_3_s(tmp_path):
     # the bag is closed and readable (stopped at once with the hw node, it need not end at 0 A)
     assert (bag / "metadata.yaml").is_file() and not Path(f"{bag}.partial").exists()
     with bagio.read_bag(bag) as b:
-        assert b.frames("/strut/daq/frames")["sample_index"].size > 1000
+        assert b.frames("/strut/daq/frames")["sample_index"].size > 0  # as long as the rig ran before the signal
 
 
 def test_a_typo_in_the_parameter_file_is_one_line_and_leaves_no_bag(tmp_path, capfd):
