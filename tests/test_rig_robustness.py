@@ -9,10 +9,11 @@ import time
 
 import numpy as np
 import pytest
+from command_bags import command_bag
 
 from mr_strut_hw.hw_client import HwClient
 from mr_strut_hw.testing import ROOT, Proc, domain_id, ros_env
-from mr_strut_model import bagio, frames
+from mr_strut_model import frames
 
 # Separate processes over DDS on a 2-core machine: discovery and scheduling jitter can starve a
 # run; a timing miss is retried, a wrong result fails every attempt.
@@ -146,30 +147,6 @@ def test_every_invalid_lifecycle_request_answers_false_and_the_node_keeps_acquir
     assert log.count("refused: not a transition from") == sent
 
 
-def _bag_with_commands(path, seconds: float = 0.5, current_a: float = 0.8) -> int:
-    """A recorder-style bag: daq/frames of a strut at rest and current/command at `current_a`,
-    1 kHz of each (what the recorder keeps by default)."""
-    from rclpy.serialization import serialize_message
-    from std_msgs.msg import Float64
-
-    n_frames = int(seconds * 1000)
-    t0 = 1.75e9
-    cmd = serialize_message(Float64(data=current_a))
-    with bagio.BagWriter(path, {"test_kind": "stationary"}) as w:
-        w.add_topic("/strut/daq/frames", bagio.FLOAT64_MULTIARRAY)
-        w.add_topic("/strut/current/command", bagio.FLOAT64)
-        for k in range(n_frames):
-            block = np.zeros((len(frames.DAQ_CHANNELS), 10))
-            block[frames.DAQ_CHANNELS.index("time_s")] = t0 + (10 * k + np.arange(10)) * 1e-4
-            block[frames.DAQ_CHANNELS.index("sample_index")] = 10 * k + np.arange(10)
-            block[frames.DAQ_CHANNELS.index("current_cmd_a")] = current_a
-            dims, flat = frames.pack(frames.DAQ_CHANNELS, block)
-            t_ns = int(round((t0 + (10 * k + 9) * 1e-4) * 1e9))
-            w.write("/strut/daq/frames", t_ns, bagio.encode_float64_multiarray(dims, flat))
-            w.write("/strut/current/command", t_ns + 1000, cmd)
-    return n_frames
-
-
 def test_a_replayed_bag_with_commands_leaves_the_coil_at_zero(tmp_path):
     """Replayed into an active hw node, the bag's 0.8 A commands go to /strut/replay/current/command
     (seen there) and the coil stays at 0 A; only publish_real_commands:=true sends them to the
@@ -177,7 +154,7 @@ def test_a_replayed_bag_with_commands_leaves_the_coil_at_zero(tmp_path):
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float64
 
-    n = _bag_with_commands(tmp_path / "bag")
+    n = command_bag(tmp_path / "bag", "/strut/current/command", diagnostics=False)
     dom = domain_id(62)
     env = ros_env(dom)
     hw = Proc.module("mr_strut_hw.hw_node", ["-p", "autostart:=active", "-p", "watchdog_timeout_s:=0.1"], env,
