@@ -396,32 +396,29 @@ def format_fleet(out: Mapping[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _fleet_text(out: Mapping[str, Any]) -> str:
+    """Each campaign's report, then the fleet's table."""
+    parts = [f"== {res['paths'][0]}\n{format_report(res)}\n" for res in out["campaigns"]]
+    return "\n".join([*parts, format_fleet(out)])
+
+
 def main(args: argparse.Namespace) -> int:
     quiet = bool(getattr(args, "quiet", False))
+    spec = getattr(args, "params", "identified") or "identified"
+    effects = names_of(getattr(args, "effects", ""))
+    fit = not getattr(args, "no_fit", False)
+    raw = bool(getattr(args, "raw_displacement", False))
     if getattr(args, "fleet", False):
-        out = run_fleet(list(args.paths), getattr(args, "params", "identified") or "identified",
-                        names_of(getattr(args, "effects", "")), fit=not getattr(args, "no_fit", False),
-                        raw_displacement=bool(getattr(args, "raw_displacement", False)),
+        out = run_fleet(list(args.paths), spec, effects, fit=fit, raw_displacement=raw,
                         scheduler=getattr(args, "scheduler", None), jobs=getattr(args, "jobs", None))
-        text = json.dumps(_clean(out), indent=1, allow_nan=False)
-        if getattr(args, "json", None):
-            atomic_write_text(args.json, text + "\n")
-        for res in out["campaigns"]:
-            print(f"== {res['paths'][0]}")
-            print(format_report(_clean(res)))
-            print()
-        print(format_fleet(_clean(out)))
-        if getattr(args, "json", None):
-            print(f"\nwrote {args.json}")
-        sys.stdout.flush()
-        return 0
-    out = run_validate(list(args.paths), getattr(args, "params", "identified") or "identified",
-                       names_of(getattr(args, "effects", "")), fit=not getattr(args, "no_fit", False),
-                       progress=not quiet, raw_displacement=bool(getattr(args, "raw_displacement", False)))
-    text = json.dumps(_clean(out), indent=1, allow_nan=False)
+        report = _fleet_text
+    else:
+        out = run_validate(list(args.paths), spec, effects, fit=fit, progress=not quiet, raw_displacement=raw)
+        report = format_report
+    out = _clean(out)
     if getattr(args, "json", None):
-        atomic_write_text(args.json, text + "\n")
-    print(format_report(_clean(out)))
+        atomic_write_text(args.json, json.dumps(out, indent=1, allow_nan=False) + "\n")
+    print(report(out))
     if getattr(args, "json", None):
         print(f"\nwrote {args.json}")
     sys.stdout.flush()
